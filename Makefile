@@ -1,0 +1,61 @@
+# Thin calls of each stage's command-line entry. Every target depends on `setup`,
+# so a fresh clone needs no manual step. Override paths on the command line, e.g.
+#   make segment MOCAP=path/to/captures DATA=/scratch/tt
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# The CPU build of torch on this disk; GPU users: make setup TORCH_SPEC='torch==2.13.0 --index-url ...'
+TORCH_SPEC ?= torch==2.13.0
+DATA ?= data
+SEED ?= 0
+MOCAP ?= $(DATA)/sample/mocap
+export TT_DATA := $(abspath $(DATA))
+
+STAMP := $(VENV)/.setup-done
+
+.PHONY: help setup test fixtures demo segment retarget annotate ball-cases \
+        train-skills eval-skills train-strategy eval-strategy bench clean
+
+help:
+	@echo "make demo      set up and run every built stage on the built-in sample data"
+	@echo "make test      set up and run the test suite"
+	@echo "make fixtures  write the synthetic sample captures to $(MOCAP)"
+	@echo "see README.md for every target, its inputs and outputs"
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (this project needs Python 3.11; set PYTHON=...)"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet $(TORCH_SPEC)
+	$(PY) -m pip install --quiet -e ".[test]"
+	@touch $@
+
+test: setup
+	$(PY) -m pytest -q
+
+fixtures: setup
+	$(PY) -m pipeline.fixtures --out $(MOCAP) --seed $(SEED)
+
+# Stages whose issues have not landed yet: they say so and fail, never fake an output.
+NOT_BUILT = segment:3 retarget:3 annotate:6 ball-cases:5 train-skills:7 eval-skills:7 train-strategy:8 eval-strategy:8
+define not_built
+	@echo "make $@: this stage is not built yet (issue #$(1)); nothing was written." >&2; exit 2
+endef
+
+segment retarget: setup ; $(call not_built,3)
+annotate: setup ; $(call not_built,6)
+ball-cases: setup ; $(call not_built,5)
+train-skills eval-skills: setup ; $(call not_built,7)
+train-strategy eval-strategy: setup ; $(call not_built,8)
+
+demo: fixtures
+	$(PY) -m training.scene --summary
+	@echo
+	@echo "demo: ran fixtures (sample captures in $(MOCAP)) and the sim world summary."
+	@echo "demo: not built yet, skipped: $(NOT_BUILT)  (stage:issue)"
+
+clean:
+	rm -rf $(VENV) *.egg-info .pytest_cache

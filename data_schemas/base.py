@@ -1,0 +1,322 @@
+"""The machinery every artifact schema shares: on-disk layout, validation, provenance.
+
+An artifact is one JSON file (the metadata, validated by a JSON Schema) and, when it
+carries arrays, one ``.npz`` beside it with the same stem. The JSON names the npz and
+its SHA-256, so a stale or swapped array file is caught on load.
+
+Why npz and not Parquet: the arrays here are dense tensors (frames x joints x 3,
+cases x state), read whole by numpy/torch; npz stores them with dtype and shape and
+needs nothing beyond numpy. Tabular artifacts (ball-log events) are stored as
+columns of equal length in the same npz.
+
+Writes are atomic: the npz is written to a temp file and renamed, then the JSON is,
+and the JSON is the commit point, so a crash never leaves a loadable half artifact.
+Everything is validated before it is written and again when it is read.
+
+JSON layout::
+
+    {"schema": "mocap_clip", "schema_version": 1, "code_version": "0.1.0+g1234abc",
+     "inputs": [{"path": "...", "sha256": "..."}],
+     "meta": {...},                          # validated by the artifact's JSON Schema
+     "arrays": {"file": "x.npz", "sha256": "...",
+                "shapes": {"name": [..]}, "dtypes": {"name": "float32"}}}
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import math
+import os
+import subprocess
+import tempfile
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import numpy as np
+
+
+class SchemaError(ValueError):
+    """Bad artifact: names the file, the offending field and the problem."""
+
+    def __init__(self, path: str | os.PathLike, field_name: str, problem: str):
+        self.path, self.field, self.problem = str(path), field_name, problem
+        super().__init__(f"{path}: {field_name}: {problem}")
+
+
+# ----------------------------------------------------------------------------- files
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write to a temp file in the target folder, fsync, then rename over the target."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_with(path: str | os.PathLike, write: Callable[[Path], None]) -> None:
+    """Let ``write(tmp_path)`` produce the file (for libraries that want a path), then rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@functools.cache
+def code_version() -> str:
+    """Package version plus the git commit of the working tree ('+dirty' if modified)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        base = version("tabletennis-anim")
+    except PackageNotFoundError:
+        base = "0+unknown"
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root,
+                                capture_output=True, text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit, dirty = "", ""
+    if not commit:
+        return base
+    return f"{base}+g{commit}{'.dirty' if dirty else ''}"
+
+
+def input_record(path: str | os.PathLike) -> dict[str, str]:
+    """Provenance of one input file: its path and content hash."""
+    return {"path": str(path), "sha256": sha256_file(path)}
+
+
+# ----------------------------------------------------------------------------- schema
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """Shape, dtype kind and NaN policy of one array.
+
+    ``shape`` entries are ints (fixed), strings (a named dimension that must agree
+    across arrays and with an integer meta field of that name if there is one), or
+    None (any length).
+    """
+
+    shape: tuple[int | str | None, ...]
+    kind: str = "f"  # numpy dtype kinds accepted: "f" float, "i" int, "b" bool, "U" str
+    allow_nan: bool = False
+    required: bool = True
+
+
+@dataclass(frozen=True)
+class Schema:
+    name: str
+    version: int
+    meta: Mapping[str, Any]  # a JSON Schema (draft 2020-12) for the "meta" object
+    arrays: Mapping[str, ArraySpec] = field(default_factory=dict)
+    # Cross-field rules a JSON Schema cannot say; returns (field, problem) pairs.
+    check: Callable[[dict, dict[str, np.ndarray]], Iterable[tuple[str, str]]] | None = None
+    description: str = ""
+
+
+@dataclass
+class Artifact:
+    schema: str
+    meta: dict
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    inputs: list[dict[str, str]] = field(default_factory=list)
+    code_version: str = ""
+    path: Path | None = None
+
+
+REGISTRY: dict[str, Schema] = {}
+
+
+def register(schema: Schema) -> Schema:
+    jsonschema.Draft202012Validator.check_schema(schema.meta)
+    REGISTRY[schema.name] = schema
+    return schema
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"non-finite number {name} is not allowed in JSON")
+
+
+def _json_field(error: jsonschema.ValidationError) -> str:
+    parts = ["meta", *[str(p) for p in error.absolute_path]]
+    return ".".join(parts)
+
+
+def validate(schema: Schema, meta: dict, arrays: Mapping[str, np.ndarray], where: str | os.PathLike) -> None:
+    """Raise SchemaError for the first problem found in ``meta`` or ``arrays``."""
+    validator = jsonschema.Draft202012Validator(schema.meta)
+    errors = sorted(validator.iter_errors(meta), key=lambda e: list(map(str, e.absolute_path)))
+    if errors:
+        raise SchemaError(where, _json_field(errors[0]), errors[0].message)
+    _check_finite_json(meta, "meta", where)
+
+    dims: dict[str, int] = {}
+    for name, spec in schema.arrays.items():
+        if name not in arrays:
+            if spec.required:
+                raise SchemaError(where, f"arrays.{name}", "required array is missing")
+            continue
+        arr = np.asarray(arrays[name])
+        label = f"arrays.{name}"
+        if arr.dtype.kind not in spec.kind:
+            raise SchemaError(where, label, f"dtype {arr.dtype} is not of kind {spec.kind!r}")
+        if arr.ndim != len(spec.shape):
+            raise SchemaError(where, label, f"expected {len(spec.shape)} dimensions {_shape_str(spec.shape)}, "
+                                            f"got shape {arr.shape}")
+        for axis, (want, got) in enumerate(zip(spec.shape, arr.shape)):
+            if isinstance(want, int) and want != got:
+                raise SchemaError(where, label, f"axis {axis} must be {want} {_shape_str(spec.shape)}, got shape {arr.shape}")
+            if isinstance(want, str):
+                bound = dims.setdefault(want, meta[want] if isinstance(meta.get(want), int) else got)
+                if bound != got:
+                    raise SchemaError(where, label, f"axis {axis} ({want}) is {got} but {want} = {bound} elsewhere")
+        if arr.dtype.kind == "f" and not spec.allow_nan and arr.size and not np.isfinite(arr).all():
+            bad = int(np.size(arr) - np.isfinite(arr).sum())
+            raise SchemaError(where, label, f"{bad} non-finite value(s) (NaN/inf not allowed here)")
+    unknown = set(arrays) - set(schema.arrays)
+    if unknown:
+        raise SchemaError(where, f"arrays.{sorted(unknown)[0]}", "array not declared by the schema")
+    if schema.check is not None:
+        for field_name, problem in schema.check(meta, dict(arrays)):
+            raise SchemaError(where, field_name, problem)
+
+
+def _shape_str(shape: tuple) -> str:
+    return "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+
+
+def _check_finite_json(value: Any, label: str, where: str | os.PathLike) -> None:
+    if isinstance(value, float) and not math.isfinite(value):
+        raise SchemaError(where, label, "NaN/inf is not allowed")
+    if isinstance(value, dict):
+        for key, item in value.items():
+            _check_finite_json(item, f"{label}.{key}", where)
+    elif isinstance(value, list):
+        for i, item in enumerate(value):
+            _check_finite_json(item, f"{label}.{i}", where)
+
+
+# ----------------------------------------------------------------------------- save / load
+
+
+def save(schema: Schema, path: str | os.PathLike, meta: dict, arrays: Mapping[str, np.ndarray] | None = None,
+         inputs: Iterable[str | os.PathLike | Mapping[str, str]] = ()) -> Path:
+    """Validate, then write ``path`` (JSON) and its ``.npz`` atomically; returns the JSON path.
+
+    ``inputs`` are the files the artifact came from (paths are hashed now) or
+    ready-made provenance records.
+    """
+    path = Path(path)
+    if path.suffix != ".json":
+        raise ValueError(f"{path}: artifact metadata files end in .json")
+    arrays = {k: np.asarray(v) for k, v in (arrays or {}).items()}
+    meta = json.loads(json.dumps(meta, allow_nan=True, default=_to_json))  # plain types, tuples -> lists
+    validate(schema, meta, arrays, path)
+    records = [dict(i) if isinstance(i, Mapping) else input_record(i) for i in inputs]
+    doc: dict[str, Any] = {"schema": schema.name, "schema_version": schema.version,
+                           "code_version": code_version(), "inputs": records, "meta": meta}
+    if arrays:
+        npz_path = path.with_suffix(".npz")
+        atomic_write_with(npz_path, lambda tmp: _savez(tmp, arrays))
+        doc["arrays"] = {"file": npz_path.name, "sha256": sha256_file(npz_path),
+                         "shapes": {k: list(v.shape) for k, v in arrays.items()},
+                         "dtypes": {k: str(v.dtype) for k, v in arrays.items()}}
+    atomic_write_bytes(path, (json.dumps(doc, indent=1, allow_nan=False) + "\n").encode())
+    return path
+
+
+def _savez(tmp: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    with open(tmp, "wb") as fh:  # a file object keeps numpy from appending ".npz"
+        np.savez_compressed(fh, **arrays)
+
+
+def _to_json(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot store {type(value).__name__} in artifact metadata")
+
+
+def load(path: str | os.PathLike, expect: Schema | str | None = None) -> Artifact:
+    """Read and validate an artifact; ``expect`` pins which schema it must be."""
+    path = Path(path)
+    if not path.is_file():
+        raise SchemaError(path, "file", "does not exist")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"), parse_constant=_reject_constant)
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise SchemaError(path, "file", f"not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise SchemaError(path, "file", "top level must be a JSON object")
+    for key in ("schema", "schema_version", "meta", "inputs"):
+        if key not in doc:
+            raise SchemaError(path, key, "required field is missing")
+    name = doc["schema"]
+    want = expect.name if isinstance(expect, Schema) else expect
+    if want is not None and name != want:
+        raise SchemaError(path, "schema", f"is {name!r}, expected {want!r}")
+    schema = REGISTRY.get(name)
+    if schema is None:
+        raise SchemaError(path, "schema", f"unknown artifact type {name!r}; known: {', '.join(sorted(REGISTRY))}")
+    if doc["schema_version"] != schema.version:
+        raise SchemaError(path, "schema_version", f"is {doc['schema_version']!r}, this code reads version "
+                                                  f"{schema.version} of {name!r}")
+    if not isinstance(doc["inputs"], list) or not all(
+            isinstance(i, dict) and isinstance(i.get("path"), str) and isinstance(i.get("sha256"), str)
+            for i in doc["inputs"]):
+        raise SchemaError(path, "inputs", "must be a list of {path, sha256} records")
+    arrays = _load_arrays(path, doc.get("arrays"))
+    validate(schema, doc["meta"], arrays, path)
+    return Artifact(schema=name, meta=doc["meta"], arrays=arrays, inputs=doc["inputs"],
+                    code_version=str(doc.get("code_version", "")), path=path)
+
+
+def _load_arrays(path: Path, info: Any) -> dict[str, np.ndarray]:
+    if info is None:
+        return {}
+    if not isinstance(info, dict) or not isinstance(info.get("file"), str) or not isinstance(info.get("sha256"), str):
+        raise SchemaError(path, "arrays", "must name the array file and its sha256")
+    npz_path = path.parent / info["file"]
+    if not npz_path.is_file():
+        raise SchemaError(path, "arrays.file", f"array file {npz_path} does not exist")
+    if sha256_file(npz_path) != info["sha256"]:
+        raise SchemaError(path, "arrays.sha256", f"{npz_path.name} does not match the recorded hash "
+                                                 "(stale or modified array file)")
+    try:
+        with np.load(npz_path, allow_pickle=False) as npz:
+            return {k: npz[k] for k in npz.files}
+    except (OSError, ValueError) as exc:
+        raise SchemaError(npz_path, "file", f"cannot read arrays ({exc})") from None
