@@ -52,7 +52,7 @@ train-skills eval-skills: setup ; $(call not_built,7)
 train-strategy eval-strategy: setup ; $(call not_built,8)
 
 demo: fixtures
-	$(PY) -m training.scene --summary
+	$(PY) -m training.scene --summary --render $(DATA)/sample/scene.png
 	@echo
 	@echo "demo: ran fixtures (sample captures in $(MOCAP)) and the sim world summary."
 	@echo "demo: not built yet, skipped: $(NOT_BUILT)  (stage:issue)"

@@ -30,6 +30,7 @@ import math
 import os
 import subprocess
 import tempfile
+import zipfile
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -169,6 +170,9 @@ def _reject_constant(name: str) -> float:
 
 def _json_field(error: jsonschema.ValidationError) -> str:
     parts = ["meta", *[str(p) for p in error.absolute_path]]
+    if error.validator == "required" and isinstance(error.instance, dict):
+        missing = [p for p in error.validator_value if p not in error.instance]
+        parts += missing[:1]  # name the missing field itself, not its parent object
     return ".".join(parts)
 
 
@@ -318,5 +322,5 @@ def _load_arrays(path: Path, info: Any) -> dict[str, np.ndarray]:
     try:
         with np.load(npz_path, allow_pickle=False) as npz:
             return {k: npz[k] for k in npz.files}
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise SchemaError(npz_path, "file", f"cannot read arrays ({exc})") from None
