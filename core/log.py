@@ -14,6 +14,16 @@ T = TypeVar("T")
 _FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
 
 
+class _TqdmHandler(logging.StreamHandler):
+    """Writes log lines through tqdm so they print above a running progress bar."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            tqdm.write(self.format(record), file=sys.stderr)
+        except Exception:  # logging must never take the program down
+            self.handleError(record)
+
+
 def setup_logging(verbosity: int = 0) -> None:
     """Configure the root logger once; ``verbosity`` 0 = INFO, 1+ = DEBUG, -1 = WARNING.
 
@@ -21,14 +31,17 @@ def setup_logging(verbosity: int = 0) -> None:
     """
     level = {-1: logging.WARNING, 0: logging.INFO}.get(verbosity, logging.DEBUG)
     level = os.environ.get("TT_LOG_LEVEL", logging.getLevelName(level)).upper()
-    logging.basicConfig(level=level, format=_FORMAT, datefmt="%H:%M:%S", stream=sys.stderr, force=True)
+    handler = _TqdmHandler()
+    handler.setFormatter(logging.Formatter(_FORMAT, datefmt="%H:%M:%S"))
+    logging.basicConfig(level=level, handlers=[handler], force=True)
 
 
-def progress(items: Iterable[T], desc: str, total: int | None = None, unit: str = "it") -> Iterator[T]:
+def progress(items: Iterable[T], desc: str, total: int | None = None, unit: str = "it",
+             enabled: bool = True) -> Iterator[T]:
     """A tqdm bar on stderr; silent when stderr is not a terminal unless TT_PROGRESS=1.
 
     Logs stay readable in CI while an interactive user sees every loop move.
     """
     forced = os.environ.get("TT_PROGRESS")
-    disable = (forced == "0") or (forced is None and not sys.stderr.isatty())
+    disable = not enabled or (forced == "0") or (forced is None and not sys.stderr.isatty())
     return iter(tqdm(items, desc=desc, total=total, unit=unit, disable=disable, dynamic_ncols=True, leave=False))
