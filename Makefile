@@ -9,12 +9,13 @@ PY := $(VENV)/bin/python
 TORCH_SPEC ?= torch==2.13.0
 DATA ?= data
 SEED ?= 0
-MOCAP ?= $(DATA)/sample/mocap
+SAMPLE_MOCAP := $(DATA)/sample/mocap
+MOCAP ?= $(SAMPLE_MOCAP)
 export TT_DATA := $(abspath $(DATA))
 
 STAMP := $(VENV)/.setup-done
 
-.PHONY: help setup test fixtures demo segment retarget annotate ball-cases \
+.PHONY: help setup test fixtures sample-mocap demo segment retarget annotate ball-cases \
         train-skills eval-skills train-strategy eval-strategy bench clean
 
 help:
@@ -37,15 +38,22 @@ test: setup
 	$(PY) -m pytest -q
 
 fixtures: setup
-	$(PY) -m pipeline.fixtures --out $(MOCAP) --seed $(SEED)
+	$(PY) -m pipeline.fixtures --out $(SAMPLE_MOCAP) --seed $(SEED)
+
+# The built-in sample is made on first use; a user's MOCAP folder is never written to.
+sample-mocap: setup
+	@if [ "$(MOCAP)" = "$(SAMPLE_MOCAP)" ] && [ ! -e "$(SAMPLE_MOCAP)/mocap_manifest.json" ]; then $(MAKE) --no-print-directory fixtures; fi
+
+segment: sample-mocap
+	$(PY) -m pipeline.mocap.segment --mocap $(MOCAP) --out $(DATA)/segments
 
 # Stages whose issues have not landed yet: they say so and fail, never fake an output.
-NOT_BUILT = segment:3 retarget:3 annotate:6 ball-cases:5 train-skills:7 eval-skills:7 train-strategy:8 eval-strategy:8
+NOT_BUILT = retarget:3 annotate:6 ball-cases:5 train-skills:7 eval-skills:7 train-strategy:8 eval-strategy:8
 define not_built
 	@echo "make $@: this stage is not built yet (issue #$(1)); nothing was written." >&2; exit 2
 endef
 
-segment retarget: setup ; $(call not_built,3)
+retarget: setup ; $(call not_built,3)
 annotate: setup ; $(call not_built,6)
 ball-cases: setup ; $(call not_built,5)
 train-skills eval-skills: setup ; $(call not_built,7)
@@ -53,8 +61,9 @@ train-strategy eval-strategy: setup ; $(call not_built,8)
 
 demo: fixtures
 	$(PY) -m training.scene --summary --render $(DATA)/sample/scene.png
+	$(MAKE) --no-print-directory segment
 	@echo
-	@echo "demo: ran fixtures (sample captures in $(MOCAP)) and the sim world summary."
+	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary and segment ($(DATA)/segments)."
 	@echo "demo: not built yet, skipped: $(NOT_BUILT)  (stage:issue)"
 
 clean:
