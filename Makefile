@@ -44,8 +44,9 @@ fixtures: setup
 sample-mocap: setup
 	@if [ "$(MOCAP)" = "$(SAMPLE_MOCAP)" ] && [ ! -e "$(SAMPLE_MOCAP)/mocap_manifest.json" ]; then $(MAKE) --no-print-directory fixtures; fi
 
+LABELS ?=
 segment: sample-mocap
-	$(PY) -m pipeline.mocap.segment --mocap $(MOCAP) --out $(DATA)/segments
+	$(PY) -m pipeline.mocap.segment --mocap $(MOCAP) --out $(DATA)/segments $(if $(LABELS),--labels $(LABELS))
 
 # Stages whose issues have not landed yet: they say so and fail, never fake an output.
 NOT_BUILT = retarget:3 annotate:6 ball-cases:5 train-skills:7 eval-skills:7 train-strategy:8 eval-strategy:8
