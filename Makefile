@@ -49,12 +49,16 @@ segment: sample-mocap
 	$(PY) -m pipeline.mocap.segment --mocap $(MOCAP) --out $(DATA)/segments $(if $(LABELS),--labels $(LABELS))
 
 # Stages whose issues have not landed yet: they say so and fail, never fake an output.
-NOT_BUILT = retarget:3 annotate:6 ball-cases:5 train-skills:7 eval-skills:7 train-strategy:8 eval-strategy:8
+NOT_BUILT = annotate:6 ball-cases:5 train-skills:7 eval-skills:7 train-strategy:8 eval-strategy:8
 define not_built
 	@echo "make $@: this stage is not built yet (issue #$(1)); nothing was written." >&2; exit 2
 endef
 
-retarget: setup ; $(call not_built,3)
+# Needs `make segment` first (its clips/ and segment lists); FPS is the training rate.
+FPS ?= 30
+retarget: setup
+	@test -e $(DATA)/segments/summary.json || $(MAKE) --no-print-directory segment
+	$(PY) -m pipeline.mocap.retarget --segments $(DATA)/segments --out $(DATA)/motions --fps $(FPS)
 annotate: setup ; $(call not_built,6)
 ball-cases: setup ; $(call not_built,5)
 train-skills eval-skills: setup ; $(call not_built,7)
@@ -62,9 +66,9 @@ train-strategy eval-strategy: setup ; $(call not_built,8)
 
 demo: fixtures
 	$(PY) -m training.scene --summary --render $(DATA)/sample/scene.png
-	$(MAKE) --no-print-directory segment
+	$(MAKE) --no-print-directory segment retarget
 	@echo
-	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary and segment ($(DATA)/segments)."
+	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments) and retarget ($(DATA)/motions)."
 	@echo "demo: not built yet, skipped: $(NOT_BUILT)  (stage:issue)"
 
 clean:

@@ -31,6 +31,8 @@ arrays
                                      rotate it by root_quat before storing)
     body_pos      (n_frames, 15, 3)  body origins, world, m
     body_quat     (n_frames, 15, 4)  body orientations, world, wxyz, unit
+    paddle_pos    (n_frames, 3)      paddle site (blade centre), world, m
+    paddle_quat   (n_frames, 4)      paddle site orientation, world, wxyz, unit (z = forehand face normal)
 """
 from __future__ import annotations
 
@@ -51,7 +53,7 @@ def _check(meta: dict, arrays: dict):
     for key in ("joint_names", "body_names"):
         if len(set(meta[key])) != len(meta[key]):
             yield f"meta.{key}", "names must be unique"
-    for key in ("root_quat", "body_quat"):
+    for key in ("root_quat", "body_quat", "paddle_quat"):
         norm = np.linalg.norm(arrays[key], axis=-1)
         err = np.abs(norm - 1.0)
         if err.size and err.max() > QUAT_TOL:
@@ -102,6 +104,8 @@ SCHEMA = base.register(base.Schema(
         "root_ang_vel": base.ArraySpec(("n_frames", 3)),
         "body_pos": base.ArraySpec(("n_frames", N_BODIES, 3)),
         "body_quat": base.ArraySpec(("n_frames", N_BODIES, 4)),
+        "paddle_pos": base.ArraySpec(("n_frames", 3)),
+        "paddle_quat": base.ArraySpec(("n_frames", 4)),
     },
     check=_check,
 ))

@@ -69,7 +69,8 @@ def reference_motion_example(n=5, name="take01_0_forehand_drive", skill="forehan
     arrays = {"root_pos": np.stack([t, 0 * t, 0.9 + 0 * t], axis=1), "root_quat": _unit_quats(n),
               "dof_pos": np.tile(np.linspace(-1, 1, 31), (n, 1)), "dof_vel": np.zeros((n, 31)),
               "root_lin_vel": np.tile([1.0, 0, 0], (n, 1)), "root_ang_vel": np.zeros((n, 3)),
-              "body_pos": np.ones((n, 15, 3)), "body_quat": _unit_quats(n, 15)}
+              "body_pos": np.ones((n, 15, 3)), "body_quat": _unit_quats(n, 15),
+              "paddle_pos": np.ones((n, 3)), "paddle_quat": _unit_quats(n)}
     return reference_motion, meta, arrays
 
 

@@ -1,0 +1,155 @@
+"""Benchmark of the retarget stage: frames per second and peak memory.
+
+    python bench/bench_retarget.py [--minutes 10] [--iterations 1] [--workers 1] [--rounds 3]
+
+Two workloads, both from the fixture generator's synthetic player (BVH-style clips:
+world joint positions and rotations, as the ingest stage writes them; built in memory
+so only retargeting is timed):
+
+* sample: the built-in sample set (3 clips x 10 strokes at 120 Hz, the same seeds as
+  ``make fixtures``),
+* long: a synthetic capture of ``--minutes`` minutes (clips of 30 strokes at 120 Hz).
+
+Each clip's strokes (the ground-truth segments) are retargeted with
+``retarget_clip``: mapping, scaled targets, per-frame IK, FK, resampling to 30 Hz
+and the quality metrics; writing the artifacts is not timed. frames/s = solved
+(stroke) source frames / wall time; "capture frames/s" counts every frame of the
+clips, strokes or not (the pauses between strokes are not solved). With
+``--workers N`` clips go to N processes. The best of ``--rounds`` rounds is kept
+(other work on a shared machine only slows a round down). Peak memory is the
+process' maximum resident set (Linux ru_maxrss), workers included.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+os.environ.setdefault("MUJOCO_GL", "egl")
+# One BLAS thread per process: the IK's matrices are 37 x 37, threads only contend.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from data_schemas import base  # noqa: E402
+from data_schemas.skills import SKILL_INDEX  # noqa: E402
+from pipeline.fixtures.skeleton import Skeleton  # noqa: E402
+from pipeline.fixtures.strokes import StrokeSynthesizer, balanced_skills  # noqa: E402
+from pipeline.mocap import retarget as rt  # noqa: E402
+
+FPS = 120
+
+
+def synth_clip(seed: int, index: int, strokes: int, name: str):
+    """One clip as a mocap_clip artifact (in memory) and its ground-truth segments."""
+    skel = Skeleton(1.75)
+    rng = np.random.default_rng([seed, index, 0])   # the generator's motion stream
+    motion = StrokeSynthesizer(skel, rng).build_clip(balanced_skills(rng, strokes), FPS)
+    n, J = len(motion.time), len(skel.names)
+    quat = Rotation.from_matrix(motion.world_rot.reshape(-1, 3, 3)).as_quat(scalar_first=True).reshape(n, J, 4)
+    meta = {"clip": name, "source_format": "bvh", "fps": FPS, "n_frames": n, "up_axis": "z", "events": [],
+            "joint_names": list(skel.names), "parents": skel.parents.tolist()}
+    clip = base.Artifact("mocap_clip", meta, {"joint_positions": motion.world_pos.astype(np.float32),
+                                              "joint_rotations": quat.astype(np.float32)})
+    segs = [{"index": i, "skill": s.skill, "skill_index": SKILL_INDEX[s.skill], "start": s.start, "end": s.end,
+             "start_frame": int(round(s.start * FPS)), "end_frame": min(n - 1, int(round(s.end * FPS))),
+             "label_source": "manual", "confidence": 1.0} for i, s in enumerate(motion.strokes)]
+    return clip, segs
+
+
+_SIM = None
+_CFG = None
+
+
+def _init(iterations: int):
+    global _SIM, _CFG
+    _SIM, _CFG = rt.SimHumanoid(), rt.RetargetConfig(iterations=iterations)
+
+
+def _retarget(job):
+    clip, segs = job
+    motions, _, _ = rt.retarget_clip(clip, segs, _CFG, sim=_SIM)
+    return [m.quality for m in motions]
+
+
+def run_workload(jobs, iterations: int, workers: int, rounds: int) -> dict:
+    best, qualities = None, None
+    pool = ProcessPoolExecutor(workers, initializer=_init, initargs=(iterations,)) if workers > 1 else None
+    if pool is None:
+        _init(iterations)
+    try:
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            if pool is None:
+                qualities = [_retarget(j) for j in jobs]
+            else:
+                qualities = list(pool.map(_retarget, jobs))
+            wall = time.perf_counter() - t0
+            best = wall if best is None else min(best, wall)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    flat = [q for qs in qualities for q in qs]
+    solved = sum(q["n_frames"] for q in flat)
+    frames = sum(clip.meta["n_frames"] for clip, _ in jobs)
+    w = np.array([q["n_frames"] for q in flat], float)
+    return {"clips": len(jobs), "strokes": len(flat), "capture_frames": frames, "solved_frames": solved,
+            "wall_s": best, "fps": solved / best, "capture_fps": frames / best,
+            "kp_mean_cm": float(np.average([q["mean_keypoint_error_cm"] for q in flat], weights=w)),
+            "raw_kp_mean_cm": float(np.average([q["mean_raw_keypoint_error_cm"] for q in flat], weights=w)),
+            "paddle_mean_cm": float(np.average([q["mean_paddle_error_cm"] for q in flat], weights=w)),
+            "skate_cm_per_frame": float(np.average([q["foot_skating_cm_per_frame"] for q in flat], weights=w)),
+            "max_pen_cm": max(q["max_floor_penetration_cm"] for q in flat),
+            "limit_violations": sum(q["joint_limit_violations"] for q in flat),
+            "max_joint_acc": max(q["max_joint_acc"] for q in flat),
+            "p99_joint_acc": float(np.median([q["p99_joint_acc"] for q in flat]))}
+
+
+def _peak_mb() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return (own + kids) / 1024.0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=10.0, help="length of the long synthetic capture")
+    ap.add_argument("--iterations", type=int, default=rt.RetargetConfig.iterations, help="IK iterations per frame")
+    ap.add_argument("--workers", type=int, default=1, help="processes (clips are shared out)")
+    ap.add_argument("--rounds", type=int, default=3, help="timed rounds per workload (best kept)")
+    ap.add_argument("--skip-long", action="store_true", help="only the built-in sample")
+    args = ap.parse_args(argv)
+
+    t0 = time.perf_counter()
+    workloads = {"sample": [synth_clip(0, i, 10, f"mocap_{i:02d}") for i in range(3)]}
+    if not args.skip_long:
+        n_clips = max(1, int(np.ceil(args.minutes * 60 / 99.0)))   # a 30-stroke clip is about 99 s
+        workloads[f"long ({args.minutes:g} min)"] = [synth_clip(1, i, 30, f"long_{i:02d}") for i in range(n_clips)]
+    print(f"synthesised the clips in {time.perf_counter() - t0:.1f} s (not timed below)")
+    print(f"cpus: {os.cpu_count()}, workers: {args.workers}, IK iterations per frame: {args.iterations}")
+    head = (f"{'workload':<16} {'clips':>5} {'strokes':>7} {'capture s':>9} {'solved':>7} {'wall s':>7} "
+            f"{'frames/s':>8} {'capt f/s':>8} {'kp cm':>6} {'raw cm':>6} {'paddle':>6} {'skate':>6} "
+            f"{'pen cm':>6} {'lim':>4} {'p99 acc':>7} {'max acc':>7}")
+    print(head)
+    for name, jobs in workloads.items():
+        r = run_workload(jobs, args.iterations, args.workers, args.rounds)
+        print(f"{name:<16} {r['clips']:>5} {r['strokes']:>7} {r['capture_frames'] / FPS:>9.0f} "
+              f"{r['solved_frames']:>7} {r['wall_s']:>7.1f} {r['fps']:>8.0f} {r['capture_fps']:>8.0f} "
+              f"{r['kp_mean_cm']:>6.2f} {r['raw_kp_mean_cm']:>6.2f} {r['paddle_mean_cm']:>6.2f} "
+              f"{r['skate_cm_per_frame']:>6.3f} {r['max_pen_cm']:>6.3f} {r['limit_violations']:>4} "
+              f"{r['p99_joint_acc']:>7.0f} {r['max_joint_acc']:>7.0f}")
+    print(f"peak memory (max RSS, this process + workers): {_peak_mb():.0f} MB")
+    print("18-minute capture at 120 Hz = 130k frames: at the long workload's capture frames/s that is "
+          "the retarget share of the 5-minute budget (segment is timed by its own bench).")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,360 @@
+"""Retargeting mocap strokes onto the sim humanoid (pipeline/mocap/retarget.py).
+
+Clips are built in memory from the fixture generator (pipeline/fixtures: exact
+joint positions, rotations and markers), short (two strokes at 120 Hz) to stay fast.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from data_schemas import base, mocap_clip, motion_library, reference_motion, segments as segments_schema
+from data_schemas.skills import SKILL_INDEX
+from pipeline.fixtures.c3d_writer import MARKER_LABELS, marker_trajectories
+from pipeline.fixtures.skeleton import Skeleton
+from pipeline.fixtures.strokes import StrokeSynthesizer
+from pipeline.mocap import retarget as rt
+from pipeline.mocap import retarget_maps as maps
+from training import humanoid as H
+
+FPS = 120
+
+
+def _synth(skills=("forehand_drive", "backhand_push"), seed=0, height=1.75):
+    skel = Skeleton(height)
+    return skel, StrokeSynthesizer(skel, np.random.default_rng([seed, 0, 0])).build_clip(list(skills), FPS)
+
+
+def _segments(motion, n):
+    return [{"index": i, "skill": s.skill, "skill_index": SKILL_INDEX[s.skill], "start": s.start, "end": s.end,
+             "start_frame": int(round(s.start * FPS)), "end_frame": min(n - 1, int(round(s.end * FPS))),
+             "label_source": "manual", "confidence": 1.0, "contact": s.contact}
+            for i, s in enumerate(motion.strokes)]
+
+
+def bvh_clip(skel, motion, name="take", names=None):
+    n, J = len(motion.time), len(skel.names)
+    quat = Rotation.from_matrix(motion.world_rot.reshape(-1, 3, 3)).as_quat(scalar_first=True).reshape(n, J, 4)
+    meta = {"clip": name, "source_format": "bvh", "fps": FPS, "n_frames": n, "up_axis": "z", "events": [],
+            "joint_names": list(names or skel.names), "parents": skel.parents.tolist()}
+    return base.Artifact("mocap_clip", meta, {"joint_positions": motion.world_pos.astype(np.float32),
+                                              "joint_rotations": quat.astype(np.float32)})
+
+
+def c3d_clip(skel, motion, name="take", gaps=()):
+    pts = marker_trajectories(skel, motion.world_pos, motion.world_rot)
+    for marker, a, b in gaps:
+        pts[a:b, MARKER_LABELS.index(marker)] = np.nan
+    meta = {"clip": name, "source_format": "c3d", "fps": FPS, "n_frames": len(pts), "up_axis": "z",
+            "events": [], "marker_names": list(MARKER_LABELS)}
+    return base.Artifact("mocap_clip", meta, {"marker_positions": pts.astype(np.float32)})
+
+
+@pytest.fixture(scope="module")
+def synth():
+    skel, motion = _synth()
+    return skel, motion, _segments(motion, len(motion.time))
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return rt.SimHumanoid()
+
+
+@pytest.fixture(scope="module")
+def bvh_result(synth, sim):
+    skel, motion, segs = synth
+    return rt.retarget_clip(bvh_clip(skel, motion), segs, sim=sim)
+
+
+# ----------------------------------------------------------------------------- quality on BVH
+
+def test_keypoint_error_after_scaling(bvh_result):
+    motions, tg, _ = bvh_result
+    for m in motions:
+        q = m.quality
+        assert q["mean_keypoint_error_cm"] < 3.0, q     # IK fit to the scaled targets
+        assert q["mean_raw_keypoint_error_cm"] < 6.0, q  # vs the source scaled by height only
+        assert q["mean_paddle_error_cm"] < 2.0, q
+    assert 0.95 < tg.scale["leg"] < 1.0 and 0.95 < tg.scale["height"] < 1.05   # 1.75 m subject -> 1.70 m
+
+
+def test_joint_limits_floor_and_skating(bvh_result, sim):
+    motions, _, _ = bvh_result
+    for m in motions:
+        q = m.source["dof_pos"]
+        assert np.all(q >= H.JOINT_RANGES[:, 0] - 1e-9) and np.all(q <= H.JOINT_RANGES[:, 1] + 1e-9)
+        assert m.quality["joint_limit_violations"] == 0
+        low = sim.sole_heights(m.source["body_pos"], m.source["body_quat"])
+        assert low.min() > -0.003                      # not through the floor (3 mm)
+        assert m.quality["contact_frames"] > 0
+        assert m.quality["foot_skating_cm_per_frame"] < 0.1
+        assert m.quality["max_contact_float_cm"] < 1.0  # a planted source foot is on the sim floor
+
+
+def test_smoothness(bvh_result):
+    motions, _, _ = bvh_result
+    for m in motions:
+        # p99 over joints and frames; the max is dominated by the shoulder passing its
+        # hinge-chain gimbal lock (arm straight forward), a property of the model.
+        assert m.quality["p99_joint_acc"] < 1000.0, m.quality
+        assert m.quality["max_joint_acc"] < 10000.0, m.quality
+        assert np.abs(m.source["dof_vel"]).max() < 60.0
+
+
+def test_schema_arrays_are_consistent(bvh_result, sim):
+    motions, _, _ = bvh_result
+    m = motions[0]
+    arr = m.source
+    assert np.allclose(np.linalg.norm(arr["root_quat"], axis=-1), 1.0)
+    # body 0 is the pelvis = the root
+    assert np.allclose(arr["body_pos"][:, 0], arr["root_pos"], atol=1e-9)
+    # joint velocities match the finite differences of the joint angles
+    fd = np.gradient(arr["dof_pos"], 1.0 / FPS, axis=0)
+    assert np.allclose(arr["dof_vel"][1:-1], fd[1:-1], atol=1e-6)
+    # the paddle sits at the site offset in the right hand
+    k = len(arr["dof_pos"]) // 2
+    hand = H.BODY_NAMES.index("right_hand")
+    R = Rotation.from_quat(arr["body_quat"][k, hand], scalar_first=True).as_matrix()
+    assert np.allclose(arr["paddle_pos"][k], arr["body_pos"][k, hand] + R @ sim.paddle_pos, atol=1e-9)
+
+
+def test_resampled_to_training_rate(bvh_result):
+    motions, _, _ = bvh_result
+    m = motions[0]
+    src, tr = m.source, m.train
+    n_src = len(src["dof_pos"])
+    assert len(tr["dof_pos"]) == int(np.floor((n_src - 1) / FPS * 30 + 1e-9)) + 1
+    # every 4th source frame is a 30 Hz frame: the resampled state equals it
+    k = np.arange(len(tr["dof_pos"]))
+    assert np.allclose(tr["dof_pos"], src["dof_pos"][4 * k], atol=1e-9)
+    assert np.allclose(np.abs(np.sum(tr["root_quat"] * src["root_quat"][4 * k], -1)), 1.0, atol=1e-9)
+    assert np.allclose(tr["body_pos"], src["body_pos"][4 * k], atol=1e-6)
+
+
+def test_resample_between_frames(sim):
+    """Linear joints and slerp root at half-way times."""
+    q = np.tile(sim.model.qpos0, (2, 1))
+    q[1, 3:7] = [np.cos(0.5), 0.0, 0.0, np.sin(0.5)]       # 1 rad about z
+    q[1, sim.index.qpos_adr[0]] = 0.4
+    out = rt.resample(sim, q, 1.0, 2.0)
+    assert len(out["dof_pos"]) == 3
+    assert out["dof_pos"][1, 0] == pytest.approx(0.2)
+    assert np.allclose(out["root_quat"][1], [np.cos(0.25), 0, 0, np.sin(0.25)])
+
+
+def test_low_frame_rate_source(synth, sim):
+    """A 30 Hz capture (every 4th frame) retargets as well: more IK iterations per frame."""
+    skel, motion, segs = synth
+    clip = bvh_clip(skel, motion)
+    clip.meta.update(fps=30, n_frames=len(motion.time[::4]))
+    clip.arrays = {k: v[::4] for k, v in clip.arrays.items()}
+    low = [dict(s, start_frame=s["start_frame"] // 4, end_frame=s["end_frame"] // 4) for s in segs]
+    motions, _, _ = rt.retarget_clip(clip, low, sim=sim)
+    for m in motions:
+        assert m.quality["mean_keypoint_error_cm"] < 3.0 and m.quality["mean_paddle_error_cm"] < 2.0, m.quality
+        assert len(m.train["dof_pos"]) == len(m.source["dof_pos"])   # already at the training rate
+
+
+def test_one_frame_segment(synth, sim):
+    skel, motion, segs = synth
+    one = dict(segs[0], start_frame=0, end_frame=0)   # also: no room for the lead-in
+    motions, _, _ = rt.retarget_clip(bvh_clip(skel, motion), [one], sim=sim)
+    assert len(motions[0].source["dof_pos"]) == 1 and len(motions[0].train["dof_pos"]) == 1
+    assert np.all(motions[0].source["dof_vel"] == 0.0)
+
+
+def test_determinism(synth, sim, bvh_result):
+    skel, motion, segs = synth
+    again, _, _ = rt.retarget_clip(bvh_clip(skel, motion), segs[:1], sim=rt.SimHumanoid())
+    assert np.array_equal(again[0].source["dof_pos"], bvh_result[0][0].source["dof_pos"])
+
+
+def test_no_dependence_on_first_frame(synth, sim, bvh_result):
+    skel, motion, segs = synth
+    for shift, cfg in ((25, rt.RetargetConfig()), (40, rt.RetargetConfig(lead_in_s=0.0))):
+        late = dict(segs[1], start_frame=segs[1]["start_frame"] + shift)
+        m, _, _ = rt.retarget_clip(bvh_clip(skel, motion), [late], cfg, sim=sim)
+        full = bvh_result[0][1].source["dof_pos"][shift:]
+        diff = np.abs(m[0].source["dof_pos"] - full).max(axis=1)
+        assert diff[5:].max() < 1e-2, (shift, diff[:10])   # a cold start, warm-started on
+
+
+# ----------------------------------------------------------------------------- maps
+
+def test_mixamo_prefix_and_user_map(synth, sim, tmp_path, bvh_result):
+    skel, motion, segs = synth
+    mixamo = bvh_clip(skel, motion, names=["mixamorig:" + n for n in skel.names])
+    assert maps.pick_map(mixamo.meta["joint_names"], "bvh")["name"] == "mixamo"
+    m1, _, src = rt.retarget_clip(mixamo, segs[:1], sim=sim)
+    assert src.map_name == "mixamo"
+    assert np.allclose(m1[0].source["dof_pos"], bvh_result[0][0].source["dof_pos"], atol=1e-6)
+
+    renamed = ["j_" + n.lower() for n in skel.names]
+    user = {"name": "studio", "kind": "joints",
+            "pos": {b: "j_" + v.lower() for b, v in maps.VICON["pos"].items()},
+            "rot": {b: ["j_spine2", "j_spine1"] if b == "torso" else "j_" + v.lower()
+                    for b, v in maps.VICON["rot"].items()}}
+    path = tmp_path / "map.json"
+    path.write_text(json.dumps(user))
+    m2, _, src = rt.retarget_clip(bvh_clip(skel, motion, names=renamed), segs[:1], user_map=maps.load_map(path),
+                                  sim=sim)
+    assert src.map_name == "studio"
+    assert np.allclose(m2[0].source["dof_pos"], bvh_result[0][0].source["dof_pos"], atol=1e-6)
+
+
+def test_user_marker_map_by_renaming(synth, sim, tmp_path):
+    skel, motion, segs = synth
+    clip = c3d_clip(skel, motion)
+    clip.meta["marker_names"] = ["Sub1:" + n for n in MARKER_LABELS]
+    with pytest.raises(rt.RetargetError, match="LASI"):   # plain Plug-in-Gait names are not there
+        rt.retarget_clip(clip, segs[:1], sim=sim)
+    path = tmp_path / "studio_markers.json"
+    path.write_text(json.dumps({"base": "plug_in_gait", "rename": {n: "Sub1:" + n for n in MARKER_LABELS}}))
+    user = maps.load_map(path)
+    motions, _, src = rt.retarget_clip(clip, segs[:1], user_map=user, sim=sim)
+    assert src.map_name == "studio_markers" and motions[0].quality["mean_keypoint_error_cm"] < 3.0
+    path.write_text(json.dumps({"base": "nope"}))
+    with pytest.raises(maps.MapError, match="unknown base"):
+        maps.load_map(path)
+
+
+def test_missing_joint_in_map(synth, sim):
+    skel, motion, segs = synth
+    names = ["Wrist_R" if n == "RightHand" else n for n in skel.names]
+    with pytest.raises(maps.MapError, match="RightHand"):
+        maps.pick_map(names, "bvh")
+    bad = json.loads(json.dumps(maps.VICON))
+    bad["pos"]["right_hand"] = "NoSuchJoint"
+    with pytest.raises(rt.RetargetError, match="NoSuchJoint"):
+        rt.retarget_clip(bvh_clip(skel, motion), segs[:1], user_map=bad, sim=sim)
+
+
+def test_malformed_user_map(tmp_path):
+    path = tmp_path / "map.json"
+    path.write_text(json.dumps({"kind": "joints", "pos": {}, "rot": {}}))
+    with pytest.raises(maps.MapError, match="pelvis"):
+        maps.load_map(path)
+    path.write_text("{not json")
+    with pytest.raises(maps.MapError, match="cannot read"):
+        maps.load_map(path)
+
+
+# ----------------------------------------------------------------------------- C3D markers
+
+def test_c3d_markers_with_gaps(synth, sim):
+    skel, motion, segs = synth
+    gaps = [("RELB", 100, 108), ("LKNE", 200, 300), ("PAD_TOP", 150, 160)]
+    motions, tg, src = rt.retarget_clip(c3d_clip(skel, motion, gaps=gaps), segs, sim=sim)
+    assert src.map_name == "plug_in_gait" and src.filled_frames > 0
+    for m in motions:
+        q = m.quality
+        assert q["mean_keypoint_error_cm"] < 3.0, q
+        assert q["mean_raw_keypoint_error_cm"] < 6.0, q
+        assert q["mean_paddle_error_cm"] < 3.0, q
+        assert q["joint_limit_violations"] == 0 and q["max_floor_penetration_cm"] < 0.3
+    # outside the gaps the paddle orientation from the PAD_* markers is the truth (normal = site z)
+    ok = np.ones(len(motion.time), bool)
+    ok[140:170] = False
+    dots = np.sum(tg.paddle_rot[ok][:, :, 2] * motion.paddle_normal[ok], axis=-1)
+    assert dots.min() > 0.9999
+
+
+def test_c3d_marker_noise_is_filtered(synth, sim):
+    """2 mm marker noise: the low-pass keeps the joints smooth and the feet still."""
+    skel, motion, segs = synth
+    clip = c3d_clip(skel, motion)
+    noise = np.random.default_rng(0).normal(0.0, 0.002, clip.arrays["marker_positions"].shape)
+    clip.arrays["marker_positions"] += noise.astype(np.float32)
+    motions, _, _ = rt.retarget_clip(clip, segs, sim=sim)
+    for m in motions:
+        assert m.quality["p99_joint_acc"] < 1000.0, m.quality
+        assert m.quality["foot_skating_cm_per_frame"] < 0.15, m.quality
+        assert m.quality["mean_keypoint_error_cm"] < 3.0
+
+
+def test_nan_only_clip(synth, sim):
+    skel, motion, segs = synth
+    clip = c3d_clip(skel, motion)
+    clip.arrays["marker_positions"][:] = np.nan
+    with pytest.raises(rt.RetargetError, match="every marker sample is NaN"):
+        rt.retarget_clip(clip, segs[:1], sim=sim)
+
+
+def test_marker_missing(synth, sim):
+    skel, motion, segs = synth
+    clip = c3d_clip(skel, motion)
+    clip.arrays["marker_positions"][:, MARKER_LABELS.index("LASI")] = np.nan
+    with pytest.raises(rt.RetargetError, match="LASI"):
+        rt.retarget_clip(clip, segs[:1], sim=sim)
+
+
+# ----------------------------------------------------------------------------- files and CLI
+
+def _save_take(folder, clip, segs, stem):
+    path = mocap_clip.save(folder / "clips" / f"{stem}.json", clip.meta, clip.arrays)
+    seg_meta = {"clip": clip.meta["clip"], "clip_sha256": base.sha256_file(path), "fps": FPS,
+                "n_frames": clip.meta["n_frames"], "segments": segs}
+    segments_schema.save(folder / "segments" / f"{stem}.segments.json", seg_meta)
+    return path
+
+
+def test_cli_end_to_end(synth, tmp_path, capsys):
+    skel, motion, segs = synth
+    _save_take(tmp_path, bvh_clip(skel, motion, name="take_a"), segs, "take_a.bvh")
+    _save_take(tmp_path, c3d_clip(skel, motion, name="take_a"), segs, "take_a.c3d")   # same take, both formats
+    (tmp_path / "clips" / "junk.json").write_text("{oops")                            # bad input: batch goes on
+    wrong = tmp_path / "clips" / "wrong.json"                                         # wrong schema version
+    doc = json.loads((tmp_path / "clips" / "take_a.bvh.json").read_text())
+    doc["schema_version"] = 99
+    wrong.write_text(json.dumps(doc))
+    out = tmp_path / "motions"
+    rc = rt.main(["--clips", str(tmp_path / "clips"), "--segments", str(tmp_path / "segments"),
+                  "--out", str(out), "--fps", "30"])
+    printed = capsys.readouterr()
+    assert rc == 1                                   # two bad files reported ...
+    assert "junk.json" in printed.err and "schema_version" in printed.err
+    assert "take_a" in printed.out and "kp mean" in printed.out   # ... the good take went through
+
+    lib = motion_library.load(out / "motion_library.json")
+    assert lib.meta["fps"] == 30 and len(lib.meta["motions"]) == len(segs)
+    assert all("_bvh_" in m["name"] for m in lib.meta["motions"])   # the BVH of the take is preferred
+    paths = motion_library.resolve(lib)
+    ref = reference_motion.load(paths[0])
+    assert ref.meta["fps"] == 30 and ref.meta["joint_names"] == list(H.JOINT_NAMES)
+    assert ref.meta["quality"]["mean_marker_error_m"] < 0.03
+    assert ref.arrays["paddle_pos"].shape == (ref.meta["n_frames"], 3)
+    src_lib = motion_library.load(out / "source_120hz" / "motion_library.json")
+    assert src_lib.meta["fps"] == FPS
+    assert sum(v["count"] for v in src_lib.meta["summary"].values()) == len(segs)
+    report = json.loads((out / "quality" / "retarget_quality.json").read_text())
+    assert report["clips"]["take_a"]["joint_limit_violations"] == 0
+    assert len(report["errors"]) == 2
+    assert (out / "quality" / "take_a.png").stat().st_size > 1000
+
+
+def test_through_ingest(tmp_path, sim):
+    """The real-file path: fixture BVH (two channel orders) and C3D through the ingest stage."""
+    ingest = pytest.importorskip("pipeline.mocap.ingest")
+    from pipeline.fixtures.mocap import generate_mocap_fixtures
+
+    for order in ("ZXY", "XYZ", "YXZ"):
+        out = tmp_path / order
+        generate_mocap_fixtures(out, seed=5, n_clips=1, strokes_per_clip=1, bvh_channel_order=order,
+                                n_long_gaps=0)
+        truth = json.loads((out / "mocap_00.truth.json").read_text())
+        for fmt in ("bvh", "c3d") if order == "ZXY" else ("bvh",):
+            clip = mocap_clip.load(ingest.ingest_file(out / f"mocap_00.{fmt}", out / "clips"))
+            n = clip.meta["n_frames"]
+            s = truth["strokes"][0]
+            seg = {"index": 0, "skill": s["skill"], "skill_index": s["skill_index"], "start": s["start"],
+                   "end": s["end"], "start_frame": int(round(s["start"] * clip.meta["fps"])),
+                   "end_frame": min(n - 1, int(round(s["end"] * clip.meta["fps"]))),
+                   "label_source": "manual", "confidence": 1.0}
+            motions, _, _ = rt.retarget_clip(clip, [seg], sim=sim)
+            q = motions[0].quality
+            assert q["mean_keypoint_error_cm"] < 3.0 and q["mean_raw_keypoint_error_cm"] < 6.0, (order, fmt, q)
+            assert q["joint_limit_violations"] == 0 and q["max_floor_penetration_cm"] < 0.3
