@@ -15,7 +15,7 @@ export TT_DATA := $(abspath $(DATA))
 
 STAMP := $(VENV)/.setup-done
 
-.PHONY: help setup test fixtures sample-mocap demo segment retarget annotate ball-cases \
+.PHONY: help setup test fixtures sample-mocap demo segment retarget annotate ball-cases render \
         train-skills eval-skills train-strategy eval-strategy bench clean
 
 help:
@@ -49,7 +49,7 @@ segment: sample-mocap
 	$(PY) -m pipeline.mocap.segment --mocap $(MOCAP) --out $(DATA)/segments $(if $(LABELS),--labels $(LABELS))
 
 # Stages whose issues have not landed yet: they say so and fail, never fake an output.
-NOT_BUILT = annotate:6 ball-cases:5 train-skills:7 eval-skills:7 train-strategy:8 eval-strategy:8
+NOT_BUILT = annotate:6 train-skills:7 eval-skills:7 train-strategy:8 eval-strategy:8
 define not_built
 	@echo "make $@: this stage is not built yet (issue #$(1)); nothing was written." >&2; exit 2
 endef
@@ -60,15 +60,28 @@ retarget: setup
 	@test -e $(DATA)/segments/summary.json || $(MAKE) --no-print-directory segment
 	$(PY) -m pipeline.mocap.retarget --segments $(DATA)/segments --out $(DATA)/motions --fps $(FPS)
 annotate: setup ; $(call not_built,6)
-ball-cases: setup ; $(call not_built,5)
+# BALL_LOGS: a log file, a folder of logs or a parsed ball_events .json; empty = the synthetic sample.
+BALL_LOGS ?=
+ball-cases: setup
+	$(PY) -m pipeline.ball_tracking.cases $(if $(BALL_LOGS),--logs $(BALL_LOGS)) --out $(DATA)/eval_cases --seed $(SEED)
+
+# A short MP4 of the sim world (the humanoids hold their pose while balls are launched).
+render: setup
+	$(PY) -m training.sim.render --out $(DATA)/reports/sim_preview.mp4
+
+# Benchmarks print their own figures and how they were measured (minutes, not tests).
+bench: setup
+	$(PY) bench/bench_sim.py
+	$(PY) bench/bench_mocap.py
+	$(PY) bench/bench_retarget.py
 train-skills eval-skills: setup ; $(call not_built,7)
 train-strategy eval-strategy: setup ; $(call not_built,8)
 
 demo: fixtures
 	$(PY) -m training.scene --summary --render $(DATA)/sample/scene.png
-	$(MAKE) --no-print-directory segment retarget
+	$(MAKE) --no-print-directory segment retarget ball-cases
 	@echo
-	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments) and retarget ($(DATA)/motions)."
+	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions) and ball-cases ($(DATA)/eval_cases)."
 	@echo "demo: not built yet, skipped: $(NOT_BUILT)  (stage:issue)"
 
 clean:

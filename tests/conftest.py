@@ -3,3 +3,20 @@ import os
 # Before anything imports mujoco: pick the headless GL backend (see training/__init__.py).
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("TT_PROGRESS", "0")
+
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+# The read-only real captures beside the checkout (../shared/data/real); TT_SHARED overrides.
+SHARED = Path(os.environ.get("TT_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+
+
+@pytest.fixture
+def real_bvh() -> Path:
+    path = SHARED / "data" / "real" / "cmu_01_01.bvh"
+    if not path.is_file():
+        if os.environ.get("CI"):  # CI always has shared/ beside the clone: missing is a failure
+            pytest.fail(f"{path} is missing")
+        pytest.skip(f"real capture not found at {path} (set TT_SHARED)")
+    return path

@@ -19,9 +19,6 @@ from pipeline.mocap.c3d import MAX_GAP_S
 from pipeline.mocap.ingest import main as ingest_main
 from pipeline.mocap.skeleton_maps import CANONICAL_JOINTS, resolve_joints, resolve_markers
 
-REAL_BVH = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "cmu_01_01.bvh"
-
-
 def _truth(folder: Path, name="mocap_00"):
     truth = json.loads((folder / f"{name}.truth.json").read_text())
     with np.load(folder / f"{name}.truth.npz") as z:
@@ -161,9 +158,9 @@ def test_bvh_z_up_detected(tmp_path):
     assert np.allclose(pos[3], [0.1, 0, 1.4])   # the arm's position channels replace its offset
 
 
-def test_bvh_real_cmu():
+def test_bvh_real_cmu(real_bvh):
     """The real CMU conversion: .0083333 frame time, CMU unit, reference frame 0 dropped."""
-    clip = read_bvh(REAL_BVH)
+    clip = read_bvh(real_bvh)
     meta, pos = clip.meta, clip.arrays["joint_positions"]
     assert meta["fps"] == 120
     assert meta["dropped_reference_frame"] is True and meta["n_frames"] == 2751
@@ -175,7 +172,7 @@ def test_bvh_real_cmu():
     assert 0.0 < np.percentile(pos[:, found["l_foot"], 2], 5) < 0.2    # feet near the floor, z up
     stature = np.median(pos[:, found["head"], 2] - pos[:, found["l_foot"], 2])
     assert 1.2 < stature < 1.9
-    assert read_bvh(REAL_BVH, reference_frame="keep").meta["n_frames"] == 2752
+    assert read_bvh(real_bvh, reference_frame="keep").meta["n_frames"] == 2752
 
 
 # ----------------------------------------------------------------------------- C3D

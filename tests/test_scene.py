@@ -20,7 +20,7 @@ def _geom(model, name):
 def test_compiles_with_and_without_opponent(model):
     solo = S.build_model(opponent=False)
     assert solo.nu == 31 and model.nu == 62
-    assert solo.opt.timestep == pytest.approx(S.TIMESTEP) == pytest.approx(1 / 480)
+    assert solo.opt.timestep == pytest.approx(S.TIMESTEP) == pytest.approx(1 / 120)
     assert S.build_model(opponent=False, timestep=1 / 240).opt.timestep == pytest.approx(1 / 240)
     with pytest.raises(KeyError):
         H.HumanoidIndex.from_model(solo, S.OPP_PREFIX)
@@ -76,7 +76,9 @@ def test_players_placed(model):
 
 
 def test_ball_bounces_on_table():
-    model = S.build_model(opponent=False, fixed_root=True)
+    # MuJoCo's own ball contact is calibrated at 480 Hz (the sim world uses the
+    # analytic ball of training.sim.ball at 120 Hz instead)
+    model = S.build_model(opponent=False, fixed_root=True, timestep=1 / 480)
     data = mujoco.MjData(model)
     S.reset_scene(model, data)
     drop = 0.3

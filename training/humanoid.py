@@ -187,7 +187,14 @@ PD_GAINS = np.array([_GROUP_GAINS[j[3]] for j in _JOINTS], dtype=np.float64)
 KP = PD_GAINS[:, 0]
 KV = PD_GAINS[:, 1]
 FORCE_LIMITS = PD_GAINS[:, 2]
-JOINT_ARMATURE = 0.01   # kg m^2, every hinge; keeps light segments stable at 480 Hz
+JOINT_ARMATURE = 0.01   # kg m^2, the least armature of any hinge
+# PD position gains act explicitly in the integrator (only kv is implicit), so a
+# stiff joint about a light axis (humeral and hip twist, ankles) rings at the
+# 120 Hz physics step. Armature kp * ARMATURE_PER_KP keeps kp dt^2 / I_eff below
+# about 0.7 at dt = 1/120 s (tracking error of random 30 Hz targets is then no
+# worse than at 480 Hz). Per joint, JOINT_NAMES order:
+ARMATURE_PER_KP = 1e-4  # s^2
+ARMATURE = np.maximum(JOINT_ARMATURE, KP * ARMATURE_PER_KP)   # (31,) kg m^2
 
 # Default pose: upright, arms hanging, elbows a little bent (keeps them off the
 # elbow limit at 0). Legs straight so both feet sit flat on the floor.
@@ -195,7 +202,7 @@ DEFAULT_POSE = np.zeros(NUM_JOINTS)
 DEFAULT_POSE[JOINT_NAMES.index("right_elbow")] = -0.5
 DEFAULT_POSE[JOINT_NAMES.index("left_elbow")] = -0.3
 
-for _a in (JOINT_RANGES, PD_GAINS, DEFAULT_POSE):
+for _a in (JOINT_RANGES, PD_GAINS, DEFAULT_POSE, ARMATURE):
     _a.flags.writeable = False   # shared constants: copy before modifying
 
 # --------------------------------------------------------------------------
@@ -332,7 +339,7 @@ def _build(spec: mujoco.MjSpec, parent: mujoco.MjsBody, prefix: str,
         bodies[bname].add_joint(
             name=prefix + jname, type=mujoco.mjtJoint.mjJNT_HINGE, axis=_AXIS[axis],
             range=(to_unit(lo), to_unit(hi)), limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-            armature=JOINT_ARMATURE)
+            armature=float(ARMATURE[i]))
     _add_paddle(bodies[PADDLE_BODY], prefix)
     for i, jname in enumerate(JOINT_NAMES):
         act = spec.add_actuator(name=prefix + jname, target=prefix + jname,

@@ -17,12 +17,18 @@ body ``ball`` with free joint ``ball_free`` and geom ``ball_geom``.
 Collisions use the bit groups of ``training.humanoid`` (COL_FLOOR, COL_TABLE,
 COL_NET, COL_BALL, COL_PADDLE, COL_BODY; see COLLIDES_WITH there).
 
-Physics here is deliberately simple: no drag, no Magnus, ball contacts set by
-the ball geom (it has contact priority) with a soft, lightly damped spring
-(``ball_solref``) that gives a table rebound in the right range. The sim-world
-issue finalises the timestep (TIMESTEP = 1/480 s for now: 4 steps per 120 Hz
-paper step; implicitfast integrator) and calibrates the ball (restitution,
-friction, paddle tunnelling at 20 m/s).
+Physics step: TIMESTEP = 1/120 s, the paper's rate (implicitfast integrator);
+imitation policies act every 4 steps (30 Hz), ball-control and mixer policies
+every 8 (15 Hz). The humanoid is stable there thanks to the per-joint armature in
+``training.humanoid`` (see ARMATURE_PER_KP).
+
+The ball: by default a free body whose MuJoCo contacts are a soft, lightly
+damped spring (``ball_solref``), calibrated at a 1/480 s step (it sinks at
+1/120 s), good enough for previews. The simulated world
+(``training.sim``) builds the scene with ``ball_mocap=True`` instead: the ball is
+then a mocap body without contacts that only mirrors the analytic ball model of
+``training.sim.ball`` (drag, Magnus, swept paddle tests), so it renders where
+the model says.
 """
 
 from __future__ import annotations
@@ -47,7 +53,8 @@ BALL_RADIUS = 0.02
 BALL_MASS = 0.0027
 FLOOR_Z = -TABLE_HEIGHT
 
-TIMESTEP = 1.0 / 480.0          # provisional; finalised by the sim-world issue
+PHYSICS_HZ = 120
+TIMESTEP = 1.0 / PHYSICS_HZ      # the paper's 120 Hz; see the module docstring
 
 # Players.
 AGENT_PREFIX = "agent_"
@@ -115,9 +122,10 @@ def ball_solref(timestep: float = TIMESTEP) -> tuple[float, float]:
     return (-omega * omega, -2.0 * BALL_CONTACT_ZETA * omega)
 
 
-def _add_ball(spec: mujoco.MjSpec, timestep: float) -> None:
-    ball = spec.worldbody.add_body(name=BALL_BODY, pos=BALL_START)
-    ball.add_freejoint(name=BALL_JOINT)
+def _add_ball(spec: mujoco.MjSpec, timestep: float, mocap: bool = False) -> None:
+    ball = spec.worldbody.add_body(name=BALL_BODY, pos=BALL_START, mocap=mocap)
+    if not mocap:
+        ball.add_freejoint(name=BALL_JOINT)
     g = ball.add_geom(
         name=BALL_GEOM, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=(BALL_RADIUS, 0, 0),
         mass=BALL_MASS, rgba=(1.0, 0.55, 0.1, 1),
@@ -125,15 +133,19 @@ def _add_ball(spec: mujoco.MjSpec, timestep: float) -> None:
         typeinertia=mujoco.mjtGeomInertia.mjINERTIA_SHELL,
         solref=ball_solref(timestep), friction=BALL_FRICTION,
         priority=1)   # the ball's contact parameters win in every ball contact
-    set_collision(g, COL_BALL)
+    if mocap:   # a mirror of the analytic ball: drawn, never in contact
+        g.contype = g.conaffinity = 0
+    else:
+        set_collision(g, COL_BALL)
 
 
 def build_scene_spec(opponent: bool = True, timestep: float = TIMESTEP,
-                     fixed_root: bool = False) -> mujoco.MjSpec:
+                     fixed_root: bool = False, ball_mocap: bool = False) -> mujoco.MjSpec:
     """The whole world as an editable spec (compile it, or tune it first).
 
     ``opponent`` adds the second humanoid (prefix OPP_PREFIX). ``fixed_root``
-    welds both pelvises in place (no free joints)."""
+    welds both pelvises in place (no free joints). ``ball_mocap`` makes the ball
+    a contact-free mocap body (no ``ball_free`` joint) for ``training.sim``."""
     spec = mujoco.MjSpec()
     spec.modelname = "table_tennis"
     spec.compiler.degree = False
@@ -145,7 +157,7 @@ def build_scene_spec(opponent: bool = True, timestep: float = TIMESTEP,
                               xyaxes=(1, 0, 0, 0, 0.25, 1))
     hum.add_floor(spec, FLOOR_Z, name=FLOOR_GEOM)
     _add_table(spec)
-    _add_ball(spec, timestep)
+    _add_ball(spec, timestep, ball_mocap)
     hum.add_humanoid(spec, AGENT_PREFIX, pos=AGENT_START, yaw=AGENT_YAW,
                      fixed_root=fixed_root)
     if opponent:
@@ -155,9 +167,9 @@ def build_scene_spec(opponent: bool = True, timestep: float = TIMESTEP,
 
 
 def build_model(opponent: bool = True, timestep: float = TIMESTEP,
-                fixed_root: bool = False) -> mujoco.MjModel:
+                fixed_root: bool = False, ball_mocap: bool = False) -> mujoco.MjModel:
     """Compiled scene; see build_scene_spec."""
-    return build_scene_spec(opponent, timestep, fixed_root).compile()
+    return build_scene_spec(opponent, timestep, fixed_root, ball_mocap).compile()
 
 
 def ball_qpos_adr(model: mujoco.MjModel) -> int:
