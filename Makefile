@@ -56,9 +56,10 @@ endef
 
 # Needs `make segment` first (its clips/ and segment lists); FPS is the training rate.
 FPS ?= 30
+MAP ?=
 retarget: setup
 	@test -e $(DATA)/segments/summary.json || $(MAKE) --no-print-directory segment
-	$(PY) -m pipeline.mocap.retarget --segments $(DATA)/segments --out $(DATA)/motions --fps $(FPS)
+	$(PY) -m pipeline.mocap.retarget --segments $(DATA)/segments --out $(DATA)/motions --fps $(FPS) $(if $(MAP),--map $(MAP))
 annotate: setup ; $(call not_built,6)
 # BALL_LOGS: a log file, a folder of logs or a parsed ball_events .json; empty = the synthetic sample.
 BALL_LOGS ?=
