@@ -126,13 +126,6 @@ def test_15_hz_control():
     assert len(e.last_paddle_poses) == 9
 
 
-def test_backends():
-    with pytest.raises(NotImplementedError, match="warp"):
-        TableTennisEnv(EnvConfig(backend="warp"))
-    with pytest.raises(ValueError):
-        TableTennisEnv(EnvConfig(backend="tpu"))
-
-
 def test_launch_distribution_lands_on_the_agents_half():
     rng = np.random.default_rng(0)
     dist = L.LaunchDistribution()

@@ -19,8 +19,10 @@ at 73-87 %, being less cache friendly; bench/bench_sim.py measures the whole
 environment. Note that rollout() stops a world whose MuJoCo warning counters
 rise (a diverging simulation) rather than letting MuJoCo reset it. The ball is
 then stepped through the physics steps with the blade poses at their
-boundaries. "warp" (MuJoCo Warp on an NVIDIA GPU) is not built yet: asking for
-it raises NotImplementedError (nothing imports mujoco_warp).
+boundaries. "warp" steps the same worlds with MuJoCo Warp (training.sim.warp_backend,
+imported only then; ``pip install -e .[gpu]``) on ``warp_device`` ("cuda:0", or "cpu"
+where Warp runs its kernels on the CPU, which is how the tests check it on machines
+without a GPU); a world whose state turns non-finite is stopped like a diverging one.
 
 Players: index 0 is the agent (x < 0, prefix agent_), 1 the opponent (x > 0,
 prefix opp_). Each has its own action (N, 31) PD targets in JOINT_NAMES order
@@ -54,7 +56,8 @@ log = logging.getLogger("training.sim.env")
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     num_envs: int = 16
-    backend: str = "cpu"          # "cpu" (mujoco.batch) or "warp" (not built)
+    backend: str = "cpu"          # "cpu" (mujoco.batch) or "warp" (MuJoCo Warp)
+    warp_device: str | None = None  # Warp device for backend "warp": None = Warp's default (a GPU if any)
     opponent: bool = True         # a second humanoid in every world
     aero: bool = True             # drag and Magnus on the ball (False = the paper)
     physics_steps: int = 4        # per control step: 4 = 30 Hz
@@ -91,9 +94,7 @@ class StepResult:
 
 class TableTennisEnv:
     def __init__(self, cfg: EnvConfig = EnvConfig()):
-        if cfg.backend == "warp":
-            raise NotImplementedError("backend 'warp' (MuJoCo Warp) is not built yet; use backend='cpu'")
-        if cfg.backend != "cpu":
+        if cfg.backend not in ("cpu", "warp"):
             raise ValueError(f"unknown backend {cfg.backend!r} (cpu, warp)")
         self.cfg = cfg
         n = self.n = cfg.num_envs
@@ -103,7 +104,12 @@ class TableTennisEnv:
         self.rng = np.random.default_rng(cfg.seed)
         self.players = [humanoid.HumanoidIndex.from_model(self.model, p)
                         for p in PLAYERS[:2 if cfg.opponent else 1]]
-        self.batch = mujoco.batch.Batch(self.model, nsim=n, nthread=cfg.nthread)
+        if cfg.backend == "warp":
+            from training.sim.warp_backend import WarpBatch
+
+            self.batch = WarpBatch(self.model, n, device=cfg.warp_device)
+        else:
+            self.batch = mujoco.batch.Batch(self.model, nsim=n, nthread=cfg.nthread)
         b = self.batch
         self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
         self._mocap, self._time = b.bind("mocap_pos"), b.bind("time")
@@ -185,7 +191,10 @@ class TableTennisEnv:
         before = self._time.copy()
         rec = self.batch.rollout(K, record=("site_xpos", "site_xmat"), out=self._rec)
         self.batch.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
-        stalled = np.abs(self._time - before - K * self.dt) > 1e-9
+        if self.cfg.backend == "warp":
+            stalled = self.batch.diverged()
+        else:
+            stalled = np.abs(self._time - before - K * self.dt) > 1e-9
         if stalled.any():   # rollout stopped a diverging world: end its rally, say so
             log.warning("worlds %s stopped (MuJoCo warnings); their rallies end", np.flatnonzero(stalled))
             self.stalled |= stalled
