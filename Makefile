@@ -80,9 +80,9 @@ train-strategy eval-strategy: setup ; $(call not_built,8)
 
 demo: fixtures
 	$(PY) -m training.scene --summary --render $(DATA)/sample/scene.png
-	$(MAKE) --no-print-directory segment retarget ball-cases
+	$(MAKE) --no-print-directory segment retarget ball-cases render
 	@echo
-	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions) and ball-cases ($(DATA)/eval_cases)."
+	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions), ball-cases ($(DATA)/eval_cases) and render ($(DATA)/reports/sim_preview.mp4)."
 	@echo "demo: not built yet, skipped: $(NOT_BUILT)  (stage:issue)"
 
 clean:
