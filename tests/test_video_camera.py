@@ -1,0 +1,132 @@
+"""Camera model, camera files and the table calibration on synthetic broadcast views."""
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.video_annotation.camera import (TABLE_KEYPOINTS, CalibrationError, Camera, CameraFileError,
+                                              calibrate_from_table, load_camera, save_camera, track_camera)
+
+SIZE = (1280, 720)
+# (name, eye, focal px): the high side view and the end-on view behind the agent
+VIEWS = [("side", (0.4, -7.0, 3.5), 1800.0), ("side_far", (-0.3, -8.0, 4.0), 2400.0),
+         ("end_on", (-4.5, 0.2, 2.8), 2200.0)]
+
+
+def visible_keypoints(cam, rng, noise=0.5):
+    labels = list(TABLE_KEYPOINTS)
+    uv = cam.project(np.array([TABLE_KEYPOINTS[k] for k in labels]))
+    keep = [(k, p) for k, p in zip(labels, uv)
+            if np.isfinite(p).all() and 0 <= p[0] < SIZE[0] and 0 <= p[1] < SIZE[1]]
+    return [k for k, _ in keep], np.array([p for _, p in keep]) + rng.normal(0, noise, (len(keep), 2))
+
+
+@pytest.mark.parametrize("name,eye,f", VIEWS)
+def test_calibrate_from_table(name, eye, f):
+    rng = np.random.default_rng(1)
+    truth = Camera.look_at(eye, (0, 0, 0), f, *SIZE)
+    labels, uv = visible_keypoints(truth, rng)
+    assert len(labels) >= 8
+    cal = calibrate_from_table(uv, labels, SIZE)
+    assert cal.rms_px <= 1.0 and cal.max_px <= 2.0
+    assert abs(cal.camera.fx / f - 1) < 0.03
+    assert np.linalg.norm(cal.camera.centre - np.array(eye)) < 0.15
+    # the calibrated camera puts a point above the table where the true one does
+    X = np.array([[0.5, 0.3, 0.4], [-1.0, -0.5, 0.2]])
+    assert np.abs(cal.camera.project(X) - truth.project(X)).max() < 3.0
+
+
+def test_calibrate_with_distortion_and_mapping():
+    rng = np.random.default_rng(2)
+    truth = Camera.look_at((0.0, -6.5, 3.2), (0, 0, 0), 1600.0, *SIZE, dist=(-0.15,))
+    labels, uv = visible_keypoints(truth, rng)
+    cal = calibrate_from_table(dict(zip(labels, uv)), image_size=SIZE, fit_k1=True)
+    assert cal.rms_px <= 1.0 and abs(cal.camera.fx / 1600 - 1) < 0.05
+    # k1 is weakly seen by keypoints near the image centre: check what matters, the pixels
+    X = np.array([[0.5, 0.3, 0.4], [-1.0, -0.5, 0.2]])
+    assert np.abs(cal.camera.project(X) - truth.project(X)).max() < 3.0
+
+
+def test_track_camera_after_pan():
+    rng = np.random.default_rng(3)
+    start = Camera.look_at((0.4, -7.0, 3.5), (0, 0, 0), 1800.0, *SIZE)
+    moved = Camera.look_at((0.4, -7.0, 3.5), (0.25, 0.05, -0.03), 1850.0, *SIZE)   # pan, tilt, zoom
+    labels, uv = visible_keypoints(moved, rng)
+    tr = track_camera(start, uv, labels)
+    assert tr.rms_px <= 1.0 and abs(tr.camera.fx / 1850 - 1) < 0.03
+    # a few keypoints are enough when warm-started about the fixed centre
+    tr = track_camera(start, uv[:3], labels[:3])
+    assert tr.max_px <= 2.0 and abs(tr.camera.fx / 1850 - 1) < 0.05
+    free = track_camera(start, uv, labels, fixed_centre=False)
+    assert free.rms_px <= 1.0
+
+
+def test_calibration_errors():
+    with pytest.raises(CalibrationError, match="unknown keypoint"):
+        calibrate_from_table([[1, 2]] * 4, ["corner_xneg_yneg", "nope", "a", "b"], SIZE)
+    with pytest.raises(CalibrationError, match="at least 4"):
+        calibrate_from_table([[1, 2], [3, 4], [5, 7]], ["corner_xneg_yneg", "corner_xpos_yneg", "side_net_yneg"])
+    with pytest.raises(CalibrationError, match="one line"):
+        calibrate_from_table([[1, 2], [3, 4], [5, 6], [7, 8]],
+                             ["corner_xneg_yneg", "corner_xpos_yneg", "side_net_yneg", "corner_xneg_ypos"])
+    with pytest.raises(CalibrationError, match="NaN"):
+        calibrate_from_table({"corner_xneg_yneg": (np.nan, 1), "corner_xpos_yneg": (1, 1),
+                              "side_net_yneg": (3, 4), "corner_xneg_ypos": (9, 1)})
+
+
+@pytest.mark.parametrize("suffix", [".json", ".yaml"])
+def test_camera_file_round_trip(tmp_path, suffix):
+    cam = Camera.look_at((0.4, -7.0, 3.5), (0, 0, 0), 1800.0, *SIZE, dist=(-0.1,))
+    path = tmp_path / f"cam{suffix}"
+    save_camera(cam, path)
+    back = load_camera(path)
+    X = np.array([[0.1, 0.2, 0.3], [1.2, -0.7, 0.0]])
+    assert np.allclose(back.project(X), cam.project(X), atol=1e-6)
+
+
+def test_camera_file_with_R_and_defaults(tmp_path):
+    cam = Camera.look_at((0.4, -7.0, 3.5), (0, 0, 0), 1800.0, *SIZE)
+    path = tmp_path / "cam.json"
+    path.write_text(json.dumps({"width": 1280, "height": 720, "fx": 1800, "R": cam.R.tolist(),
+                                "t": cam.t.tolist()}))
+    back = load_camera(path)
+    assert back.fy == 1800 and back.cx == 639.5 and back.cy == 359.5
+    assert np.allclose(back.project([0, 0, 0]), cam.project([0, 0, 0]))
+
+
+GOOD = {"width": 1280, "height": 720, "fx": 1800, "rvec": [1.9, 0, 0], "t": [0, 0.4, 7.5]}
+
+
+@pytest.mark.parametrize("change,message", [
+    ({"fx": None}, "field 'fx' is missing"),
+    ({"fx": -5}, "field 'fx' must be positive"),
+    ({"fy": "big"}, "field 'fy' must be a finite number"),
+    ({"rvec": None}, "field 'rvec' \\(or 'R'\\) is missing"),
+    ({"rvec": [1, 2]}, "field 'rvec' must have shape"),
+    ({"R": [[1, 0, 0], [0, 1, 0], [0, 0, 2]]}, "field 'R' is not a rotation"),
+    ({"t": None}, "field 't' is missing"),
+    ({"dist": [0, 0, 0, 0, 0, 0]}, "at most 5"),
+    ({"width": 12.5}, "whole numbers"),
+])
+def test_camera_file_errors(tmp_path, change, message):
+    d = {k: v for k, v in {**GOOD, **change}.items() if v is not None}
+    if "R" in change:
+        d.pop("rvec")
+    path = tmp_path / "cam.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(CameraFileError, match=message) as err:
+        load_camera(path)
+    assert str(path) in str(err.value)
+
+
+def test_camera_file_unreadable(tmp_path):
+    with pytest.raises(CameraFileError, match="cannot read"):
+        load_camera(tmp_path / "missing.json")
+    bad = tmp_path / "cam.yaml"
+    bad.write_text("width: [1280\n")
+    with pytest.raises(CameraFileError, match="not valid YAML"):
+        load_camera(bad)
+    bad = tmp_path / "cam.json"
+    bad.write_text("[1, 2]")
+    with pytest.raises(CameraFileError, match="expected an object"):
+        load_camera(bad)
