@@ -49,7 +49,7 @@ segment: sample-mocap
 	$(PY) -m pipeline.mocap.segment --mocap $(MOCAP) --out $(DATA)/segments $(if $(LABELS),--labels $(LABELS))
 
 # Stages whose issues have not landed yet: they say so and fail, never fake an output.
-NOT_BUILT = annotate:6 train-skills:7 eval-skills:7 train-strategy:8 eval-strategy:8
+NOT_BUILT = annotate:6 eval-skills:7
 define not_built
 	@echo "make $@: this stage is not built yet (issue #$(1)); nothing was written." >&2; exit 2
 endef
@@ -75,14 +75,25 @@ bench: setup
 	$(PY) bench/bench_sim.py
 	$(PY) bench/bench_mocap.py
 	$(PY) bench/bench_retarget.py
-train-skills eval-skills: setup ; $(call not_built,7)
-train-strategy eval-strategy: setup ; $(call not_built,8)
+# Held-out discriminators + imitation policies (ball control and mixer: not built yet).
+SKILLS_CONFIG ?= configs/skills_tiny.yaml
+train-skills: setup
+	@test -e $(DATA)/motions/motion_library.json || $(MAKE) --no-print-directory retarget
+	$(PY) -m training.train_skills --config $(SKILLS_CONFIG) --motions $(DATA)/motions/motion_library.json --out $(DATA)/checkpoints/skills --seed $(SEED)
+eval-skills: setup ; $(call not_built,7)
+# Strategy on the PRIOR-BASED stroke model (no physics skill controllers yet, issue #7).
+STRATEGY_CONFIG ?= configs/strategy_tiny.yaml
+train-strategy: setup
+	$(PY) -m training.strategy.train --config $(STRATEGY_CONFIG) --out $(DATA)/checkpoints/strategy
+eval-strategy: setup
+	@test -e $(DATA)/checkpoints/strategy/run.json || $(MAKE) --no-print-directory train-strategy
+	$(PY) -m training.strategy.eval --run $(DATA)/checkpoints/strategy --out $(DATA)/reports/strategy
 
 demo: fixtures
 	$(PY) -m training.scene --summary --render $(DATA)/sample/scene.png
-	$(MAKE) --no-print-directory segment retarget ball-cases render
+	$(MAKE) --no-print-directory segment retarget ball-cases render train-skills eval-strategy
 	@echo
-	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions), ball-cases ($(DATA)/eval_cases) and render ($(DATA)/reports/sim_preview.mp4)."
+	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions), ball-cases ($(DATA)/eval_cases), render ($(DATA)/reports/sim_preview.mp4), train-skills (tiny) and eval-strategy (tiny, stroke model)."
 	@echo "demo: not built yet, skipped: $(NOT_BUILT)  (stage:issue)"
 
 clean:

@@ -1,0 +1,11 @@
+# Strategy on the PRIOR-BASED stroke model, CPU: the measured run (Tables 2 and 3 shape);
+# measured 5.5 min train + 1.8 min eval on 2 shared cores.
+# Paper network: [1024, 1024, 512]; here narrower so five iterations x 4 runs fit a CPU budget.
+seed: 0
+threads: 1
+stroke_model: {rollouts: 8000}
+demos: {points: 600}
+cvae: {hidden: [256, 256, 128], z_dim: 8, kl_weight: 0.01, steps_init: 800, steps_iter: 300, batch: 256, lr: 1.0e-3}
+iterate: {iterations: 5, points: 1500, modes: [competition, cooperation], opponents: [random, video]}
+ppo: {hidden: [256, 256], lr: 3.0e-4, updates: 15, points: 1000, epochs: 4, minibatch: 512}
+eval: {points: 3000}

@@ -1,0 +1,175 @@
+"""ASE imitation: losses against hand-computed values, RSI and early termination,
+checkpoint resume, and a tiny end-to-end train_skills run."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from data_schemas import checkpoint_meta
+from training import imitation as I
+from training import motions as M
+from training import scene, train_skills
+from training.networks import DiscEncoder, GaussianPolicy
+from training.sim.env import EnvConfig
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    return M.synthetic_library(tmp_path_factory.mktemp("lib"), skills=("forehand_drive", "backhand_push"),
+                               motions_per_skill=1, n_frames=30)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_ase_reward_constructed():
+    z = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
+    mu = torch.tensor([[1.0, 0.0], [1.0, 0.0]])
+    r = I.ase_reward(torch.tensor([0.0, 100.0]), mu, z, beta=0.5, kappa=2.0)
+    # logit 0: D = 1/2, -log(1/2) = ln 2, plus 0.5 * 2 * (z . mu = 1);
+    # logit 100: clamped at -log(1e-4), z . mu = 0.
+    assert torch.allclose(r, torch.tensor([math.log(2) + 1.0, -math.log(1e-4)]))
+
+
+def test_gradient_penalty_linear_discriminator():
+    d = DiscEncoder(3, latent_dim=2, hidden=())   # logit = w . x + b
+    with torch.no_grad():
+        d.disc_head.weight.copy_(torch.tensor([[1.0, 2.0, 2.0]]))
+        d.disc_head.bias.fill_(0.3)
+    gp = I.gradient_penalty(d, torch.randn(7, 3), weight=5.0)
+    assert math.isclose(gp.item(), 5.0 * 9.0, rel_tol=1e-6)      # 5 |w|^2
+
+
+def test_disc_loss_hand_computed():
+    d = DiscEncoder(3, latent_dim=2, hidden=())
+    with torch.no_grad():
+        d.disc_head.weight.zero_()
+        d.disc_head.bias.zero_()
+        d.enc_head.weight.copy_(torch.tensor([[1.0, 0, 0], [0, 0, 0]]))
+        d.enc_head.bias.zero_()
+    x = torch.tensor([[2.0, 0, 0]])
+    cfg = I.ImitationConfig(grad_penalty=5.0, encoder_weight=1.0, logit_reg=0.0)
+    loss, stats = I.disc_loss(d, x, x, torch.tensor([[0.0, 1.0]]), cfg)
+    # logits 0: BCE = ln 2 for both; gradient 0; mu = (1, 0) _|_ z: encoder loss 0.
+    assert math.isclose(stats["disc_loss"], math.log(2), rel_tol=1e-6)
+    assert stats["grad_penalty"] == 0.0 and stats["enc_loss"] == 0.0
+    assert math.isclose(loss.item(), math.log(2), rel_tol=1e-6)
+
+
+def test_diversity_loss_of_a_latent_blind_policy():
+    pol = GaussianPolicy(4 + 3, 2, (8,))
+    with torch.no_grad():   # the mean ignores z: zero weights on the latent columns
+        pol.mean_net[0].weight[:, 4:] = 0
+    obs = torch.cat([torch.randn(5, 4), I.sample_latent(5, 3)], -1)
+    loss, _ = I.diversity_loss(pol, obs, latent_dim=3, weight=0.01)
+    # Actions do not move at all: (1 - 0)^2 = 1, times the weight.
+    assert math.isclose(loss.item(), 0.01, rel_tol=1e-5)
+
+
+def test_rsi_and_early_termination(library):
+    motions = M.MotionSet.load(library).subset(["forehand_drive"])
+    cfg = I.ImitationConfig(latent_dim=8)
+    task = I.ImitationTask(motions, EnvConfig(num_envs=3, nthread=1), cfg, seed=0)
+    obs = task.reset()
+    assert obs.shape == (3, 226 + 8)
+    assert torch.allclose(obs[:, 226:].norm(dim=-1), torch.ones(3))
+    # RSI: each world's features are one of the reference frames (the same function on both sides).
+    st = task.env.state()[0]
+    f = M.frame_features(st["pos"], st["mat"])
+    ref = motions.motions[0].features
+    dist = np.abs(f[:, None] - ref[None]).max(-1).min(1)
+    assert dist.max() < 1e-4, dist
+    # Lay world 1 on its back, pelvis 0.3 m above the floor: it terminates, the others go on.
+    p = task.p
+    task.env._qpos[1, p.root_qpos_adr + 2] = scene.FLOOR_Z + 0.3
+    task.env._qpos[1, p.root_qpos_adr + 3:p.root_qpos_adr + 7] = (math.sqrt(0.5), 0, -math.sqrt(0.5), 0)
+    import mujoco
+    task.env.batch.forward(np.array([1]), stage=mujoco.mjtStage.mjSTAGE_VEL)
+    a = torch.zeros(3, 31)
+    _, r, term, trunc, info = task.step(a)
+    assert r is None and info["disc_obs"].shape == (3, M.PAIR_DIM)
+    assert term.tolist() == [False, True, False] and not trunc.any()
+    assert task.t.tolist() == [1, 0, 1]
+
+
+def _tiny_cfg(tmp_path, updates=3, every=2):
+    cfg = yaml.safe_load((REPO / "configs" / "skills_tiny.yaml").read_text())
+    cfg["env"]["num_envs"] = 8
+    cfg["env"]["nthread"] = 1
+    cfg["held_out"]["steps"] = 50
+    cfg["imitation"]["updates"] = updates
+    cfg["imitation"]["checkpoint_every"] = every
+    cfg["imitation"]["eval_steps"] = 10
+    cfg["imitation"]["ppo"]["horizon"] = 16
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_train_skills_tiny_end_to_end(library, tmp_path):
+    out = tmp_path / "out"
+    rc = train_skills.main(["--config", str(_tiny_cfg(tmp_path)), "--motions", str(library),
+                            "--out", str(out), "--seed", "3"])
+    assert rc == 0
+    for skill in ("forehand_drive", "backhand_push"):
+        checkpoint_meta.verify_weights(out / "held_out" / f"d_test_{skill}.json")
+    for name in ("forehand_drive", "universal"):
+        folder = out / "imitation" / name
+        for stem in ("latest", "update_000002", "update_000003", "final"):
+            meta = checkpoint_meta.load(folder / f"{stem}.json")
+            checkpoint_meta.verify_weights(meta)
+        meta = checkpoint_meta.load(folder / "final.json").meta
+        assert meta["skill"] == name and meta["training"]["updates"] == 3 and meta["training"]["seed"] >= 3
+        assert meta["config"]["imitation"]["updates"] == 3 and meta["config"]["seed"] == 3
+        assert meta["obs_dim"] == 226 + 64 and meta["action_dim"] == 31 and meta["latent_dim"] == 64
+        assert list((out / "tb" / name).glob("events.out.tfevents.*"))
+    # The frozen policy the ball-control level will drive gives the trainer's mean action.
+    pi = I.load_policy(out / "imitation" / "forehand_drive" / "final.json")
+    blob = torch.load(out / "imitation" / "forehand_drive" / "final.pt", weights_only=False)
+    cfg = train_skills.load_config(tmp_path / "cfg.yaml")
+    trainer, _ = train_skills.build_trainer(cfg, M.MotionSet.load(library), "forehand_drive", seed=0)
+    trainer.load_state_dict(blob["trainer"])
+    s, z = torch.randn(4, 226), I.sample_latent(4, 64)
+    expect = trainer.task.act_offset + trainer.task.act_scale * trainer.ppo.act(torch.cat([s, z], -1), True)
+    assert torch.allclose(pi(s, z), expect, atol=1e-6)
+    assert not any(p.requires_grad for p in pi.parameters())
+
+
+def test_resume_restores_state(library, tmp_path):
+    out = tmp_path / "out"
+    args = ["--motions", str(library), "--out", str(out)]
+    cfg_path = _tiny_cfg(tmp_path, updates=2, every=1)
+    train_skills.main(["--config", str(cfg_path), *args])
+    blob = torch.load(out / "imitation" / "forehand_drive" / "latest.pt", weights_only=False)
+    # A fresh trainer loaded from the checkpoint holds exactly the saved state.
+    cfg = train_skills.load_config(cfg_path)
+    motions = M.MotionSet.load(library)
+    trainer, _ = train_skills.build_trainer(cfg, motions, "forehand_drive", seed=99)
+    trainer.load_state_dict(blob["trainer"])
+    sd = trainer.state_dict()
+    for part in ("policy", "value", "norm"):
+        for k, v in blob["trainer"]["ppo"][part].items():
+            assert torch.equal(sd["ppo"][part][k], v), (part, k)
+    for k, v in blob["trainer"]["disc"].items():
+        assert torch.equal(sd["disc"][k], v)
+    assert trainer.ppo.updates == 2
+    # "Killed" after 2 of 3 updates: resume runs only the third.
+    cfg3 = _tiny_cfg(tmp_path, updates=3, every=1)
+    (out / "imitation" / "forehand_drive" / "final.json").unlink()
+    train_skills.main(["--config", str(cfg3), *args, "--resume"])
+    meta = checkpoint_meta.load(out / "imitation" / "forehand_drive" / "final.json").meta
+    assert meta["training"]["updates"] == 3
+    assert meta["training"]["samples"] == 3 * 8 * 16
+    blob3 = torch.load(out / "imitation" / "forehand_drive" / "update_000002.pt", weights_only=False)
+    for k, v in blob["trainer"]["ppo"]["policy"].items():   # the update-2 snapshot was not rewritten
+        assert torch.equal(blob3["trainer"]["ppo"]["policy"][k], v)

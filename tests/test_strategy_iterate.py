@@ -1,0 +1,42 @@
+import numpy as np
+
+from training.strategy import iterate
+from training.strategy import stroke_model as S
+
+OK, NET = S.SUCCESS, S.NET
+
+
+def _records():
+    # rally 0 (agent serves; opp receives first): opp, agent, opp, agent(net) -> opp wins
+    # rally 1: agent, opp, agent, opp(net) -> agent wins
+    # rally 2: agent(out) -> opp wins
+    rows = [(0, 1, 0, OK), (0, 0, 1, OK), (0, 1, 2, OK), (0, 0, 3, NET),
+            (1, 0, 0, OK), (1, 1, 1, OK), (1, 0, 2, OK), (1, 1, 3, NET),
+            (2, 0, 0, S.OUT)]
+    rally, player, stroke, outcome = (np.array(x) for x in zip(*rows))
+    n = len(rows)
+    return {"rally": rally, "player": player, "stroke": stroke, "outcome": outcome,
+            "o": np.zeros((n, 18)), "c": np.zeros((n, 7))}, np.array([1, 0, 1])
+
+
+def test_competition_keeps_the_agents_strokes_of_points_it_won():
+    rec, winner = _records()
+    keep = iterate.keep_mask(rec, winner, "competition")
+    assert np.flatnonzero(keep).tolist() == [4, 6]
+
+
+def test_cooperation_keeps_the_agents_strokes_the_opponent_returned():
+    rec, winner = _records()
+    keep = iterate.keep_mask(rec, winner, "cooperation")
+    # rally 0: agent stroke 1 returned by opp stroke 2; stroke 3 went in the net
+    # rally 1: agent strokes 0 (returned) and 2 (opp then hit the net: not returned)
+    assert np.flatnonzero(keep).tolist() == [1, 4]
+
+
+def test_ppo_returns_are_the_sparse_point_reward_discounted():
+    rec, winner = _records()
+    idx, G = iterate.stroke_returns(rec, winner, "competition", gamma=0.5)
+    got = dict(zip(idx.tolist(), G.tolist()))
+    assert got == {1: -5.0, 3: -10.0, 4: 5.0, 6: 10.0, 8: -10.0}
+    idx, G = iterate.stroke_returns(rec, winner, "cooperation", gamma=0.5)
+    assert dict(zip(idx.tolist(), G.tolist())) == {1: 1.0, 3: 0.0, 4: 1.5, 6: 1.0, 8: 0.0}

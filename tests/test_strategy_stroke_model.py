@@ -1,0 +1,91 @@
+import numpy as np
+
+from training.strategy import match, opponents
+from training.strategy import stroke_model as S
+
+
+def _known():
+    K, F = S.K, len(S.FEATURES)
+    rng = np.random.default_rng(5)
+    return S.StrokeModel(
+        w_success=rng.normal(size=(K, F)) * [1.0, 1.0, 0.5, 2.0, 1.0, 4.0] + [1.5, 0, 0, 0, 0, 0],
+        fail_probs=np.tile([0.2, 0.5, 0.3], (K, 1)),
+        var_coef=np.stack([np.full((K, 2), 0.01), np.full((K, 2), 0.02)], -1),
+        speed_coef=np.stack([np.linspace(4, 14, K), np.full(K, 0.5)], 1), speed_sd=np.full(K, 0.4),
+        spin_mean=np.array([150.0, -120, 60, 120, -100]), spin_sd=np.full(K, 5.0))
+
+
+def _incoming(rng, n):
+    pos = np.stack([rng.uniform(-1.7, -1.0, n), rng.uniform(-0.7, 0.7, n), rng.uniform(0.1, 0.5, n)], 1)
+    vel = rng.normal(size=(n, 3))
+    vel *= (rng.uniform(1, 12, n) / np.linalg.norm(vel, axis=1))[:, None]   # a wide speed range
+    spin = rng.normal(size=(n, 3)) * 80
+    return pos, vel, spin
+
+
+def _table(model, rng, n, target):
+    pos, vel, spin = _incoming(rng, n)
+    skill = rng.integers(0, S.K, n)
+    outcome, landing, speed, topspin = model.sample(pos, vel, spin, skill, target, rng)
+    return dict(pos=pos, vel=vel, spin=spin, skill=skill, target=target, outcome=outcome, landing=landing,
+                speed=speed, topspin=topspin)
+
+
+def test_fit_recovers_known_parameters():
+    rng = np.random.default_rng(0)
+    true = _known()
+    n = 30000
+    # success: targets over the whole half, so the edge margin varies
+    wide = np.stack([rng.uniform(0.02, 1.35, n), rng.uniform(-0.74, 0.74, n)], 1)
+    fit = S.StrokeModel.fit(_table(true, rng, n, wide))
+    assert np.abs(fit.w_success - true.w_success).max() < 0.5
+    assert np.abs(fit.fail_probs - true.fail_probs).max() < 0.05
+    # spread: targets well inside the half, so the landing clip never binds
+    inner = np.stack([rng.uniform(0.4, 1.0, n), rng.uniform(-0.4, 0.4, n)], 1)
+    fit = S.StrokeModel.fit(_table(true, rng, n, inner))
+    assert np.abs(fit.var_coef - true.var_coef).max() < 0.006
+    assert np.abs(fit.speed_coef - true.speed_coef).max() < 0.2
+    assert np.abs(fit.speed_sd - true.speed_sd).max() < 0.05
+    assert np.abs(fit.spin_mean - true.spin_mean).max() < 1.0
+
+
+def test_save_load_round_trip(tmp_path):
+    m = _known()
+    m.save(tmp_path / "sm.json")
+    back = S.StrokeModel.load(tmp_path / "sm.json")
+    assert np.allclose(back.w_success, m.w_success) and back.source == "prior"
+
+
+def test_prior_the_net_and_the_table_decide():
+    rng = np.random.default_rng(1)
+    pos, vel, spin, _ = S.incoming_contacts(rng, 200)
+    easy = np.tile([0.8, 0.0], (200, 1))
+    out, land, _, _ = S.prior_strokes(pos, vel, spin, np.full(200, 1), easy, rng)   # push to the middle
+    assert np.mean(out == S.SUCCESS) > 0.8
+    ok = out == S.SUCCESS
+    assert np.all(land[ok, 0] > 0) and np.abs(land[ok] - easy[ok]).mean() < 0.3
+    long = np.tile([1.6, 0.0], (200, 1))                                          # beyond the end line
+    out, _, _, _ = S.prior_strokes(pos, vel, spin, np.full(200, 0), long, rng)
+    assert np.mean(out == S.OUT) > 0.6
+
+
+def test_match_rules_and_records():
+    rng = np.random.default_rng(2)
+    model = _known()
+    res = match.Match(model).play((opponents.RandomOpponent(), opponents.RulePlayer()), 200, rng)
+    rec = res.records
+    assert np.all(res.winner >= 0)
+    for r in range(200):
+        mine = rec["rally"] == r
+        assert mine.sum() == res.returns[r] + 1                 # every stroke but the last was returned
+        last = np.flatnonzero(mine)[-1]
+        assert rec["outcome"][last] != S.SUCCESS
+        assert res.winner[r] == 1 - rec["player"][last]        # the failing striker loses
+        # strokes alternate, starting with the server's receiver
+        assert np.all(np.diff(rec["player"][mine]) != 0) and rec["player"][mine][0] == 1 - res.server[r]
+    assert np.all(rec["o"][:, 0] < 0)                           # own root at x < 0: own frame
+    # swapping the seats swaps the result
+    won_a, n_a = res.wins(0)
+    swapped = match.Match(model).play((opponents.RulePlayer(), opponents.RandomOpponent()), 200, rng)
+    won_b, n_b = swapped.wins(1)
+    assert abs(won_a / n_a - won_b / n_b) < 0.15

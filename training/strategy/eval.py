@@ -1,0 +1,176 @@
+"""Evaluate a strategy run: python -m training.strategy.eval --run DIR --out DIR
+
+The paper's Table 2 / 3 shape (SPEC 5.2): per iteration 0..N, winning rate
+(competition policies) and average rounds per point (cooperation policies)
+against random op and video op, the PPO baseline row, and a head-to-head of
+our last competition iteration (trained against random op) against PPO (the
+same), the paper's numbers beside ours. Confidence intervals (95 %) from the
+points played: Wilson for win rates, normal (mean +- 1.96 sd / sqrt(n)) for
+rounds. Writes eval_report.json (produced_by "stroke_model"), strategy.png,
+strategy.md. Every number comes from the PRIOR-BASED stroke model.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from core.log import setup_logging
+from data_schemas import base, eval_report
+from training.strategy import match, opponents
+from training.strategy.stroke_model import StrokeModel
+from training.strategy.train import load_policy
+
+log = logging.getLogger("training.strategy.eval")
+COLUMNS = (*eval_report.STRATEGY_COLUMNS, "win_rate_vs_ppo")
+Z = 1.96
+
+
+def wilson(k: int, n: int, z: float = Z) -> tuple[float, float]:
+    """Wilson score interval of a proportion k / n."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    d = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / d
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mean_ci(x: np.ndarray, z: float = Z) -> tuple[float, float, float]:
+    m = float(np.mean(x))
+    h = z * float(np.std(x, ddof=1)) / math.sqrt(len(x)) if len(x) > 1 else float("inf")
+    return m, m - h, m + h
+
+
+def evaluate(run_dir: Path, out: Path, points: int | None = None, seed: int = 123) -> dict:
+    info = json.loads((run_dir / "run.json").read_text())
+    cfg = info["config"]
+    n = points or cfg["eval"]["points"]
+    model = StrokeModel.load(run_dir / info["stroke_model"])
+    ck = {k: run_dir / v for k, v in info["checkpoints"].items()}
+    opps = {"random": opponents.RandomOpponent(), "video": load_policy(ck["video_op"], cfg)}
+    N = cfg["iterate"]["iterations"]
+    rng = np.random.default_rng(seed)
+    game = match.Match(model)
+    rows = {f"iteration_{i}": {"values": {}, "ci": {}} for i in range(N + 1)}
+    rows["PPO"] = {"values": {}, "ci": {}}
+
+    def measure(row, col, policy, opp, mode):
+        res = game.play((policy, opp), n, rng)
+        if mode == "competition":
+            won, decided = res.wins()
+            rows[row]["values"][col] = won / max(decided, 1)
+            rows[row]["ci"][col] = list(wilson(won, decided))
+        else:
+            m, lo, hi = mean_ci(res.rounds)
+            rows[row]["values"][col], rows[row]["ci"][col] = m, [lo, hi]
+        log.info("%s %s: %.3f %s", row, col, rows[row]["values"][col], rows[row]["ci"][col])
+
+    for mode, prefix in (("competition", "win_rate_vs_"), ("cooperation", "rounds_vs_")):
+        if mode not in cfg["iterate"]["modes"]:
+            continue
+        for name in cfg["iterate"]["opponents"]:
+            key = f"{mode}_vs_{name}"
+            for i in range(N + 1):
+                measure(f"iteration_{i}", prefix + name, load_policy(ck[f"{key}_iter{i}"], cfg), opps[name], mode)
+            measure("PPO", prefix + name, load_policy(ck[f"{key}_ppo"], cfg), opps[name], mode)
+    if "competition_vs_random_ppo" in ck:
+        rows["Ours_vs_PPO"] = {"values": {}, "ci": {}}
+        measure("Ours_vs_PPO", "win_rate_vs_ppo", load_policy(ck[f"competition_vs_random_iter{N}"], cfg),
+                load_policy(ck["competition_vs_random_ppo"], cfg), "competition")
+    row_list = [{"name": k, **v} for k, v in rows.items()]
+    notes = (f"PRIOR-BASED STROKE MODEL, not physics skill controllers (training.strategy.stroke_model: a "
+             f"fitted model of a documented skill prior flown with training.sim.ball). {n} points per cell, "
+             f"servers alternate; win rates with 95 % Wilson intervals, rounds (valid returns after the serve) "
+             f"with 95 % normal intervals. Demonstrations: {info['demos']}. Iteration 0 = CVAE cloned from "
+             f"them. CVAE hidden {cfg['cvae']['hidden']} (paper [1024, 1024, 512]). PPO on the stroke model: "
+             f"rewards per stroke (see training.strategy.iterate). Ours_vs_PPO: our iteration {N} and PPO, both "
+             f"trained in competition against random op.")
+    out.mkdir(parents=True, exist_ok=True)
+    sources = [str(run_dir / "run.json"), str(run_dir / info["stroke_model"])]
+    eval_report.save(out / "eval_report.json", {
+        "kind": "strategy", "produced_by": "stroke_model", "sources": sources, "columns": list(COLUMNS),
+        "rows": row_list, "reference": eval_report.paper_reference("strategy"), "notes": notes})
+    text = markdown(row_list, notes)
+    base.atomic_write_bytes(out / "strategy.md", text.encode())
+    plot(row_list, N, out / "strategy.png")
+    print(text)
+    return {"rows": row_list, "notes": notes}
+
+
+def _fmt(row, col):
+    v = row["values"].get(col)
+    if v is None:
+        return "-"
+    lo, hi = row["ci"][col]
+    return f"{v:.3f} [{lo:.3f}, {hi:.3f}]" if col.startswith("win") else f"{v:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def markdown(rows, notes) -> str:
+    ref = {r["name"]: r["values"] for r in eval_report.paper_reference("strategy")}
+    lines = ["| row | " + " | ".join(f"{c} (ours) | paper" for c in COLUMNS) + " |",
+             "|---|" + "---|---|" * len(COLUMNS)]
+    for r in rows:
+        paper = ref.get(r["name"], {})
+        cells = [f"{_fmt(r, c)} | {paper[c] if paper.get(c) is not None else '-'}" for c in COLUMNS]
+        lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
+    return "\n".join(["# Strategy: Tables 2 and 3 (stroke model)", "", *lines, "", notes, ""])
+
+
+def plot(rows, N, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    ref = {r["name"]: r["values"] for r in eval_report.paper_reference("strategy")}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    its = [f"iteration_{i}" for i in range(N + 1)]
+    by = {r["name"]: r for r in rows}
+    for ax, prefix, label in ((axes[0], "win_rate_vs_", "winning rate"), (axes[1], "rounds_vs_", "average rounds")):
+        for name, colour in (("random", "tab:blue"), ("video", "tab:orange")):
+            col = prefix + name
+            vals = [by[i]["values"].get(col) for i in its]
+            if all(v is not None for v in vals):
+                ci = np.array([by[i]["ci"][col] for i in its])
+                ax.errorbar(range(N + 1), vals, yerr=[np.array(vals) - ci[:, 0], ci[:, 1] - np.array(vals)],
+                            color=colour, marker="o", capsize=3, label=f"ours vs {name} op")
+                ppo = by["PPO"]["values"].get(col)
+                if ppo is not None:
+                    ax.axhline(ppo, color=colour, ls=":", label=f"PPO vs {name} op")
+            paper = [ref[f"iteration_{i}"][col] for i in range(min(N, 5) + 1)]
+            ax.plot(range(len(paper)), paper, color=colour, ls="--", alpha=0.5, label=f"paper vs {name} op")
+        ax.set_xticks(range(N + 1))
+        ax.set_xlabel("iteration")
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7)
+    fig.suptitle("strategy on the prior-based stroke model (not physics skills)")
+    fig.tight_layout()
+    base.atomic_write_with(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m training.strategy.eval", description=__doc__.splitlines()[0])
+    ap.add_argument("--run", required=True, type=Path, help="a training.strategy.train output folder")
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--points", type=int, help="points per table cell (default: the config's eval.points)")
+    ap.add_argument("--seed", type=int, default=123)
+    ap.add_argument("-q", "--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    setup_logging(-1 if args.quiet else 0)
+    if not (args.run / "run.json").is_file():
+        print(f"error: {args.run}/run.json not found (run python -m training.strategy.train first)", file=sys.stderr)
+        return 2
+    torch.set_num_threads(1)
+    evaluate(args.run, args.out, args.points, args.seed)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

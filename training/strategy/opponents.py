@@ -1,0 +1,78 @@
+"""Opponents (SPEC 4): random op and video op, plus synthetic demonstrations.
+
+random op   uniform skill, landing point uniform on the opponent's half
+            (x in [0, 1.37], y in [-0.7625, 0.7625], own frame).
+video op    the CVAE strategy cloned from strategy demonstrations
+            (data_schemas.demonstrations: o (n, 18), c (n, 7)).
+Until the annotate stage (issue 6) writes real demonstrations,
+``synthetic_demonstrations`` makes a stand-in set from a simple rule-based
+player (below), recorded in matches through the stroke model; the report
+says so.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from data_schemas import demonstrations
+from training.sim import ball as B
+from training.strategy import cvae, match
+from training.strategy import stroke_model as S
+
+
+class RandomOpponent:
+    def act(self, o, rng):
+        n = len(o)
+        c = np.zeros((n, 7))
+        c[np.arange(n), rng.integers(0, S.K, n)] = 1.0
+        c[:, 5] = rng.uniform(0, B.HALF_L, n)
+        c[:, 6] = rng.uniform(-B.HALF_W, B.HALF_W, n)
+        return c
+
+
+class RulePlayer:
+    """The synthetic demonstrator (ours): forehand on the forehand side (y < 0
+    of the contact point), backhand otherwise; a smash on a high ball (contact
+    z > 0.40), a push on a low one (z < 0.22), a drive in between; the landing
+    point a deep-ish spot (x ~ U(0.6, 1.1)) away from the opponent's root
+    (y ~ -0.35 sign(opponent y) + N(0, 0.15^2)); a stroke in ``noise`` of the
+    cases is random, as annotated human play is not a clean rule."""
+
+    def __init__(self, noise=0.2):
+        self.noise = noise
+
+    def act(self, o, rng):
+        n = len(o)
+        y, z, opp_y = o[:, 13], o[:, 14], o[:, 7]
+        back = y > 0
+        kind = np.where(z > 0.40, 2, np.where(z < 0.22, 1, 0))     # 0 drive, 1 push, 2 smash
+        skill = np.where(back, np.where(kind == 1, 4, 3), kind)
+        c = np.zeros((n, 7))
+        c[np.arange(n), skill] = 1.0
+        c[:, 5] = rng.uniform(0.6, 1.1, n)
+        c[:, 6] = -0.35 * np.sign(opp_y + 1e-9) + 0.15 * rng.normal(size=n)
+        rand = rng.random(n) < self.noise
+        c[rand] = RandomOpponent().act(o[rand], rng)
+        c[:, 5:] = match.clip_target(c[:, 5:])
+        return c
+
+
+def synthetic_demonstrations(model: S.StrokeModel, n_points: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """(o, c) of every stroke of both RulePlayers in n_points points (a stand-in
+    for the video demonstrations)."""
+    res = match.Match(model).play((RulePlayer(), RulePlayer()), n_points, rng)
+    return res.records["o"], res.records["c"]
+
+
+def load_demonstrations(path) -> tuple[np.ndarray, np.ndarray]:
+    a = demonstrations.load(path).arrays
+    return a["o"], a["c"]
+
+
+def video_opponent(o, c, hidden, z_dim, steps, seed=0, lr=1e-3, batch=256) -> cvae.CVAEPolicy:
+    """The video op: a fresh CVAE cloned from demonstrations (o, c)."""
+    import torch
+    torch.manual_seed(seed)
+    model = cvae.CVAE(hidden, z_dim)
+    model.set_normaliser(o)
+    cvae.train(model, o, c, steps, batch=batch, lr=lr, seed=seed)
+    return cvae.CVAEPolicy(model)

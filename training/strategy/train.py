@@ -1,0 +1,139 @@
+"""Train the strategy on the stroke model: python -m training.strategy.train --config C --out DIR
+
+Steps: fit the stroke model on a PRIOR-BASED rollout table (no physics skill
+controllers exist yet; see stroke_model), get demonstrations (a
+data_schemas.demonstrations file, or synthetic ones from opponents.RulePlayer),
+clone the video op from them, then per mode (competition / cooperation) and
+opponent (random / video) run the iterations 0..N and the PPO baseline.
+Writes into DIR: stroke_model.json, demos.json/.npz (when synthetic),
+checkpoints/*.pt with their checkpoint_meta JSON, run.json (config, stats).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from core.log import setup_logging
+from data_schemas import base, checkpoint_meta, demonstrations
+from training.strategy import cvae, iterate, opponents
+from training.strategy import stroke_model as S
+
+log = logging.getLogger("training.strategy.train")
+
+
+def save_checkpoint(folder: Path, stem: str, net: torch.nn.Module, policy: str, latent_dim, hidden,
+                    cfg: dict, samples: int, updates: int, wall: float, seed: int) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    pt = folder / f"{stem}.pt"
+    base.atomic_write_with(pt, lambda tmp: torch.save(net.state_dict(), tmp))
+    checkpoint_meta.save(folder / f"{stem}.json", {
+        "policy": policy, "skill": None, "obs_dim": cvae.O_DIM, "action_dim": cvae.C_DIM,
+        "latent_dim": latent_dim, "network": {"hidden": list(hidden), "activation": "relu"}, "config": cfg,
+        "training": {"samples": int(samples), "updates": int(updates), "wall_time_s": float(wall), "seed": seed},
+        "weights_file": pt.name, "weights_sha256": base.sha256_file(pt)})
+    return folder / f"{stem}.json"
+
+
+def load_policy(meta_path: Path, cfg: dict):
+    """A saved strategy (CVAE) or PPO policy from its checkpoint_meta JSON."""
+    pt = checkpoint_meta.verify_weights(meta_path)
+    meta = checkpoint_meta.load(meta_path).meta
+    state = torch.load(pt, weights_only=True)
+    if meta["policy"] == "ppo_strategy":
+        pol = iterate.PPOPolicy(meta["network"]["hidden"])
+        pol.load_state_dict(state)
+        return pol
+    return iterate.load_cvae(state, cfg["cvae"])
+
+
+def get_demos(cfg: dict, model: S.StrokeModel, out: Path, rng):
+    src = cfg["demos"].get("path")
+    if src:
+        o, c = opponents.load_demonstrations(src)
+        return o, c, str(src)
+    o, c = opponents.synthetic_demonstrations(model, cfg["demos"]["points"], rng)
+    n = len(o)
+    demonstrations.save(out / "demos.json", {
+        "n": n, "o_layout": list(demonstrations.O_LAYOUT), "c_layout": list(demonstrations.C_LAYOUT),
+        "sources": ["synthetic: training.strategy.opponents.RulePlayer through the prior-based stroke model"]},
+        {"o": o, "c": c, "confidence": np.ones(n), "stroke_time": np.zeros(n), "match_index": np.zeros(n, int)})
+    return o, c, "synthetic"
+
+
+def run(cfg: dict, out: Path) -> dict:
+    t0 = time.time()
+    seed = int(cfg.get("seed", 0))
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(seed)
+    out.mkdir(parents=True, exist_ok=True)
+    table = S.prior_rollouts(cfg["stroke_model"]["rollouts"], rng)
+    model = S.StrokeModel.fit(table, source="prior")
+    model.save(out / "stroke_model.json")
+    log.info("stroke model fitted on %d prior-based rollouts (success rate %.2f)", len(table["skill"]),
+             np.mean(table["outcome"] == S.SUCCESS))
+    o, c, demo_src = get_demos(cfg, model, out, rng)
+    log.info("%d demonstrations (%s)", len(o), demo_src)
+    ck = out / "checkpoints"
+    c_cfg = cfg["cvae"]
+    t = time.time()
+    video = opponents.video_opponent(o, c, c_cfg["hidden"], c_cfg["z_dim"], c_cfg["steps_init"], seed + 1000,
+                                     c_cfg["lr"], c_cfg["batch"])
+    ckpts = {"video_op": str(save_checkpoint(ck, "video_op", video.model, "strategy", c_cfg["z_dim"],
+                                             c_cfg["hidden"], cfg, len(o), c_cfg["steps_init"],
+                                             time.time() - t, seed + 1000))}
+    opps = {"random": opponents.RandomOpponent(), "video": video}
+    stats = {}
+    for mode in cfg["iterate"]["modes"]:
+        for name in cfg["iterate"]["opponents"]:
+            key = f"{mode}_vs_{name}"
+            t = time.time()
+            states, st = iterate.iterate(model, o, c, opps[name], mode, cfg, seed)
+            wall = time.time() - t
+            for i, state in enumerate(states):
+                net = cvae.CVAE(c_cfg["hidden"], c_cfg["z_dim"])
+                net.load_state_dict(state)
+                ckpts[f"{key}_iter{i}"] = str(save_checkpoint(
+                    ck, f"{key}_iter{i}", net, "strategy", c_cfg["z_dim"], c_cfg["hidden"], cfg,
+                    i * cfg["iterate"]["points"], c_cfg["steps_init"] + i * c_cfg["steps_iter"], wall, seed))
+            t = time.time()
+            pol, pst = iterate.train_ppo(model, opps[name], mode, cfg, seed)
+            ckpts[f"{key}_ppo"] = str(save_checkpoint(
+                ck, f"{key}_ppo", pol, "ppo_strategy", None, cfg["ppo"]["hidden"], cfg,
+                cfg["ppo"]["updates"] * cfg["ppo"]["points"], cfg["ppo"]["updates"], time.time() - t, seed))
+            stats[key] = {"iterations": st, "ppo": pst, "iterate_wall_s": wall, "ppo_wall_s": time.time() - t}
+    info = {"config": cfg, "demos": demo_src, "stroke_model": "stroke_model.json",
+            "produced_by": "stroke_model (prior-based, not physics skill controllers)",
+            "checkpoints": {k: str(Path(v).relative_to(out)) for k, v in ckpts.items()}, "stats": stats,
+            "wall_time_s": time.time() - t0}
+    base.atomic_write_bytes(out / "run.json", json.dumps(info, indent=1).encode())
+    log.info("trained in %.0f s -> %s", info["wall_time_s"], out)
+    return info
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m training.strategy.train", description=__doc__.splitlines()[0])
+    ap.add_argument("--config", required=True, type=Path)
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("-q", "--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    setup_logging(-1 if args.quiet else 0)
+    try:
+        cfg = yaml.safe_load(args.config.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        print(f"error: {args.config}: {exc}", file=sys.stderr)
+        return 2
+    torch.set_num_threads(int(cfg.get("threads", 1)))
+    run(cfg, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,249 @@
+"""train-skills: held-out discriminators, then the imitation policies.
+
+    python -m training.train_skills --config configs/skills_tiny.yaml \
+        [--motions PATH] [--out DIR] [--resume] [--seed N]
+
+Reads the motion library (default <data>/motions/motion_library.json), writes
+under --out (default <data>/checkpoints/skills):
+
+    resolved_config.yaml            the config as run (after CLI overrides)
+    held_out/d_test_<skill>.pt/.json    one D_test per skill (training.discriminators)
+    imitation/<name>/latest.pt/.json    every update (atomic): what --resume loads
+    imitation/<name>/update_<k>.pt/.json  every checkpoint_every updates
+    imitation/<name>/final.pt/.json     when the policy's updates are done
+    tb/<name>/                      TensorBoard event files
+
+<name> is a skill or "universal" (every skill's motions). Each .pt has a
+checkpoint_meta JSON beside it holding the full resolved config.
+
+Resume: ``latest.pt`` holds the networks, optimisers, normalisers, update and
+sample counters and every random generator, written after each update, so a
+kill loses at most the update in flight. The simulated worlds are not saved:
+on resume they restart from fresh (RSI) episodes, so a resumed run is not
+bit-identical to an uninterrupted one after the resume point.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from core import log as core_log
+from core import paths
+from data_schemas import base, checkpoint_meta
+from training import discriminators, imitation, ppo
+from training.motions import MotionSet
+from training.sim.env import EnvConfig
+
+log = logging.getLogger("training.train_skills")
+
+
+def load_config(path, overrides: dict | None = None) -> dict:
+    cfg = yaml.safe_load(Path(path).read_text())
+    for k, v in (overrides or {}).items():
+        if v is not None:
+            cfg[k] = v
+    cfg.setdefault("seed", 0)
+    cfg.setdefault("torch_threads", 1)
+    return cfg
+
+
+def _dc(cls, d: dict):
+    """Dataclass from a config dict; unknown keys are an error (typos must not pass silently)."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    bad = set(d) - names
+    if bad:
+        raise ValueError(f"unknown {cls.__name__} keys: {sorted(bad)}")
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def _save_pt(path: Path, blob: dict, meta: dict) -> None:
+    """.pt then its checkpoint_meta (the JSON is the commit point)."""
+    base.atomic_write_with(path, lambda tmp: torch.save(blob, tmp))
+    checkpoint_meta.save(path.with_suffix(".json"), {**meta, "weights_file": path.name,
+                                                     "weights_sha256": base.sha256_file(path)})
+
+
+def policy_names(cfg: dict, motions: MotionSet) -> list[str]:
+    want = cfg["imitation"].get("policies", "all")
+    if want == "all":
+        return [*motions.skills, "universal"]
+    missing = [p for p in want if p != "universal" and p not in motions.skills]
+    if missing:
+        raise ValueError(f"policies {missing} have no motions in the library ({motions.skills})")
+    return list(want)
+
+
+def build_trainer(cfg: dict, motions: MotionSet, name: str, seed: int):
+    ic = cfg["imitation"]
+    env_cfg = _dc(EnvConfig, cfg.get("env", {}))
+    ase = _dc(imitation.ImitationConfig, ic.get("ase", {}))
+    net = _dc(imitation.NetConfig, ic.get("net", {}))
+    ppo_cfg = _dc(ppo.PPOConfig, ic.get("ppo", {}))
+    ms = motions if name == "universal" else motions.subset([name])
+    ppo.seed_everything(seed)
+    task = imitation.ImitationTask(ms, env_cfg, ase, seed=seed)
+    return imitation.ImitationTrainer(task, ms, ase, net, ppo_cfg, seed=seed), net
+
+
+def _meta(cfg, trainer, net, name, wall, seed) -> dict:
+    return {"policy": "imitation", "skill": name, "obs_dim": trainer.task.obs_dim,
+            "action_dim": trainer.task.act_dim, "latent_dim": trainer.cfg.latent_dim,
+            "network": {"hidden": list(net.policy_hidden), "activation": "relu"}, "config": cfg,
+            "training": {"samples": int(trainer.ppo.samples), "updates": int(trainer.ppo.updates),
+                         "wall_time_s": float(wall), "seed": int(seed)}}
+
+
+def _blob(trainer, wall, before=None) -> dict:
+    t = trainer.task
+    return {"trainer": trainer.state_dict(), "rng": ppo.rng_state(), "wall_time_s": wall, "eval_before": before,
+            "task_rng": t.rng.bit_generator.state, "task_gen": t.gen.get_state(),
+            "act_offset": t.act_offset, "act_scale": t.act_scale}
+
+
+def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bool, seed: int) -> dict:
+    from torch.utils.tensorboard import SummaryWriter
+    ic = cfg["imitation"]
+    folder = out / "imitation" / name
+    folder.mkdir(parents=True, exist_ok=True)
+    total, every = int(ic["updates"]), int(ic.get("checkpoint_every", 10))
+    trainer, net = build_trainer(cfg, motions, name, seed)
+    wall0, before = 0.0, None
+    latest = folder / "latest.pt"
+    if resume and latest.is_file():
+        # The .pt is renamed into place whole; a kill between it and its JSON
+        # leaves the JSON one update behind, rewritten after the next update.
+        try:
+            checkpoint_meta.verify_weights(latest.with_suffix(".json"))
+        except (base.SchemaError, FileNotFoundError) as e:
+            log.warning("%s: %s; resuming from the .pt itself", name, e)
+        blob = torch.load(latest, map_location="cpu", weights_only=False)
+        trainer.load_state_dict(blob["trainer"])
+        ppo.set_rng_state(blob["rng"])
+        trainer.task.rng.bit_generator.state = blob["task_rng"]
+        trainer.task.gen.set_state(blob["task_gen"])
+        wall0, before = blob["wall_time_s"], blob.get("eval_before")
+        log.info("%s: resumed at update %d (%d samples)", name, trainer.ppo.updates, trainer.ppo.samples)
+    if trainer.ppo.updates >= total and (folder / "final.json").is_file():
+        log.info("%s: already trained (%d updates)", name, trainer.ppo.updates)
+        return {}
+    writer = SummaryWriter(str(out / "tb" / name), purge_step=trainer.ppo.updates)
+    judge = _eval_setup(cfg, motions, name, out, seed)
+    if before is None:   # the untrained policy's figures; a resume keeps the first run's
+        before = _evaluate(judge, trainer, writer)
+    t_start = time.perf_counter()
+    first = last = None
+    for _ in core_log.progress(range(trainer.ppo.updates, total), desc=f"imitation {name}", unit="update"):
+        stats = trainer.update()
+        k = trainer.ppo.updates
+        for key, v in stats.items():
+            writer.add_scalar(f"{name}/{key}", v, k)
+        first = first or stats
+        last = stats
+        wall = wall0 + time.perf_counter() - t_start
+        meta = _meta(cfg, trainer, net, name, wall, seed)
+        _save_pt(latest, _blob(trainer, wall, before), meta)
+        if k % every == 0 or k == total:
+            _save_pt(folder / f"update_{k:06d}.pt", _blob(trainer, wall, before), meta)
+    after = _evaluate(judge, trainer, writer)
+    writer.close()
+    wall = wall0 + time.perf_counter() - t_start
+    _save_pt(folder / "final.pt", _blob(trainer, wall, before), _meta(cfg, trainer, net, name, wall, seed))
+    if first and last:
+        log.info("%s: %d updates; reward %.3f -> %.3f, episode length %s -> %s", name, trainer.ppo.updates,
+                 first["reward"], last["reward"], first.get("episode_length"), last.get("episode_length"))
+    if before is not None:
+        log.info("%s: evaluation (deterministic, fixed starts) before %s, after %s", name, before, after)
+    result = {"first": first, "last": last, "eval_before": before, "eval_after": after}
+    base.atomic_write_bytes(folder / "summary.yaml", yaml.safe_dump(result, sort_keys=False).encode())
+    return result
+
+
+def _eval_setup(cfg, motions, name, out, seed):
+    """A separate task with fixed starts, and the held-out discriminators as the judge."""
+    steps = int(cfg["imitation"].get("eval_steps", 0))
+    if not steps:
+        return None
+    ms = motions if name == "universal" else motions.subset([name])
+    env_cfg = _dc(EnvConfig, cfg.get("env", {}))
+    env_cfg = dataclasses.replace(env_cfg, num_envs=min(env_cfg.num_envs, 16))
+    task = imitation.ImitationTask(ms, env_cfg, _dc(imitation.ImitationConfig, cfg["imitation"].get("ase", {})),
+                                   seed=seed + 7)
+    folder = out / "held_out"
+    skills = ms.skills if name == "universal" else [name]
+    d = [discriminators.load(folder / f"d_test_{s}.json") for s in skills
+         if (folder / f"d_test_{s}.json").is_file()]
+    # Universal: how strongly the best-matching skill's D_test accepts each transition.
+    scorer = (lambda x: torch.stack([m.score(x) for m in d]).max(0).values) if d else None
+    return task, steps, scorer
+
+
+def _evaluate(judge, trainer, writer):
+    if judge is None:
+        return None
+    task, steps, scorer = judge
+    task.rng = np.random.default_rng(12345)   # the same starts and latents before and after
+    task.gen.manual_seed(12345)
+    res = imitation.evaluate(trainer.ppo, task, steps, scorer)
+    for k, v in res.items():
+        writer.add_scalar(f"eval/{k}", v, trainer.ppo.updates)
+    return res
+
+
+def run(cfg: dict, motions_path: Path, out: Path, resume: bool = False) -> dict:
+    torch.set_num_threads(int(cfg["torch_threads"]))
+    seed = int(cfg["seed"])
+    out.mkdir(parents=True, exist_ok=True)
+    base.atomic_write_bytes(out / "resolved_config.yaml", yaml.safe_dump(cfg, sort_keys=False).encode())
+    env_cfg = _dc(EnvConfig, cfg.get("env", {}))
+    control_dt = env_cfg.physics_steps / 120.0
+    motions = MotionSet.load(motions_path, control_dt=control_dt)
+    log.info("motion library %s: %d motions, skills %s", motions_path, len(motions.motions), motions.skills)
+    results = {"held_out": None, "imitation": {}}
+    ho = cfg.get("held_out")
+    if ho is not None and len(motions.skills) >= 2:
+        folder = out / "held_out"
+        done = resume and all((folder / f"d_test_{s}.json").is_file() for s in motions.skills)
+        if done:
+            log.info("held-out discriminators already trained")
+        else:
+            results["held_out"] = discriminators.train_all(motions, folder, _dc(discriminators.HeldOutConfig, ho),
+                                                           seed=seed, config=copy.deepcopy(cfg))
+    elif ho is not None:
+        log.warning("held-out discriminators need 2+ skills; the library has %s: skipped", motions.skills)
+    for i, name in enumerate(policy_names(cfg, motions)):
+        results["imitation"][name] = train_policy(cfg, motions, name, out, resume, seed + 1000 * i)
+    return results
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--config", required=True)
+    ap.add_argument("--motions", type=Path, default=None, help="motion_library.json (default: the data folder's)")
+    ap.add_argument("--out", type=Path, default=None, help="output folder (default: <data>/checkpoints/skills)")
+    ap.add_argument("--resume", action="store_true", help="continue from each policy's latest.pt")
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("-v", "--verbose", action="count", default=0)
+    a = ap.parse_args(argv)
+    core_log.setup_logging(a.verbose)
+    cfg = load_config(a.config, {"seed": a.seed})
+    motions = a.motions or paths.stage_dir("motions") / "motion_library.json"
+    if not Path(motions).is_file():
+        log.error("no motion library at %s (run `make retarget` first, or pass --motions)", motions)
+        return 2
+    out = a.out or paths.stage_dir("checkpoints") / "skills"
+    cfg["motions"], cfg["out"] = str(Path(motions).resolve()), str(Path(out).resolve())
+    run(cfg, Path(motions), Path(out), a.resume)
+    log.info("wrote %s", out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
