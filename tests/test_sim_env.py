@@ -198,3 +198,22 @@ def test_humanoid_tracks_30hz_targets_stably_at_120hz():
         worst = max(worst, np.abs(data.qvel[idx.dof_adr]).max())
         err.append(np.abs(data.qpos[idx.qpos_adr] - target).mean())
     assert np.isfinite(data.qpos).all() and worst < 80 and np.mean(err) < 0.35
+
+
+def test_set_player_state_places_the_humanoid_and_rotates_angular_velocity():
+    import mujoco
+
+    env = TableTennisEnv(EnvConfig(num_envs=2, opponent=False, seed=1))
+    yaw = 0.7
+    quat = np.array([[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]] * 2)
+    w_world = np.array([[0.0, 0.0, 2.0], [1.0, 0.0, 0.0]])
+    pose = np.tile(H.DEFAULT_POSE, (2, 1))
+    env.set_player_state([0, 1], 0, [[-2.1, 0.2, -0.1]] * 2, quat, np.zeros((2, 3)), w_world,
+                         pose, np.zeros((2, H.NUM_JOINTS)))
+    p = env.players[0]
+    for w in range(2):
+        data = env.get_data(w)
+        np.testing.assert_allclose(data.xpos[p.root_body_id], [-2.1, 0.2, -0.1], atol=1e-9)
+        vel = np.zeros(6)   # world-frame angular velocity of the pelvis, as MuJoCo reports it
+        mujoco.mj_objectVelocity(env.model, data, mujoco.mjtObj.mjOBJ_BODY, p.root_body_id, vel, 0)
+        np.testing.assert_allclose(vel[:3], w_world[w], atol=1e-9)

@@ -26,14 +26,13 @@ import dataclasses
 import math
 import time
 
-import mujoco
 import numpy as np
 import torch
 from torch import nn
 
 from data_schemas import checkpoint_meta
 from training import humanoid, scene
-from training.motions import FEAT_DIM, PAIR_DIM, MotionSet, frame_features, quat_to_mat
+from training.motions import FEAT_DIM, PAIR_DIM, MotionSet, frame_features
 from training.networks import DiscEncoder, GaussianPolicy, ValueNet
 from training.ppo import PPO, PPOConfig, RunningNorm
 from training.sim import obs as sim_obs
@@ -142,20 +141,9 @@ class ImitationTask:
         env.reset(ids)
         if self.cfg.rsi:   # reference state initialisation: a random frame of a random motion
             mi, fi = self.motions.sample_frames(self.rng, ids.size)
-            p = self.p
-            for w, i, j in zip(ids, mi, fi):
-                m = self.motions.motions[i]
-                a, d = p.root_qpos_adr, p.root_dof_adr
-                env._qpos[w, a:a + 3] = m.root_pos[j]
-                env._qpos[w, a + 3:a + 7] = m.root_quat[j]
-                env._qvel[w, d:d + 3] = m.root_lin_vel[j]
-                # MuJoCo's free joint angular velocity is in the body frame.
-                R = _quat_mat(m.root_quat[j])
-                env._qvel[w, d + 3:d + 6] = R.T @ m.root_ang_vel[j]
-                env._qpos[w, p.qpos_adr] = m.dof_pos[j]
-                env._qvel[w, p.dof_adr] = m.dof_vel[j]
-                env._ctrl[w, p.actuator_ids] = m.dof_pos[j]
-            env.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
+            frames = [(self.motions.motions[i], j) for i, j in zip(mi, fi)]
+            env.set_player_state(ids, 0, *(np.stack([getattr(m, key)[j] for m, j in frames]) for key in (
+                "root_pos", "root_quat", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")))
         self.t[ids] = 0
         self._new_latent(ids)
 
@@ -203,10 +191,6 @@ class ImitationTask:
         obs = torch.cat([s, self.z], -1)
         info = {"disc_obs": pair, "z": z_used}
         return obs, None, torch.from_numpy(fell), torch.from_numpy(trunc), info
-
-
-def _quat_mat(q):
-    return quat_to_mat(np.asarray(q)[None])[0]
 
 
 @torch.no_grad()

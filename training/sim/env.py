@@ -160,6 +160,33 @@ class TableTennisEnv:
         b.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
         return self.observe()
 
+    def set_player_state(self, ids, player: int, root_pos, root_quat, root_lin_vel, root_ang_vel,
+                         dof_pos, dof_vel) -> None:
+        """Put one player of worlds ``ids`` into a given state (e.g. a reference frame).
+
+        Arrays are (len(ids), ...) in the world frame: root position, quaternion wxyz,
+        linear and angular velocity, then joint angles and velocities (JOINT_NAMES
+        order); the PD targets are set to the joint angles. MuJoCo's free joint keeps
+        its angular velocity in the body frame, so it is rotated into that here."""
+        ids = np.asarray(ids, dtype=int).reshape(-1)
+        p = self.players[player]
+        if p.root_qpos_adr < 0:
+            raise ValueError("set_player_state needs a free root (the scene was built with fixed_root)")
+        a, d = p.root_qpos_adr, p.root_dof_adr
+        quat = np.asarray(root_quat, float).reshape(ids.size, 4)
+        rot = np.empty((ids.size, 9))
+        for k, q in enumerate(quat):
+            mujoco.mju_quat2Mat(rot[k], q / np.linalg.norm(q))
+        ang_body = np.einsum("nji,nj->ni", rot.reshape(-1, 3, 3), np.asarray(root_ang_vel, float).reshape(ids.size, 3))
+        self._qpos[ids, a:a + 3] = np.asarray(root_pos, float).reshape(ids.size, 3)
+        self._qpos[ids, a + 3:a + 7] = quat
+        self._qvel[ids, d:d + 3] = np.asarray(root_lin_vel, float).reshape(ids.size, 3)
+        self._qvel[ids, d + 3:d + 6] = ang_body
+        self._qpos[np.ix_(ids, p.qpos_adr)] = dof_pos
+        self._qvel[np.ix_(ids, p.dof_adr)] = dof_vel
+        self._ctrl[np.ix_(ids, p.actuator_ids)] = dof_pos
+        self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
+
     def set_targets(self, player: int, xy) -> None:
         """Landing targets (N, 2) (table frame) that player's y is measured to."""
         self.targets[:, player] = xy.cpu().numpy() if torch.is_tensor(xy) else np.asarray(xy)
