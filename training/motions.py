@@ -21,6 +21,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from data_schemas import base, motion_library, reference_motion
 from data_schemas.skills import SKILLS
@@ -33,12 +34,7 @@ PAIR_DIM = 2 * FEAT_DIM                      # 272
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
     """wxyz quaternions (..., 4) -> rotation matrices (..., 3, 3)."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+    return Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_matrix().reshape(*q.shape[:-1], 3, 3)
 
 
 def frame_features(body_pos: np.ndarray, body_mat: np.ndarray) -> np.ndarray:
