@@ -8,9 +8,10 @@ the good outcomes of our agent's strokes,
 add them to the training set (aggregated over iterations, demonstrations
 included) and continue training the CVAE on it.
 
-PPO baseline (``train_ppo``; training/ppo.py does not exist yet, so a small
-honest one is here): a policy with a categorical skill head and a Gaussian
-landing head (learned log-std), a value net, the clipped objective. Rewards
+PPO baseline (``train_ppo``): a policy with a categorical skill head and a Gaussian
+landing head (learned log-std), a value net, and training/ppo.py's clipped
+objective and value loss. The episodes are rallies of strokes, not env steps, so
+the loop over played points is here rather than in training.ppo.PPO. Rewards
 per agent stroke: competition +10 / -10 at the agent's last stroke of a point
 won / lost (SPEC's sparse reward); cooperation +1 per stroke the agent lands
 (the stroke-level stand-in for "+1 per step, episode length 1000": the stroke
@@ -25,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from training.ppo import ppo_losses
 from training.sim.referee import AGENT, OPP
 from training.strategy import cvae, match
 from training.strategy import stroke_model as S
@@ -164,9 +166,7 @@ def train_ppo(model: S.StrokeModel, opponent, mode: str, cfg: dict, seed: int = 
             perm = torch.randperm(len(o))
             for b in range(0, len(o), p_cfg["minibatch"]):
                 i = perm[b:b + p_cfg["minibatch"]]
-                ratio = torch.exp(pol.log_prob(o[i], c[i]) - old[i])
-                pl = -torch.min(ratio * adv[i], ratio.clamp(0.8, 1.2) * adv[i]).mean()
-                vl = ((pol.value(o[i]) - G[i]) ** 2).mean()
+                pl, vl = ppo_losses(pol.log_prob(o[i], c[i]), old[i], adv[i], pol.value(o[i]), G[i], clip=0.2)
                 opt.zero_grad()
                 (pl + 0.5 * vl / max(G.abs().max().item(), 1.0)).backward()
                 opt.step()
