@@ -12,11 +12,16 @@ import pytest  # noqa: E402
 SHARED = Path(os.environ.get("TT_SHARED", Path(__file__).resolve().parents[2] / "shared"))
 
 
+def skip_unless_ci(reason: str) -> None:
+    """Skip on a machine that lacks something optional; in CI, which has it all, fail."""
+    if os.environ.get("CI"):
+        pytest.fail(f"{reason} (CI is set up to have it)")
+    pytest.skip(reason)
+
+
 @pytest.fixture
 def real_bvh() -> Path:
     path = SHARED / "data" / "real" / "cmu_01_01.bvh"
     if not path.is_file():
-        if os.environ.get("CI"):  # CI always has shared/ beside the clone: missing is a failure
-            pytest.fail(f"{path} is missing")
-        pytest.skip(f"real capture not found at {path} (set TT_SHARED)")
+        skip_unless_ci(f"real capture not found at {path} (set TT_SHARED)")
     return path

@@ -338,7 +338,7 @@ def test_cli_end_to_end(synth, tmp_path, capsys):
 
 def test_through_ingest(tmp_path, sim):
     """The real-file path: fixture BVH (two channel orders) and C3D through the ingest stage."""
-    ingest = pytest.importorskip("pipeline.mocap.ingest")
+    from pipeline.mocap import ingest
     from pipeline.fixtures.mocap import generate_mocap_fixtures
 
     for order in ("ZXY", "XYZ", "YXZ"):

@@ -3,6 +3,7 @@
 import mujoco
 import numpy as np
 import pytest
+from conftest import skip_unless_ci
 
 from training import humanoid as H
 from training import scene as S
@@ -116,7 +117,7 @@ def test_cli_summary_and_preview_render(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "31 actuated DoF" in out and "abdomen_x" in out
     if not png.exists():
-        pytest.skip("no OpenGL backend on this machine (MUJOCO_GL=egl/osmesa)")
+        skip_unless_ci("no OpenGL backend on this machine (MUJOCO_GL=egl/osmesa)")
     import matplotlib.image
 
     image = matplotlib.image.imread(png)

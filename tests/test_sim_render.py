@@ -1,19 +1,20 @@
 """Rendering a rollout to MP4 (skipped where no OpenGL backend works)."""
 import numpy as np
-import pytest
+from conftest import skip_unless_ci
 
 from training.sim.env import EnvConfig, TableTennisEnv
 
 
 def test_rollout_to_mp4(tmp_path):
-    cv2 = pytest.importorskip("cv2")
+    import cv2
+
     from training.sim.render import render_rollout
 
     env = TableTennisEnv(EnvConfig(num_envs=2, seed=0, launch_pool=8, nthread=1))
     try:
         path = render_rollout(env, tmp_path / "clip.mp4", seconds=0.4, index=1, width=160, height=96)
     except Exception as exc:  # no GL on this machine
-        pytest.skip(f"no OpenGL backend: {exc}")
+        skip_unless_ci(f"no OpenGL backend: {exc}")
     assert path == tmp_path / "clip.mp4"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.mp4"]   # no temp left
     cap = cv2.VideoCapture(str(path))

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import skip_unless_ci
 import torch
 
 from training import humanoid
@@ -43,7 +44,10 @@ def _rollout(backend: str):
 
 
 def test_warp_backend_matches_cpu_backend():
-    pytest.importorskip("mujoco_warp")
+    try:
+        import mujoco_warp  # noqa: F401
+    except ImportError:
+        skip_unless_ci("mujoco_warp is not installed (pip install -e '.[gpu]')")
     cpu_env, cpu_start, cpu = _rollout("cpu")
     warp_env, warp_start, warp = _rollout("warp")
     # Same reset state; after 0.5 s of PD tracking the float32 Warp worlds stay within
