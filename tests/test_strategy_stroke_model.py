@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from training.strategy import match, opponents
 from training.strategy import stroke_model as S
@@ -89,3 +90,24 @@ def test_match_rules_and_records():
     swapped = match.Match(model).play((opponents.RulePlayer(), opponents.RandomOpponent()), 200, rng)
     won_b, n_b = swapped.wins(1)
     assert abs(won_a / n_a - won_b / n_b) < 0.15
+
+
+def test_a_skill_without_successes_borrows_landing_speed_and_spin_from_the_fallback(tmp_path):
+    rng = np.random.default_rng(3)
+    table = S.prior_rollouts(600, rng)
+    prior = S.StrokeModel.fit(table)
+    smash = table["skill"] == 2
+    table["outcome"][smash] = S.MISS
+    for k in ("landing", "speed", "topspin"):
+        table[k][smash] = np.nan
+    with pytest.raises(ValueError, match="forehand_smash"):
+        S.StrokeModel.fit(table, source="physics")
+    m = S.StrokeModel.fit(table, source="physics", fallback=prior)
+    assert m.borrowed == ("forehand_smash",)
+    assert np.array_equal(m.speed_coef[2], prior.speed_coef[2]) and m.spin_mean[2] == prior.spin_mean[2]
+    # its success probability is still fitted on the table: near zero
+    f = table["pos"][:50], table["vel"][:50], table["spin"][:50]
+    assert m.success_prob(*f, np.full(50, 2), table["target"][:50]).max() < 0.05
+    m.save(tmp_path / "m.json")
+    back = S.StrokeModel.load(tmp_path / "m.json")
+    assert back.borrowed == ("forehand_smash",) and back.source == "physics"

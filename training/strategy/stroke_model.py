@@ -263,6 +263,7 @@ class StrokeModel:
     spin_mean: np.ndarray      # (K,)
     spin_sd: np.ndarray        # (K,)
     source: str = "prior"      # where the rollout table came from: "prior" or "physics"
+    borrowed: tuple = ()       # skills whose landing/speed/spin came from a fallback model (too few successes)
 
     def success_prob(self, pos, vel, spin, skill, target):
         f = features(pos, vel, spin, target)
@@ -288,8 +289,13 @@ class StrokeModel:
         return outcome, landing * nan[:, None], speed * nan, topspin * nan
 
     @classmethod
-    def fit(cls, table, source="prior", ridge=1e-3):
-        """Estimate every parameter from a rollout table (dict of ROLLOUT_COLUMNS)."""
+    def fit(cls, table, source="prior", ridge=1e-3, fallback: "StrokeModel | None" = None, min_success: int = 10):
+        """Estimate every parameter from a rollout table (dict of ROLLOUT_COLUMNS).
+
+        A skill with fewer than ``min_success`` successes (weak physics
+        controllers) has no landing, speed or spin data: those parameters are
+        taken from ``fallback`` (listed in ``borrowed``) or it is an error. Its
+        success probability is always fitted on the table."""
         f = features(table["pos"], table["vel"], table["spin"], table["target"])
         s_in = np.linalg.norm(table["vel"], axis=1) / 10
         skill, outcome = np.asarray(table["skill"]), np.asarray(table["outcome"])
@@ -297,6 +303,7 @@ class StrokeModel:
         w, fail = np.zeros((K, F)), np.full((K, 3), 1 / 3)
         var, spd, spd_sd = np.zeros((K, 2, 2)), np.zeros((K, 2)), np.zeros(K)
         spin_m, spin_sd = np.zeros(K), np.zeros(K)
+        borrowed = []
         for k in range(K):
             m = skill == k
             if m.sum() < F:
@@ -305,6 +312,14 @@ class StrokeModel:
             w[k] = fit_logistic(f[m], (outcome[m] == SUCCESS).astype(float), ridge)
             counts = np.array([(m & (outcome == o)).sum() for o in (MISS, NET, OUT)], float)
             fail[k] = (counts + 0.5) / (counts.sum() + 1.5)     # add-half: no zero probability
+            if ok.sum() < min_success:
+                if fallback is None:
+                    raise ValueError(f"rollout table: {ok.sum()} successes of skill {SKILLS[k]}, need at least "
+                                     f"{min_success} (or a fallback model)")
+                var[k], spd[k], spd_sd[k] = fallback.var_coef[k], fallback.speed_coef[k], fallback.speed_sd[k]
+                spin_m[k], spin_sd[k] = fallback.spin_mean[k], fallback.spin_sd[k]
+                borrowed.append(SKILLS[k])
+                continue
             A = np.stack([np.ones(ok.sum()), s_in[ok]], 1)
             r2 = (table["landing"][ok] - table["target"][ok]) ** 2
             for a in range(2):
@@ -312,14 +327,17 @@ class StrokeModel:
             spd[k] = np.linalg.lstsq(A, table["speed"][ok], rcond=None)[0]
             spd_sd[k] = np.std(table["speed"][ok] - A @ spd[k])
             spin_m[k], spin_sd[k] = np.mean(table["topspin"][ok]), np.std(table["topspin"][ok])
-        return cls(w, fail, var, spd, spd_sd, spin_m, spin_sd, source)
+        return cls(w, fail, var, spd, spd_sd, spin_m, spin_sd, source, tuple(borrowed))
 
     def to_json(self) -> dict:
-        d = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in dataclasses.asdict(self).items()}
+        d = {k: (v.tolist() if isinstance(v, np.ndarray) else list(v) if isinstance(v, tuple) else v)
+             for k, v in dataclasses.asdict(self).items()}
         return {"version": VERSION, "kind": "stroke_model", "skills": list(SKILLS), "features": list(FEATURES),
                 "note": ("fitted from a PRIOR-BASED rollout table (training.strategy.stroke_model skill prior), "
                          "not from physics skill controllers") if self.source == "prior" else
-                        "fitted from physics skill controller rollouts", **d}
+                        "fitted from physics skill controller rollouts" + (
+                            f"; landing, speed and spin of {', '.join(self.borrowed)} borrowed from the prior "
+                            f"(too few successes)" if self.borrowed else ""), **d}
 
     def save(self, path) -> None:
         atomic_write_bytes(path, json.dumps(self.to_json(), indent=1).encode())
@@ -332,4 +350,5 @@ class StrokeModel:
         if d["skills"] != list(SKILLS) or d["features"] != list(FEATURES):
             raise ValueError(f"{path}: skills or features differ from this code's")
         names = [f.name for f in dataclasses.fields(cls)]
-        return cls(**{k: (np.asarray(d[k], float) if k != "source" else d[k]) for k in names})
+        vals = {k: (d[k] if k == "source" else np.asarray(d[k], float)) for k in names if k not in ("borrowed",)}
+        return cls(**vals, borrowed=tuple(d.get("borrowed", ())))

@@ -1,0 +1,85 @@
+"""Strategy in the full physics (training.strategy.physics) with stand-in controllers."""
+import numpy as np
+import torch
+
+from training import humanoid
+from training.sim.env import EnvConfig
+from training.sim.referee import AGENT, OPP
+from training.strategy import iterate, opponents, physics
+from training.strategy import stroke_model as S
+
+
+class HoldController:
+    """Keeps the default pose: never reaches the ball."""
+
+    def __init__(self):
+        self.resets = 0
+
+    def reset(self, ids):
+        self.resets += 1
+
+    def act(self, obs, skill, target_xy, deterministic=True):
+        assert skill.shape == (obs.s.shape[0],) and target_xy.shape == (obs.s.shape[0], 2)
+        return torch.tensor(humanoid.DEFAULT_POSE, dtype=torch.float32).repeat(obs.s.shape[0], 1)
+
+
+class Recorder(opponents.RandomOpponent):
+    def __init__(self):
+        self.seen = []
+
+    def act(self, o, rng):
+        self.seen.append(o.copy())
+        return super().act(o, rng)
+
+
+ENV = EnvConfig(num_envs=4, nthread=1, launch_pool=8)
+
+
+def test_points_against_a_player_that_never_moves_go_to_the_server():
+    agent, opp = Recorder(), Recorder()
+    game = physics.PhysicsMatch((HoldController(), HoldController()), ENV, max_time=4.0)
+    res = game.play((agent, opp), 6, np.random.default_rng(0))
+    assert res.server.tolist() == [AGENT, OPP] * 3
+    # the serve lands on the receiver's half, the receiver stands still: the server wins every point
+    assert res.winner.tolist() == res.server.tolist()
+    assert res.returns.tolist() == [0] * 6
+    r = res.records
+    assert len(r["rally"]) == 6 and sorted(r["rally"].tolist()) == list(range(6))
+    assert (r["player"] == 1 - res.server[r["rally"]]).all()       # one stroke each: the receiver's
+    assert (r["outcome"] == S.MISS).all() and (r["stroke"] == 0).all()
+    assert r["o"].shape == (6, 18) and r["c"].shape == (6, 7)
+    # every player sees itself at x < 0 and the incoming ball coming towards it
+    o = r["o"]
+    assert (o[:, 0] < -1.0).all() and (o[:, 6] > 1.0).all()
+    assert (o[:, 15] < 0).all()
+    assert sum(len(s) for s in agent.seen) == 3 and sum(len(s) for s in opp.seen) == 3
+
+
+def test_the_iteration_runs_on_physics_matches():
+    game = physics.PhysicsMatch((HoldController(), HoldController()), ENV, max_time=3.0)
+    res = game.play((opponents.RandomOpponent(), opponents.RandomOpponent()), 4, np.random.default_rng(1))
+    keep = iterate.keep_mask(res.records, res.winner, "competition")
+    # the agent keeps its strokes of the points it won: none here, it never returns
+    assert keep.sum() == 0
+    won, decided = res.wins(AGENT)
+    assert (won, decided) == (2, 4)
+
+
+def test_stroke_rollouts_of_a_player_that_never_moves_are_misses():
+    table = physics.stroke_rollouts(HoldController(), 6, np.random.default_rng(2), ENV)
+    assert set(table) == set(S.ROLLOUT_COLUMNS)
+    assert all(len(v) == 6 for v in table.values())
+    # a still blade can be in a ball's way (it then bounces off, out): misses nearly always
+    assert (table["outcome"] == S.MISS).sum() >= 4 and (table["outcome"] != S.SUCCESS).all()
+    assert np.isnan(table["landing"]).all() and np.isnan(table["speed"]).all()
+    # the incoming ball at its closest approach to the blade: on the agent's side, moving towards it
+    assert np.isfinite(table["pos"]).all() and (table["pos"][:, 0] < 0).all()
+    assert (table["vel"][:, 0] < 0).all()
+    assert ((table["target"][:, 0] >= 0) & (table["target"][:, 0] <= S.B.HALF_L)).all()
+
+
+def test_same_seed_same_match():
+    game = physics.PhysicsMatch((HoldController(), HoldController()), ENV, max_time=2.0)
+    a = game.play((opponents.RandomOpponent(), opponents.RandomOpponent()), 4, np.random.default_rng(5))
+    b = game.play((opponents.RandomOpponent(), opponents.RandomOpponent()), 4, np.random.default_rng(5))
+    assert np.array_equal(a.records["c"], b.records["c"]) and np.array_equal(a.records["o"], b.records["o"])

@@ -1,0 +1,257 @@
+"""Strategy in the full physics: matches and stroke rollouts with skill controllers.
+
+    PhysicsMatch(controllers, env_cfg).play(strategies, n, rng) -> match.MatchResult
+    stroke_rollouts(controller, n, rng, env_cfg) -> rollout table (stroke_model.ROLLOUT_COLUMNS)
+
+Both players are humanoids in a training.sim.env.TableTennisEnv world, each
+driven by a controller with the training.skill_controllers.SkillController
+interface: ``reset(ids)``, ``act(obs, skill, target_xy) -> (N, 31)``. The
+strategy acts once per incoming ball: when a player becomes the receiver (the
+serve, or the other player's valid hit) it sees its o in R^18 (its own frame,
+the env's Observation.o) and commands c = (skill one-hot, landing point); the
+controller then plays that skill towards that target (table frame) until the
+next decision. The env's referee (training.sim.referee) decides every point.
+
+A point starts like the stroke model's (training.strategy.match): the server's
+"serve" is a ball from training.sim.launch.LaunchDistribution just struck
+towards the receiver (mirrored when the agent serves); serve faults are not
+modelled. A stroke's outcome, for the same records as the stroke model's:
+success = the ball then bounced on the other half (referee phase BOUNCED with
+this player as striker); otherwise, when the point is lost by the striker or
+the rally times out: miss (no paddle contact since the decision), net (the
+ball touched the net) or out. Rounds = successful strokes after the serve,
+counted as the stroke model counts them. A receiver's decision whose
+incoming ball then failed (the other player's shot went out) is dropped: the
+stroke model has no such record either.
+
+Same strategy code, other world: match.Match and PhysicsMatch have the same
+``play`` and MatchResult, so training.strategy.iterate and eval run on either;
+results say which produced them (``produced_by``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+import torch
+
+from core.log import progress
+from training.sim.env import EnvConfig, TableTennisEnv
+from training.sim.launch import LaunchDistribution, mirror
+from training.sim.referee import AGENT, BOUNCED, OPP
+from training.strategy import match
+from training.strategy import stroke_model as S
+
+log = logging.getLogger("training.strategy.physics")
+NSKILL = S.K
+VOID = -1     # a decision whose incoming ball was never good (dropped from the records)
+
+
+def _failure(hit: np.ndarray, net: np.ndarray) -> np.ndarray:
+    return np.where(~hit, S.MISS, np.where(net, S.NET, S.OUT))
+
+
+def _launches(rng, n, server, params):
+    """Incoming balls for n points: struck by ``server`` (array) towards the other player."""
+    pos, vel, spin = LaunchDistribution().sample(rng, n, params)   # from x > 0 towards the agent
+    a = server == AGENT
+    pos[a], vel[a], spin[a] = mirror(pos[a]), mirror(vel[a]), mirror(spin[a])
+    return pos, vel, spin
+
+
+class PhysicsMatch:
+    """Points between two strategies, both players driven by skill controllers.
+
+    controllers: (agent controller, opponent controller); env_cfg: the world
+    (num_envs = points played at once; opponent is forced on); max_time: s per
+    point before it is called undecided."""
+
+    def __init__(self, controllers, env_cfg: EnvConfig | None = None, max_time: float = 15.0):
+        if len(controllers) != 2:
+            raise ValueError("PhysicsMatch needs two controllers (agent, opponent)")
+        self.controllers = controllers
+        cfg = dataclasses.replace(env_cfg or EnvConfig(), opponent=True, max_time=max_time)
+        self.env = TableTennisEnv(cfg)
+        self.max_steps = int(np.ceil(max_time / self.env.control_dt)) + 1
+
+    def play(self, strategies, n: int, rng: np.random.Generator, first_server: int = AGENT,
+             on_step=None) -> match.MatchResult:
+        """Play n points (in batches of the env's worlds); servers alternate from
+        ``first_server``. ``on_step(env)`` is called after every control step
+        (e.g. to render)."""
+        server = (first_server + np.arange(n)) % 2
+        parts = []
+        for start in progress(range(0, n, self.env.n), desc="physics points", unit="batch"):
+            parts.append(self._play_batch(strategies, server[start:start + self.env.n], rng, on_step))
+        winner = np.concatenate([p[0] for p in parts])
+        returns = np.concatenate([p[1] for p in parts])
+        records = {}
+        offset = 0
+        for w, _, rec in parts:
+            rec = dict(rec)
+            rec["rally"] = rec["rally"] + offset
+            offset += len(w)
+            for k, v in rec.items():
+                records.setdefault(k, []).append(v)
+        records = {k: np.concatenate(v) for k, v in records.items()}
+        return match.MatchResult(winner, returns, server, records)
+
+    def _play_batch(self, strategies, server, rng, on_step):
+        env, m, N = self.env, len(server), self.env.n
+        live = np.arange(m)
+        srv = np.full(N, OPP)
+        srv[:m] = server
+        pos, vel, spin = _launches(rng, N, srv, env.ball.params)
+        for s in (AGENT, OPP):
+            ids = np.flatnonzero(srv == s)
+            if ids.size:
+                env.reset(ids, (pos[ids], vel[ids], spin[ids]), striker=s)
+        for c in self.controllers:
+            c.reset(np.arange(N))
+        ref = env.referee
+        active = np.zeros(N, bool)
+        active[live] = True
+        skill = np.zeros((N, 2), int)
+        target = np.zeros((N, 2, 2))          # table frame, per player
+        receiver_seen = np.full(N, -1)        # the receiver the last decision was made for
+        pending = np.full((N, 2), -1)         # record index of each player's open stroke
+        hit = np.zeros((N, 2), bool)          # paddle contact since that decision
+        net = np.zeros(N, bool)               # net touched since the last decision
+        rec = {k: [] for k in ("rally", "player", "stroke", "o", "c", "outcome")}
+        strokes_in_rally = np.zeros(N, int)
+        returns = np.zeros(N, int)
+        obs = env.observe()
+
+        def close(ws, player, outcome):
+            for w in ws:
+                k = pending[w, player]
+                if k >= 0:
+                    rec["outcome"][k] = outcome[w] if np.ndim(outcome) else outcome
+                    pending[w, player] = -1
+
+        for _ in range(self.max_steps):
+            open_ = active & ~ref.done
+            if not open_.any():
+                break
+            recv = 1 - ref.striker
+            new = open_ & (recv != receiver_seen)
+            for p in (AGENT, OPP):
+                ws = np.flatnonzero(new & (recv == p))
+                if ws.size == 0:
+                    continue
+                o = obs[p].o[ws].double().numpy()
+                c = np.asarray(strategies[p].act(o, rng), float)
+                own = match.clip_target(c[:, NSKILL:])
+                skill[ws, p] = np.argmax(c[:, :NSKILL], 1)
+                target[ws, p] = own if p == AGENT else -own
+                env.targets[ws, p] = target[ws, p]
+                for j, w in enumerate(ws):
+                    pending[w, p] = len(rec["outcome"])
+                    for key, val in (("rally", w), ("player", p), ("stroke", strokes_in_rally[w]), ("o", o[j]),
+                                     ("c", c[j])):
+                        rec[key].append(val)
+                    rec["outcome"].append(S.MISS)
+                    strokes_in_rally[w] += 1
+                hit[ws, p] = False
+                net[ws] = False
+                receiver_seen[ws] = p
+            actions = [ctl.act(obs[p], torch.as_tensor(skill[:, p]), torch.as_tensor(target[:, p], dtype=torch.float32))
+                       for p, ctl in enumerate(self.controllers)]
+            res = env.step(*actions)
+            obs = res.obs
+            if on_step is not None:
+                on_step(env)
+            ev = res.events
+            who = ev["paddle"].numpy()
+            for p in (AGENT, OPP):
+                hit[:, p] |= who == p
+            net |= ev["net_touch"].numpy()
+            for p in (AGENT, OPP):   # a stroke that landed on the other half
+                ok = np.flatnonzero(active & (pending[:, p] >= 0) & (ref.striker == p) & (ref.phase == BOUNCED))
+                close(ok, p, S.SUCCESS)
+                returns[ok] += 1
+            ended = np.flatnonzero(active & res.done.numpy())
+            for p in (AGENT, OPP):
+                # the winner's open stroke never faced a good ball (the other's went wrong): void
+                won = ended[ref.winner[ended] == p]
+                close(won, p, VOID)
+                close(ended, p, _failure(hit[:, p], net))
+            active[ended] = False
+        for p in (AGENT, OPP):   # rallies still open at the step cap
+            close(np.flatnonzero(active), p, _failure(hit[:, p], net))
+        winner = np.where(ref.done, ref.winner, -1)[:m].copy()
+        keep = np.isin(np.asarray(rec["rally"], int), live) & (np.asarray(rec["outcome"], int) != VOID)
+        records = {k: np.asarray(v)[keep] if v else np.zeros((0,)) for k, v in rec.items()}
+        return winner, returns[:m].copy(), records
+
+
+def stroke_rollouts(controller, n: int, rng: np.random.Generator, env_cfg: EnvConfig | None = None,
+                    max_time: float = 2.5) -> dict:
+    """A rollout table of n strokes of the physical skill controller (the agent,
+    alone in its world) for stroke_model.StrokeModel.fit: launched incoming balls,
+    skills and targets uniform (targets on the far half, table frame = the
+    agent's frame). pos, vel, spin: the incoming ball at the control step before
+    the paddle contact, or where it came closest to the paddle for a miss;
+    speed, topspin: the ball just after the contact; landing: its first bounce
+    on the far half (NaN unless success)."""
+    cfg = dataclasses.replace(env_cfg or EnvConfig(), opponent=False, max_time=max_time)
+    env = TableTennisEnv(cfg)
+    N = env.n
+    cols = {k: [] for k in S.ROLLOUT_COLUMNS}
+    for _ in progress(range(0, n, N), desc="stroke rollouts", unit="batch"):
+        ball = LaunchDistribution().sample(rng, N, env.ball.params)
+        obs = env.reset(None, ball, striker=OPP)
+        controller.reset(np.arange(N))
+        skill = rng.integers(0, NSKILL, N)
+        tgt = np.stack([rng.uniform(0, S.B.HALF_L, N), rng.uniform(-S.B.HALF_W, S.B.HALF_W, N)], 1)
+        env.targets[:, AGENT] = tgt
+        best = np.full(N, np.inf)
+        state_in = np.full((N, 9), np.nan)
+        state_out = np.full((N, 6), np.nan)
+        landing = np.full((N, 2), np.nan)
+        outcome = np.full(N, S.MISS)
+        hit = np.zeros(N, bool)
+        net = np.zeros(N, bool)
+        running = np.ones(N, bool)
+        ref = env.referee
+        for _ in range(int(np.ceil(max_time / env.control_dt)) + 1):
+            if not running.any():
+                break
+            before = np.concatenate([env.ball.pos, env.ball.vel, env.ball.spin], 1)
+            paddle = env.state()[AGENT]["paddle"]
+            d = np.linalg.norm(env.ball.pos - paddle, axis=1)
+            closer = running & ~hit & (d < best)
+            best[closer], state_in[closer] = d[closer], before[closer]
+            a = controller.act(obs[AGENT], torch.as_tensor(skill), torch.as_tensor(tgt, dtype=torch.float32))
+            res = env.step(a)
+            obs = res.obs
+            ev = res.events
+            now = running & ~hit & (ev["paddle"].numpy() == AGENT)
+            state_in[now] = before[now]
+            state_out[now] = np.concatenate([env.ball.vel[now], env.ball.spin[now]], 1)
+            hit |= now
+            net |= running & ev["net_touch"].numpy()
+            ok = running & (ref.striker == AGENT) & (ref.phase == BOUNCED)
+            landing[ok] = ev["table_pos"].numpy()[ok, :2]
+            outcome[ok] = S.SUCCESS
+            finished = ok | (running & res.done.numpy())
+            outcome[finished & ~ok] = _failure(hit, net)[finished & ~ok]
+            running &= ~finished
+        outcome[running] = _failure(hit, net)[running]
+        v_out, w_out = state_out[:, :3], state_out[:, 3:]
+        cols["pos"].append(state_in[:, :3])
+        cols["vel"].append(state_in[:, 3:6])
+        cols["spin"].append(state_in[:, 6:])
+        cols["skill"].append(skill)
+        cols["target"].append(tgt)
+        cols["outcome"].append(outcome)
+        cols["landing"].append(landing)
+        cols["speed"].append(np.linalg.norm(v_out[:, :2], axis=1))
+        cols["topspin"].append(S.topspin_of(np.nan_to_num(v_out), np.nan_to_num(w_out)))
+    table = {k: np.concatenate(v)[:n] for k, v in cols.items()}
+    table["topspin"][table["outcome"] != S.SUCCESS] = np.nan
+    table["speed"][table["outcome"] != S.SUCCESS] = np.nan
+    log.info("physics stroke rollouts: %d strokes, success %.3f, miss %.3f", n,
+             np.mean(table["outcome"] == S.SUCCESS), np.mean(table["outcome"] == S.MISS))
+    return table
