@@ -83,3 +83,24 @@ def test_same_seed_same_match():
     a = game.play((opponents.RandomOpponent(), opponents.RandomOpponent()), 4, np.random.default_rng(5))
     b = game.play((opponents.RandomOpponent(), opponents.RandomOpponent()), 4, np.random.default_rng(5))
     assert np.array_equal(a.records["c"], b.records["c"]) and np.array_equal(a.records["o"], b.records["o"])
+
+
+def test_match_video(tmp_path):
+    import cv2
+
+    from conftest import skip_unless_ci
+    from training.strategy.match_video import render_match
+
+    try:
+        path, results = render_match((HoldController(), HoldController()),
+                                     (opponents.RandomOpponent(), opponents.RandomOpponent()),
+                                     tmp_path / "match.mp4", points=2, width=160, height=96, max_time=2.5)
+    except Exception as exc:  # no GL here
+        skip_unless_ci(f"no OpenGL backend: {exc}")
+    assert path == tmp_path / "match.mp4" and [p.name for p in tmp_path.iterdir()] == ["match.mp4"]
+    assert [w for w, _ in results] == [AGENT, OPP]     # the server wins against a still receiver
+    cap = cv2.VideoCapture(str(path))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert 2 * 10 <= n <= 2 * 76      # two points, each decided within its 2.5 s at 30 frames/s

@@ -49,58 +49,100 @@ def hold_policy(env):
     return lambda obs: [a] * len(env.players)
 
 
+class VideoOut:
+    """An MP4 written atomically (OpenCV's ``mp4v``): frames go to a temp folder
+    beside ``out`` and the file is renamed into place on a clean exit; if no MP4
+    writer opens, PNG frames go into a folder named after the video instead.
+    ``path`` is what was written (after the ``with`` block)."""
+
+    def __init__(self, out, fps: int, width: int, height: int):
+        self.out, self.fps, self.size = Path(out), int(fps), (int(width), int(height))
+        self.path = None
+
+    def __enter__(self):
+        import cv2
+
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        self._dir = Path(tempfile.mkdtemp(prefix=f".{self.out.stem}.", dir=self.out.parent))
+        self._tmp = self._dir / ("video" + self.out.suffix)
+        self._writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self.size)
+        self._frames = None
+        if not self._writer.isOpened():
+            log.warning("no MP4 writer available: writing PNG frames instead")
+            self._frames = self._dir / "frames"
+            self._frames.mkdir()
+        self._k = 0
+        return self
+
+    def write(self, rgb: np.ndarray) -> None:
+        import cv2
+
+        bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+        if self._frames is None:
+            self._writer.write(bgr)
+        else:
+            cv2.imwrite(str(self._frames / f"{self._k:05d}.png"), bgr)
+        self._k += 1
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            self._writer.release()
+            if exc_type is None:
+                if self._frames is None:
+                    self._tmp.replace(self.out)
+                    self.path = self.out
+                else:
+                    target = self.out.with_suffix("")
+                    shutil.rmtree(target, ignore_errors=True)
+                    self._frames.replace(target)
+                    self.path = target
+        finally:
+            shutil.rmtree(self._dir, ignore_errors=True)
+        return False
+
+
+class WorldCamera:
+    """Renders world ``index`` of an env with the ball's recent positions as a trail."""
+
+    def __init__(self, env: TableTennisEnv, index: int = 0, width: int = 640, height: int = 360,
+                 trail: int = 15, camera=None):
+        model = env.model
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        self.env, self.index, self.trail = env, index, trail
+        self.cam = camera or side_camera(distance=5.0, azimuth=-70.0, elevation=-15.0)
+        self.renderer = mujoco.Renderer(model, height, width)
+        self.history = []
+
+    def capture(self) -> np.ndarray:
+        """The current frame (RGB); call once per control step."""
+        self.history = (self.history + [self.env.ball.pos[self.index].copy()])[-self.trail:]
+        self.renderer.update_scene(self.env.get_data(self.index), camera=self.cam)
+        _add_trail(self.renderer.scene, np.array(self.history))
+        return self.renderer.render()
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
 def render_rollout(env: TableTennisEnv, out, seconds: float = 3.0, index: int = 0, policy=None,
                    width: int = 640, height: int = 360, trail: int = 15, camera=None) -> Path:
     """Step ``env`` for ``seconds`` and write world ``index`` to ``out`` (MP4).
 
     ``policy(obs) -> [action per player]`` (default: hold the pose). Returns the
     path written: ``out``, or the PNG folder if no MP4 writer could be opened."""
-    import cv2
-
-    out = Path(out)
     policy = policy or hold_policy(env)
     fps = int(round(1.0 / env.control_dt))
-    model = env.model
-    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-    cam = camera or side_camera(distance=5.0, azimuth=-70.0, elevation=-15.0)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{out.stem}.", dir=out.parent))
-    tmp = tmp_dir / ("video" + out.suffix)
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
-    frames_dir = None
-    if not writer.isOpened():
-        log.warning("no MP4 writer available: writing PNG frames instead")
-        frames_dir = tmp_dir / "frames"
-        frames_dir.mkdir()
-    history = []
+    view = WorldCamera(env, index, width, height, trail, camera)
     obs = env.observe()
     try:
-        with mujoco.Renderer(model, height, width) as renderer:
-            for k in range(int(round(seconds * fps))):
-                history.append(env.ball.pos[index].copy())
-                res = env.step(*policy(obs))
-                obs = res.obs
-                history = history[-trail:]
-                data = env.get_data(index)
-                renderer.update_scene(data, camera=cam)
-                _add_trail(renderer.scene, np.array(history + [env.ball.pos[index]]))
-                rgb = renderer.render()
-                if frames_dir is None:
-                    writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-                else:
-                    cv2.imwrite(str(frames_dir / f"{k:05d}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-        writer.release()
-        if frames_dir is None:
-            tmp.replace(out)
-            return out
-        target = out.with_suffix("")
-        shutil.rmtree(target, ignore_errors=True)
-        frames_dir.replace(target)
-        return target
+        with VideoOut(out, fps, width, height) as video:
+            for _ in range(int(round(seconds * fps))):
+                obs = env.step(*policy(obs)).obs
+                video.write(view.capture())
     finally:
-        writer.release()
-        shutil.rmtree(tmp_dir, ignore_errors=True)
+        view.close()
+    return video.path
 
 
 def main(argv=None) -> int:

@@ -112,7 +112,7 @@ class PhysicsMatch:
         ref = env.referee
         active = np.zeros(N, bool)
         active[live] = True
-        skill = np.zeros((N, 2), int)
+        skill = self.skill = np.zeros((N, 2), int)   # the commanded skill per world and player, now
         target = np.zeros((N, 2, 2))          # table frame, per player
         receiver_seen = np.full(N, -1)        # the receiver the last decision was made for
         pending = np.full((N, 2), -1)         # record index of each player's open stroke
