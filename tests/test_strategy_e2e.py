@@ -35,7 +35,7 @@ def test_train_then_eval_writes_the_report(tmp_path):
         assert set(row["values"]) == set(eval_report.STRATEGY_COLUMNS)
         lo, hi = row["ci"]["win_rate_vs_random"]
         assert 0 <= lo <= row["values"]["win_rate_vs_random"] <= hi <= 1
-    assert "PRIOR-BASED STROKE MODEL" in rep["notes"]
+    assert "STROKE MODEL: stroke_model (prior-based, not physics skill controllers)" in rep["notes"]
     assert (out / "strategy.png").stat().st_size > 1000 and "| iteration_1 |" in (out / "strategy.md").read_text()
 
 

@@ -7,7 +7,11 @@ our last competition iteration (trained against random op) against PPO (the
 same), the paper's numbers beside ours. Confidence intervals (95 %) from the
 points played: Wilson for win rates, normal (mean +- 1.96 sd / sqrt(n)) for
 rounds. Writes eval_report.json (produced_by "stroke_model"), strategy.png,
-strategy.md. Every number comes from the PRIOR-BASED stroke model.
+strategy.md; the stroke model is the run's (prior-based, or fitted on physics
+skill rollouts: run.json's produced_by, repeated in the notes).
+``--physics-skills DIR`` adds the same table, for iterations 0 and N and PPO,
+played in the full physics (both players on DIR's skill controllers):
+eval_report_physics.json (produced_by "physics"), strategy_physics.md.
 """
 from __future__ import annotations
 
@@ -49,17 +53,31 @@ def mean_ci(x: np.ndarray, z: float = Z) -> tuple[float, float, float]:
     return m, m - h, m + h
 
 
-def evaluate(run_dir: Path, out: Path, points: int | None = None, seed: int = 123) -> dict:
+def evaluate(run_dir: Path, out: Path, points: int | None = None, seed: int = 123, physics_skills: Path | None = None,
+             num_envs: int = 16) -> dict:
+    """The tables on the stroke model, or, with ``physics_skills`` (a
+    train-skills folder), in the full physics (training.strategy.physics: both
+    players on that folder's skill controllers) for iterations 0 and N and PPO;
+    files then end in ``_physics``."""
     info = json.loads((run_dir / "run.json").read_text())
     cfg = info["config"]
     n = points or cfg["eval"]["points"]
-    model = StrokeModel.load(run_dir / info["stroke_model"])
     ck = {k: run_dir / v for k, v in info["checkpoints"].items()}
     opps = {"random": opponents.RandomOpponent(), "video": load_policy(ck["video_op"], cfg)}
     N = cfg["iterate"]["iterations"]
     rng = np.random.default_rng(seed)
-    game = match.Match(model)
-    rows = {f"iteration_{i}": {"values": {}, "ci": {}} for i in range(N + 1)}
+    if physics_skills is None:
+        game, its, suffix, produced_by = match.Match(StrokeModel.load(run_dir / info["stroke_model"])), range(N + 1), \
+            "", "stroke_model"
+    else:
+        from training.sim.env import EnvConfig
+        from training.skill_controllers import SkillController
+        from training.strategy.physics import PhysicsMatch
+
+        ctl = [SkillController.load(physics_skills, mode="ours") for _ in range(2)]
+        game = PhysicsMatch(ctl, EnvConfig(num_envs=num_envs, nthread=1, seed=seed))
+        its, suffix, produced_by = sorted({0, N}), "_physics", "physics"
+    rows = {f"iteration_{i}": {"values": {}, "ci": {}} for i in its}
     rows["PPO"] = {"values": {}, "ci": {}}
 
     def measure(row, col, policy, opp, mode):
@@ -78,7 +96,7 @@ def evaluate(run_dir: Path, out: Path, points: int | None = None, seed: int = 12
             continue
         for name in cfg["iterate"]["opponents"]:
             key = f"{mode}_vs_{name}"
-            for i in range(N + 1):
+            for i in its:
                 measure(f"iteration_{i}", prefix + name, load_policy(ck[f"{key}_iter{i}"], cfg), opps[name], mode)
             measure("PPO", prefix + name, load_policy(ck[f"{key}_ppo"], cfg), opps[name], mode)
     if "competition_vs_random_ppo" in ck:
@@ -86,8 +104,11 @@ def evaluate(run_dir: Path, out: Path, points: int | None = None, seed: int = 12
         measure("Ours_vs_PPO", "win_rate_vs_ppo", load_policy(ck[f"competition_vs_random_iter{N}"], cfg),
                 load_policy(ck["competition_vs_random_ppo"], cfg), "competition")
     row_list = [{"name": k, **v} for k, v in rows.items()]
-    notes = (f"PRIOR-BASED STROKE MODEL, not physics skill controllers (training.strategy.stroke_model: a "
-             f"fitted model of a documented skill prior flown with training.sim.ball). {n} points per cell, "
+    world = (f"STROKE MODEL: {info['produced_by']} (training.strategy.stroke_model)" if physics_skills is None else
+             f"FULL PHYSICS: both players humanoids on the skill controllers of {physics_skills} (mode ours), the "
+             f"sim world's referee (training.strategy.physics); strategies trained on the stroke model "
+             f"({info['produced_by']})")
+    notes = (f"{world}. {n} points per cell, "
              f"servers alternate; win rates with 95 % Wilson intervals, rounds (valid returns after the serve) "
              f"with 95 % normal intervals. Demonstrations: {info['demos']}. Iteration 0 = CVAE cloned from "
              f"them. CVAE hidden {cfg['cvae']['hidden']} (paper [1024, 1024, 512]). PPO on the stroke model: "
@@ -95,12 +116,15 @@ def evaluate(run_dir: Path, out: Path, points: int | None = None, seed: int = 12
              f"trained in competition against random op.")
     out.mkdir(parents=True, exist_ok=True)
     sources = [str(run_dir / "run.json"), str(run_dir / info["stroke_model"])]
-    eval_report.save(out / "eval_report.json", {
-        "kind": "strategy", "produced_by": "stroke_model", "sources": sources, "columns": list(COLUMNS),
+    if physics_skills is not None:
+        sources.append(str(physics_skills))
+    eval_report.save(out / f"eval_report{suffix}.json", {
+        "kind": "strategy", "produced_by": produced_by, "sources": sources, "columns": list(COLUMNS),
         "rows": row_list, "reference": eval_report.paper_reference("strategy"), "notes": notes})
-    text = markdown(row_list, notes)
-    base.atomic_write_bytes(out / "strategy.md", text.encode())
-    plot(row_list, N, out / "strategy.png")
+    text = markdown(row_list, notes, "full physics" if physics_skills else "stroke model")
+    base.atomic_write_bytes(out / f"strategy{suffix}.md", text.encode())
+    if physics_skills is None:
+        plot(row_list, N, out / "strategy.png", f"strategy on the stroke model ({info['produced_by'][:60]})")
     print(text)
     return {"rows": row_list, "notes": notes}
 
@@ -113,7 +137,7 @@ def _fmt(row, col):
     return f"{v:.3f} [{lo:.3f}, {hi:.3f}]" if col.startswith("win") else f"{v:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
-def markdown(rows, notes) -> str:
+def markdown(rows, notes, world: str = "stroke model") -> str:
     ref = {r["name"]: r["values"] for r in eval_report.paper_reference("strategy")}
     lines = ["| row | " + " | ".join(f"{c} (ours) | paper" for c in COLUMNS) + " |",
              "|---|" + "---|---|" * len(COLUMNS)]
@@ -121,10 +145,10 @@ def markdown(rows, notes) -> str:
         paper = ref.get(r["name"], {})
         cells = [f"{_fmt(r, c)} | {paper[c] if paper.get(c) is not None else '-'}" for c in COLUMNS]
         lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
-    return "\n".join(["# Strategy: Tables 2 and 3 (stroke model)", "", *lines, "", notes, ""])
+    return "\n".join([f"# Strategy: Tables 2 and 3 ({world})", "", *lines, "", notes, ""])
 
 
-def plot(rows, N, path: Path) -> None:
+def plot(rows, N, path: Path, title: str = "strategy on the stroke model") -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -149,7 +173,7 @@ def plot(rows, N, path: Path) -> None:
         ax.set_xlabel("iteration")
         ax.set_ylabel(label)
         ax.legend(fontsize=7)
-    fig.suptitle("strategy on the prior-based stroke model (not physics skills)")
+    fig.suptitle(title)
     fig.tight_layout()
     base.atomic_write_with(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
     plt.close(fig)
@@ -161,6 +185,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--points", type=int, help="points per table cell (default: the config's eval.points)")
     ap.add_argument("--seed", type=int, default=123)
+    ap.add_argument("--physics-skills", type=Path,
+                    help="also evaluate in the full physics with this train-skills folder's controllers")
+    ap.add_argument("--physics-points", type=int, default=None, help="points per cell in physics (default --points)")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
     setup_logging(-1 if args.quiet else 0)
@@ -169,6 +196,8 @@ def main(argv=None) -> int:
         return 2
     torch.set_num_threads(1)
     evaluate(args.run, args.out, args.points, args.seed)
+    if args.physics_skills:
+        evaluate(args.run, args.out, args.physics_points or args.points, args.seed, physics_skills=args.physics_skills)
     return 0
 
 

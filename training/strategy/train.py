@@ -1,7 +1,9 @@
-"""Train the strategy on the stroke model: python -m training.strategy.train --config C --out DIR
+"""Train the strategy on the stroke model: python -m training.strategy.train --config C --out DIR [--skills S]
 
-Steps: fit the stroke model on a PRIOR-BASED rollout table (no physics skill
-controllers exist yet; see stroke_model), get demonstrations (a
+Steps: fit the stroke model on a PRIOR-BASED rollout table (see stroke_model),
+or, with ``--skills`` (config ``stroke_model: {source: physics, skills: DIR}``),
+on rollouts of that train-skills folder's physical skill controllers
+(training.strategy.physics.stroke_rollouts), get demonstrations (a
 data_schemas.demonstrations file, or synthetic ones from opponents.RulePlayer),
 clone the video op from them, then per mode (competition / cooperation) and
 opponent (random / video) run the iterations 0..N and the PPO baseline.
@@ -63,9 +65,36 @@ def get_demos(cfg: dict, model: S.StrokeModel, out: Path, rng):
     n = len(o)
     demonstrations.save(out / "demos.json", {
         "n": n, "o_layout": list(demonstrations.O_LAYOUT), "c_layout": list(demonstrations.C_LAYOUT),
-        "sources": ["synthetic: training.strategy.opponents.RulePlayer through the prior-based stroke model"]},
+        "sources": [f"synthetic: training.strategy.opponents.RulePlayer through the {model.source} stroke model"]},
         {"o": o, "c": c, "confidence": np.ones(n), "stroke_time": np.zeros(n), "match_index": np.zeros(n, int)})
     return o, c, "synthetic"
+
+
+def fit_stroke_model(sm: dict, rng, threads: int = 1) -> S.StrokeModel:
+    """The stroke model of the config's ``stroke_model`` section: fitted on
+    prior-based rollouts (``source: prior``), or on rollouts of the physical
+    skill controllers of a train-skills folder (``source: physics``, ``skills:
+    DIR``, ``physics_rollouts: N``, ``num_envs``), borrowing from the prior for
+    skills the controllers never land."""
+    table = S.prior_rollouts(sm["rollouts"], rng)
+    prior = S.StrokeModel.fit(table, source="prior")
+    log.info("prior-based stroke model: %d rollouts (success rate %.2f)", len(table["skill"]),
+             np.mean(table["outcome"] == S.SUCCESS))
+    if sm.get("source", "prior") == "prior":
+        return prior
+    if sm["source"] != "physics" or not sm.get("skills"):
+        raise ValueError("stroke_model: source must be prior, or physics with skills: <train-skills folder>")
+    from training.skill_controllers import SkillController
+    from training.sim.env import EnvConfig
+    from training.strategy import physics
+
+    ctl = SkillController.load(sm["skills"], mode=sm.get("mode", "ours"))
+    env = EnvConfig(num_envs=int(sm.get("num_envs", 16)), nthread=threads, seed=int(rng.integers(1 << 30)))
+    table = physics.stroke_rollouts(ctl, int(sm.get("physics_rollouts", 256)), rng, env)
+    model = S.StrokeModel.fit(table, source="physics", fallback=prior)
+    log.info("physics stroke model from %s: %d rollouts, success rate %.3f; borrowed from the prior: %s",
+             sm["skills"], len(table["skill"]), np.mean(table["outcome"] == S.SUCCESS), list(model.borrowed) or "none")
+    return model
 
 
 def run(cfg: dict, out: Path) -> dict:
@@ -74,11 +103,8 @@ def run(cfg: dict, out: Path) -> dict:
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     out.mkdir(parents=True, exist_ok=True)
-    table = S.prior_rollouts(cfg["stroke_model"]["rollouts"], rng)
-    model = S.StrokeModel.fit(table, source="prior")
+    model = fit_stroke_model(cfg["stroke_model"], rng, int(cfg.get("threads", 1)))
     model.save(out / "stroke_model.json")
-    log.info("stroke model fitted on %d prior-based rollouts (success rate %.2f)", len(table["skill"]),
-             np.mean(table["outcome"] == S.SUCCESS))
     o, c, demo_src = get_demos(cfg, model, out, rng)
     log.info("%d demonstrations (%s)", len(o), demo_src)
     ck = out / "checkpoints"
@@ -110,7 +136,10 @@ def run(cfg: dict, out: Path) -> dict:
                 cfg["ppo"]["updates"] * cfg["ppo"]["points"], cfg["ppo"]["updates"], time.time() - t, seed))
             stats[key] = {"iterations": st, "ppo": pst, "iterate_wall_s": wall, "ppo_wall_s": time.time() - t}
     info = {"config": cfg, "demos": demo_src, "stroke_model": "stroke_model.json",
-            "produced_by": "stroke_model (prior-based, not physics skill controllers)",
+            "produced_by": ("stroke_model (prior-based, not physics skill controllers)" if model.source == "prior"
+                            else f"stroke_model fitted on physics skill controller rollouts "
+                                 f"({cfg['stroke_model']['skills']}; borrowed from the prior: "
+                                 f"{list(model.borrowed) or 'none'})"),
             "checkpoints": {k: str(Path(v).relative_to(out)) for k, v in ckpts.items()}, "stats": stats,
             "wall_time_s": time.time() - t0}
     base.atomic_write_bytes(out / "run.json", json.dumps(info, indent=1).encode())
@@ -122,6 +151,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m training.strategy.train", description=__doc__.splitlines()[0])
     ap.add_argument("--config", required=True, type=Path)
     ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--skills", type=Path, help="fit the stroke model on rollouts of this train-skills folder's "
+                                                "controllers (sets stroke_model.source: physics)")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
     setup_logging(-1 if args.quiet else 0)
@@ -130,6 +161,8 @@ def main(argv=None) -> int:
     except (OSError, yaml.YAMLError) as exc:
         print(f"error: {args.config}: {exc}", file=sys.stderr)
         return 2
+    if args.skills:
+        cfg["stroke_model"].update(source="physics", skills=str(args.skills))
     torch.set_num_threads(int(cfg.get("threads", 1)))
     run(cfg, args.out)
     return 0
