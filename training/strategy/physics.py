@@ -5,11 +5,12 @@
 
 Both players are humanoids in a training.sim.env.TableTennisEnv world, each
 driven by a controller with the training.skill_controllers.SkillController
-interface: ``reset(ids)``, ``act(obs, skill, target_xy) -> (N, 31)``. The
+interface: ``reset(ids)``, ``act(obs, skill, target_xy) -> (N, 31)``, the
+target in the player's own frame (that of its o, where it plays from x < 0). The
 strategy acts once per incoming ball: when a player becomes the receiver (the
 serve, or the other player's valid hit) it sees its o in R^18 (its own frame,
 the env's Observation.o) and commands c = (skill one-hot, landing point); the
-controller then plays that skill towards that target (table frame) until the
+controller then plays that skill towards that target until the
 next decision. The env's referee (training.sim.referee) decides every point.
 
 A point starts like the stroke model's (training.strategy.match): the server's
@@ -113,7 +114,7 @@ class PhysicsMatch:
         active = np.zeros(N, bool)
         active[live] = True
         skill = self.skill = np.zeros((N, 2), int)   # the commanded skill per world and player, now
-        target = np.zeros((N, 2, 2))          # table frame, per player
+        target = np.zeros((N, 2, 2))          # per player, in its own (o) frame: what the controller takes
         receiver_seen = np.full(N, -1)        # the receiver the last decision was made for
         pending = np.full((N, 2), -1)         # record index of each player's open stroke
         hit = np.zeros((N, 2), bool)          # paddle contact since that decision
@@ -144,8 +145,8 @@ class PhysicsMatch:
                 c = np.asarray(strategies[p].act(o, rng), float)
                 own = match.clip_target(c[:, NSKILL:])
                 skill[ws, p] = np.argmax(c[:, :NSKILL], 1)
-                target[ws, p] = own if p == AGENT else -own
-                env.targets[ws, p] = target[ws, p]
+                target[ws, p] = own
+                env.targets[ws, p] = own if p == AGENT else -own   # the env's y: table frame
                 for j, w in enumerate(ws):
                     pending[w, p] = len(rec["outcome"])
                     for key, val in (("rally", w), ("player", p), ("stroke", strokes_in_rally[w]), ("o", o[j]),
