@@ -104,3 +104,13 @@ def test_match_video(tmp_path):
     while cap.read()[0]:
         n += 1
     assert 2 * 10 <= n <= 2 * 76      # two points, each decided within its 2.5 s at 30 frames/s
+
+
+def test_missing_skills_are_played_by_one_on_the_same_side():
+    class Partial(HoldController):
+        skills = ("forehand_drive", "backhand_push")
+
+    m = physics.skill_map(Partial())
+    assert [S.SKILLS[k] for k in m] == ["forehand_drive", "forehand_drive", "forehand_drive", "backhand_push",
+                                        "backhand_push"]
+    assert physics.skill_map(HoldController()).tolist() == list(range(5))

@@ -53,6 +53,26 @@ def _failure(hit: np.ndarray, net: np.ndarray) -> np.ndarray:
     return np.where(~hit, S.MISS, np.where(net, S.NET, S.OUT))
 
 
+def skill_map(controller) -> np.ndarray:
+    """Commanded skill index -> the skill the controller plays. A controller
+    trained on fewer skills (a tiny config) plays, for a missing skill, the
+    available one on the same side (forehand / backhand), else its first; said
+    once in the log. The records keep the commanded c."""
+    have = [S.SKILLS.index(k) for k in getattr(controller, "skills", S.SKILLS)]
+    if not have:
+        raise ValueError("the controller has no skills")
+    out = np.arange(NSKILL)
+    for k in range(NSKILL):
+        if k not in have:
+            side = S.SKILLS[k].split("_")[0]
+            same = [h for h in have if S.SKILLS[h].startswith(side)]
+            out[k] = (same or have)[0]
+    if (out != np.arange(NSKILL)).any():
+        log.warning("controller lacks %s: played as %s", [S.SKILLS[k] for k in range(NSKILL) if out[k] != k],
+                    [S.SKILLS[out[k]] for k in range(NSKILL) if out[k] != k])
+    return out
+
+
 def _launches(rng, n, server, params):
     """Incoming balls for n points: struck by ``server`` (array) towards the other player."""
     pos, vel, spin = LaunchDistribution().sample(rng, n, params)   # from x > 0 towards the agent
@@ -75,6 +95,7 @@ class PhysicsMatch:
         cfg = dataclasses.replace(env_cfg or EnvConfig(), opponent=True, max_time=max_time)
         self.env = TableTennisEnv(cfg)
         self.max_steps = int(np.ceil(max_time / self.env.control_dt)) + 1
+        self.maps = [skill_map(c) for c in controllers]
 
     def play(self, strategies, n: int, rng: np.random.Generator, first_server: int = AGENT,
              on_step=None) -> match.MatchResult:
@@ -157,7 +178,8 @@ class PhysicsMatch:
                 hit[ws, p] = False
                 net[ws] = False
                 receiver_seen[ws] = p
-            actions = [ctl.act(obs[p], torch.as_tensor(skill[:, p]), torch.as_tensor(target[:, p], dtype=torch.float32))
+            actions = [ctl.act(obs[p], torch.as_tensor(self.maps[p][skill[:, p]]),
+                               torch.as_tensor(target[:, p], dtype=torch.float32))
                        for p, ctl in enumerate(self.controllers)]
             res = env.step(*actions)
             obs = res.obs
@@ -198,6 +220,7 @@ def stroke_rollouts(controller, n: int, rng: np.random.Generator, env_cfg: EnvCo
     on the far half (NaN unless success)."""
     cfg = dataclasses.replace(env_cfg or EnvConfig(), opponent=False, max_time=max_time)
     env = TableTennisEnv(cfg)
+    played = skill_map(controller)
     N = env.n
     cols = {k: [] for k in S.ROLLOUT_COLUMNS}
     for _ in progress(range(0, n, N), desc="stroke rollouts", unit="batch"):
@@ -224,7 +247,7 @@ def stroke_rollouts(controller, n: int, rng: np.random.Generator, env_cfg: EnvCo
             d = np.linalg.norm(env.ball.pos - paddle, axis=1)
             closer = running & ~hit & (d < best)
             best[closer], state_in[closer] = d[closer], before[closer]
-            a = controller.act(obs[AGENT], torch.as_tensor(skill), torch.as_tensor(tgt, dtype=torch.float32))
+            a = controller.act(obs[AGENT], torch.as_tensor(played[skill]), torch.as_tensor(tgt, dtype=torch.float32))
             res = env.step(a)
             obs = res.obs
             ev = res.events
