@@ -235,6 +235,7 @@ class ImitationTrainer:
         self.ppo = PPO(policy, value, ppo_cfg, norm_dim=sim_obs.S_DIM)
         self.disc = DiscEncoder(PAIR_DIM, cfg.latent_dim, net.disc_hidden)
         self.disc_optim = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc_lr)
+        self.grad_sync = None   # like PPO.grad_sync, for the discriminator step (training.distributed)
         self.obs = task.reset()
 
     @torch.no_grad()
@@ -258,6 +259,8 @@ class ImitationTrainer:
                 loss, stats = disc_loss(self.disc, x_ref, x_agent[idx], z_agent[idx], self.cfg)
                 self.disc_optim.zero_grad(set_to_none=True)
                 loss.backward()
+                if self.grad_sync is not None:
+                    self.grad_sync(list(self.disc.parameters()))
                 self.disc_optim.step()
                 for k, v in stats.items():
                     sums[k] = sums.get(k, 0.0) + v

@@ -26,6 +26,12 @@ after collection, then GAE runs. Ball control adds its task reward to a style
 reward the same way.
 
 The policy covariance is fixed (GaussianPolicy), so there is no entropy term.
+
+Data-parallel hooks (None = single process, unchanged): ``PPO.grad_sync`` is
+called with the policy and value parameters after each minibatch's backward,
+before clipping and the step; ``RunningNorm.batch_reduce`` turns a batch's
+(count, mean, var) into those of every process's batch together.
+training.distributed sets both.
 """
 from __future__ import annotations
 
@@ -69,6 +75,9 @@ class RunningNorm(nn.Module):
     def __init__(self, dim: int, clip: float = 5.0, eps: float = 1e-5):
         super().__init__()
         self.dim, self.clip, self.eps = dim, clip, eps
+        # Optional (n, mean, var) -> (n, mean, var) of the batch over every process
+        # (training.distributed), so that data-parallel copies keep one statistic.
+        self.batch_reduce: Callable | None = None
         self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
         self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
         self.register_buffer("count", torch.tensor(0.0, dtype=torch.float64))
@@ -80,6 +89,8 @@ class RunningNorm(nn.Module):
         if n == 0:
             return
         m, v = x.mean(0), x.var(0, unbiased=False)
+        if self.batch_reduce is not None:
+            n, m, v = self.batch_reduce(n, m, v)
         tot = self.count + n
         delta = m - self.mean
         self.var.copy_((self.var * self.count + v * n + delta ** 2 * self.count * n / tot) / tot)
@@ -141,6 +152,9 @@ class PPO:
         self.optim = torch.optim.Adam([*self.policy.parameters(), *self.value.parameters()], lr=cfg.lr)
         self.updates = 0
         self.samples = 0
+        # Optional grad_sync(parameters), called after backward and before clipping
+        # and the optimiser step (training.distributed averages across processes).
+        self.grad_sync: Callable | None = None
         self._ep_ret = None
         self._ep_len = None
         self.finished = {"return": [], "length": []}   # episodes ended in the last collect
@@ -241,6 +255,8 @@ class PPO:
                     stats.update(extra)
                 self.optim.zero_grad(set_to_none=True)
                 loss.backward()
+                if self.grad_sync is not None:
+                    self.grad_sync([*self.policy.parameters(), *self.value.parameters()])
                 # Clipped apart: the value loss (returns ~ r / (1 - gamma)) would
                 # otherwise own the joint norm and shrink the policy's step.
                 nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
