@@ -43,3 +43,55 @@ imitation:
     disc_batch: 4096          # SPEC
     episode_steps: 500        # SPEC
     latent_steps: [10, 150]   # ours: ASE's resampling interval
+ball_control:             # omega^i on each frozen pi^i (training.ball_control)
+  policies: all           # every imitation policy (5 skills, and universal for the ASE row)
+  # SPEC budget 4e9 samples per policy. Our samples are 15 Hz decisions of 2 control
+  # steps: 4096 worlds x 32 = 131,072 decisions per update; 15,000 updates = 2e9
+  # decisions = 4e9 30 Hz control steps (the paper does not say which it counts).
+  updates: 15000
+  checkpoint_every: 100
+  eval_episodes: 256      # ours: deterministic episodes on fixed launches, before and after
+  task:
+    w_paddle: 0.8         # SPEC
+    w_land: 0.8           # SPEC
+    w_style: 0.2          # SPEC
+    decision_steps: 2     # SPEC: 15 Hz over the 30 Hz imitation policy
+    episode_steps: 90     # ours: 3 s at 30 Hz, one launch per episode
+    target_x: [0.3, 1.2]  # ours: random targets on the opponent's half
+    target_y: [-0.6, 0.6]
+  ppo:
+    horizon: 32           # 4096 x 32 decisions = 131,072 per update (262,144 control steps; SPEC 258,944 tuples)
+    gamma: 0.99           # SPEC
+    lam: 0.95             # SPEC
+    clip: 0.2             # SPEC
+    lr: 0.00001           # SPEC
+    epochs: 5             # ours, as imitation
+    minibatch_size: 16384 # SPEC
+  net:
+    policy_hidden: [1024, 512]   # SPEC
+    value_hidden: [1024, 512]    # ours: the paper does not give it
+    policy_variance: 0.01        # SPEC
+mixer:                    # omega^m over pi^u and every skill with a ball control (training.mixer)
+  skills: all
+  updates: 15000          # SPEC budget as ball control
+  checkpoint_every: 100
+  eval_episodes: 255      # a multiple of the 5 skills
+  task:
+    w_paddle: 0.8
+    w_land: 0.8
+    w_style: 0.2          # with the commanded skill's discriminator
+    decision_steps: 2     # SPEC 15 Hz
+    episode_steps: 90
+    switch_prob: 0.05     # ours: the paper switches commands within a rally, rate not given
+  ppo:
+    horizon: 32
+    gamma: 0.99
+    lam: 0.95
+    clip: 0.2
+    lr: 0.00001
+    epochs: 5
+    minibatch_size: 16384
+  net:
+    policy_hidden: [1024, 512]   # SPEC (the mixer's size is not given; ball control's)
+    value_hidden: [1024, 512]
+    policy_variance: 0.01

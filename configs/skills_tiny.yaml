@@ -34,3 +34,38 @@ imitation:
     disc_batch: 256
     episode_steps: 150
     latent_steps: [10, 60]
+ball_control:             # omega^i on each frozen pi^i (training.ball_control); SPEC sizes in skills_paper.yaml
+  policies: all           # every imitation policy above; "universal" is the ASE row's ball control
+  updates: 6
+  checkpoint_every: 3
+  eval_episodes: 8        # deterministic episodes on fixed launches, before and after
+  task:
+    decision_steps: 2     # 15 Hz decisions over the 30 Hz imitation policy (SPEC)
+    episode_steps: 60     # 2 s (ours; paper config 3 s): the launch is met within about 1.2 s
+  ppo:
+    horizon: 16           # decisions per world: 16 x 16 = 256 samples per update
+    lr: 0.0003
+    epochs: 2
+    minibatch_size: 128
+  net:
+    policy_hidden: [64, 64]   # SPEC [1024, 512]
+    value_hidden: [64, 64]
+    policy_variance: 0.01     # SPEC
+mixer:                    # omega^m over pi^u and every skill with a ball control (training.mixer)
+  skills: all
+  updates: 4
+  checkpoint_every: 2
+  eval_episodes: 8
+  task:
+    decision_steps: 2
+    episode_steps: 60
+    switch_prob: 0.05     # a new random command per decision with this chance (ours)
+  ppo:
+    horizon: 16
+    lr: 0.0003
+    epochs: 2
+    minibatch_size: 128
+  net:
+    policy_hidden: [64, 64]
+    value_hidden: [64, 64]
+    policy_variance: 0.01

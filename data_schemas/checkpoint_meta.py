@@ -9,7 +9,8 @@ meta
                     "strategy" (f, CVAE), "held_out_discriminator" (D_test^i),
                     "ppo_strategy" (the PPO baseline)
     skill           one of skills.SKILLS, "universal", or null:
-                    imitation: a skill or "universal"; ball_control and
+                    imitation: a skill or "universal"; ball_control: a skill or
+                    "universal" (the ASE row's one ball control, on pi^u);
                     held_out_discriminator: a skill; mixer: null or "universal";
                     strategy, ppo_strategy: null
     obs_dim         input size of the network
@@ -33,7 +34,7 @@ POLICIES = ("imitation", "ball_control", "mixer", "strategy", "held_out_discrimi
 
 _ALLOWED_SKILLS = {
     "imitation": (*SKILLS, "universal"),
-    "ball_control": SKILLS,
+    "ball_control": (*SKILLS, "universal"),   # "universal": the ASE row's one ball control, on pi^u
     "held_out_discriminator": SKILLS,
     "mixer": (None, "universal"),
     "strategy": (None,),

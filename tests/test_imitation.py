@@ -111,6 +111,8 @@ def _tiny_cfg(tmp_path, updates=3, every=2):
     cfg["imitation"]["checkpoint_every"] = every
     cfg["imitation"]["eval_steps"] = 10
     cfg["imitation"]["ppo"]["horizon"] = 16
+    cfg.pop("ball_control", None)   # those phases are tested in test_skill_controllers
+    cfg.pop("mixer", None)
     path = tmp_path / "cfg.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path

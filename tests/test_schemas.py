@@ -748,11 +748,11 @@ def test_eval_case_rules(tmp_path):
 def test_checkpoint_rules(tmp_path):
     path = tmp_path / "ck.json"
     _, meta, _ = checkpoint_example()
-    for policy, skill in (("ball_control", "universal"), ("strategy", "forehand_drive"), ("mixer", "forehand_push"),
+    for policy, skill in (("strategy", "forehand_drive"), ("mixer", "forehand_push"),
                           ("held_out_discriminator", None), ("imitation", None)):
         expect_error(path, "meta.skill", checkpoint_meta.save, path, {**meta, "policy": policy, "skill": skill},
                      contains=policy)
-    for policy, skill in (("imitation", "universal"), ("mixer", None), ("mixer", "universal"),
+    for policy, skill in (("imitation", "universal"), ("ball_control", "universal"), ("mixer", None), ("mixer", "universal"),
                           ("strategy", None), ("ppo_strategy", None), ("held_out_discriminator", "backhand_push")):
         checkpoint_meta.save(path, {**meta, "policy": policy, "skill": skill, "latent_dim": None})
     expect_error(path, "meta.skill", checkpoint_meta.save, path, {**meta, "skill": "lob"})

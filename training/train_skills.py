@@ -1,4 +1,4 @@
-"""train-skills: held-out discriminators, then the imitation policies.
+"""train-skills: held-out discriminators, the imitation policies, then ball control and the mixer.
 
     python -m training.train_skills --config configs/skills_tiny.yaml \
         [--motions PATH] [--out DIR] [--resume] [--seed N]
@@ -11,10 +11,26 @@ under --out (default <data>/checkpoints/skills):
     imitation/<name>/latest.pt/.json    every update (atomic): what --resume loads
     imitation/<name>/update_<k>.pt/.json  every checkpoint_every updates
     imitation/<name>/final.pt/.json     when the policy's updates are done
-    tb/<name>/                      TensorBoard event files
+    imitation/<name>/summary.yaml   first/last update stats, evaluation before/after
+    ball_control/<name>/...         omega^<name> on imitation/<name> (training.ball_control),
+                                    the same files; config section ``ball_control``
+    mixer/...                       omega^m (training.mixer) over pi^u and every skill with
+                                    a ball control; config section ``mixer``
+    tb/<name>/, tb/ball_control_<name>/, tb/mixer/   TensorBoard event files
 
 <name> is a skill or "universal" (every skill's motions). Each .pt has a
-checkpoint_meta JSON beside it holding the full resolved config.
+checkpoint_meta JSON beside it holding the full resolved config (ball control and
+mixer: with the checkpoints they stand on as inputs). Ball control and mixer run
+after the imitation policies they need (their final.json); a config without the
+section skips that phase. Their evaluation: deterministic episodes on fixed
+launches and targets (ball_control.evaluate: hit rate, landing rate and error).
+
+Data-parallel (training.distributed): under torchrun every rank trains the same
+policy on its own worlds and seed (rank 0 keeps --seed), gradients and normaliser
+statistics are averaged, rank 0 alone writes checkpoints, logs and TensorBoard;
+``samples`` in checkpoint_meta counts every rank's (``world_size`` beside it):
+
+    python -m torch.distributed.run --nproc_per_node 2 -m training.train_skills --config ...
 
 Resume: ``latest.pt`` holds the networks, optimisers, normalisers, update and
 sample counters and every random generator, written after each update, so a
@@ -38,7 +54,8 @@ import yaml
 from core import log as core_log
 from core import paths
 from data_schemas import base, checkpoint_meta
-from training import discriminators, imitation, ppo
+from data_schemas.skills import SKILLS
+from training import ball_control, discriminators, distributed, imitation, mixer, ppo
 from training.motions import MotionSet
 from training.sim.env import EnvConfig
 
@@ -97,8 +114,9 @@ def _meta(cfg, trainer, net, name, wall, seed) -> dict:
     return {"policy": "imitation", "skill": name, "obs_dim": trainer.task.obs_dim,
             "action_dim": trainer.task.act_dim, "latent_dim": trainer.cfg.latent_dim,
             "network": {"hidden": list(net.policy_hidden), "activation": "relu"}, "config": cfg,
-            "training": {"samples": int(trainer.ppo.samples), "updates": int(trainer.ppo.updates),
-                         "wall_time_s": float(wall), "seed": int(seed)}}
+            "training": {"samples": int(trainer.ppo.samples) * distributed.world_size(),
+                         "updates": int(trainer.ppo.updates), "wall_time_s": float(wall), "seed": int(seed),
+                         "world_size": distributed.world_size()}}
 
 
 def _blob(trainer, wall, before=None) -> dict:
@@ -109,12 +127,12 @@ def _blob(trainer, wall, before=None) -> dict:
 
 
 def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bool, seed: int) -> dict:
-    from torch.utils.tensorboard import SummaryWriter
     ic = cfg["imitation"]
     folder = out / "imitation" / name
     folder.mkdir(parents=True, exist_ok=True)
     total, every = int(ic["updates"]), int(ic.get("checkpoint_every", 10))
-    trainer, net = build_trainer(cfg, motions, name, seed)
+    rank = distributed.rank()
+    trainer, net = build_trainer(cfg, motions, name, distributed.rank_seed(seed, rank))
     wall0, before = 0.0, None
     latest = folder / "latest.pt"
     if resume and latest.is_file():
@@ -129,19 +147,23 @@ def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bo
         ppo.set_rng_state(blob["rng"])
         trainer.task.rng.bit_generator.state = blob["task_rng"]
         trainer.task.gen.set_state(blob["task_gen"])
+        if rank:   # the checkpoint holds rank 0's generators
+            distributed.reseed(trainer, distributed.resume_seed(seed, rank, trainer.ppo.updates))
         wall0, before = blob["wall_time_s"], blob.get("eval_before")
         log.info("%s: resumed at update %d (%d samples)", name, trainer.ppo.updates, trainer.ppo.samples)
     if trainer.ppo.updates >= total and (folder / "final.json").is_file():
         log.info("%s: already trained (%d updates)", name, trainer.ppo.updates)
         return {}
-    writer = SummaryWriter(str(out / "tb" / name), purge_step=trainer.ppo.updates)
-    judge = _eval_setup(cfg, motions, name, out, seed)
+    distributed.attach(trainer)
+    writer = distributed.summary_writer(out / "tb" / name, purge_step=trainer.ppo.updates)
+    judge = _eval_setup(cfg, motions, name, out, seed) if distributed.is_main() else None
     if before is None:   # the untrained policy's figures; a resume keeps the first run's
         before = _evaluate(judge, trainer, writer)
     t_start = time.perf_counter()
     first = last = None
-    for _ in core_log.progress(range(trainer.ppo.updates, total), desc=f"imitation {name}", unit="update"):
-        stats = trainer.update()
+    for _ in core_log.progress(range(trainer.ppo.updates, total), desc=f"imitation {name}", unit="update",
+                               enabled=distributed.is_main()):
+        stats = distributed.mean_stats(trainer.update())
         k = trainer.ppo.updates
         for key, v in stats.items():
             writer.add_scalar(f"{name}/{key}", v, k)
@@ -149,12 +171,16 @@ def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bo
         last = stats
         wall = wall0 + time.perf_counter() - t_start
         meta = _meta(cfg, trainer, net, name, wall, seed)
-        _save_pt(latest, _blob(trainer, wall, before), meta)
-        if k % every == 0 or k == total:
-            _save_pt(folder / f"update_{k:06d}.pt", _blob(trainer, wall, before), meta)
+        if distributed.is_main():
+            _save_pt(latest, _blob(trainer, wall, before), meta)
+            if k % every == 0 or k == total:
+                _save_pt(folder / f"update_{k:06d}.pt", _blob(trainer, wall, before), meta)
     after = _evaluate(judge, trainer, writer)
     writer.close()
     wall = wall0 + time.perf_counter() - t_start
+    if not distributed.is_main():
+        distributed.barrier()   # rank 0 writes final.pt, which the next phase loads
+        return {}
     _save_pt(folder / "final.pt", _blob(trainer, wall, before), _meta(cfg, trainer, net, name, wall, seed))
     if first and last:
         log.info("%s: %d updates; reward %.3f -> %.3f, episode length %s -> %s", name, trainer.ppo.updates,
@@ -163,6 +189,7 @@ def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bo
         log.info("%s: evaluation (deterministic, fixed starts) before %s, after %s", name, before, after)
     result = {"first": first, "last": last, "eval_before": before, "eval_after": after}
     base.atomic_write_bytes(folder / "summary.yaml", yaml.safe_dump(result, sort_keys=False).encode())
+    distributed.barrier()
     return result
 
 
@@ -197,11 +224,186 @@ def _evaluate(judge, trainer, writer):
     return res
 
 
+# ----------------------------------------------------------------------------- ball control, mixer
+def _control_parts(cfg: dict, kind: str):
+    sec = cfg[kind]
+    return (_dc(EnvConfig, cfg.get("env", {})), _dc(ball_control.ControlConfig, sec.get("task", {})),
+            _dc(ball_control.ControlNetConfig, sec.get("net", {})), _dc(ppo.PPOConfig, sec.get("ppo", {})))
+
+
+def _final(out: Path, *parts) -> Path:
+    path = out.joinpath(*parts, "final.json")
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not trained (needed by the next phase); check the config's policies")
+    return path
+
+
+def control_names(cfg: dict, imitation_names) -> list[str]:
+    want = cfg["ball_control"].get("policies", "all")
+    if want == "all":
+        return list(imitation_names)
+    return list(want)
+
+
+def mixer_skills(cfg: dict, out: Path) -> list[str]:
+    want = cfg["mixer"].get("skills", "all")
+    have = [s for s in SKILLS if (out / "ball_control" / s / "final.json").is_file()]
+    skills = have if want == "all" else [s for s in SKILLS if s in want]
+    if not skills:
+        raise ValueError(f"mixer: no skill with a trained ball control under {out / 'ball_control'}")
+    for s in skills:
+        _final(out, "ball_control", s)
+    return skills
+
+
+def _check_rate(low_cfg: dict, env_cfg: EnvConfig, path: Path) -> None:
+    k = low_cfg.get("env", {}).get("physics_steps", EnvConfig.physics_steps)
+    if k != env_cfg.physics_steps:
+        raise ValueError(f"{path}: imitation policy trained at physics_steps {k}, this config runs "
+                         f"{env_cfg.physics_steps}; they must match (the policy's control rate)")
+
+
+def build_control_task(cfg: dict, out: Path, kind: str, name: str, seed: int, num_envs: int | None = None):
+    """The ball-control (kind "ball_control", on imitation/<name>) or mixer task,
+    and the checkpoints it stands on (for provenance)."""
+    env_cfg, task_cfg, _, _ = _control_parts(cfg, kind)
+    if num_envs:
+        env_cfg = dataclasses.replace(env_cfg, num_envs=num_envs)
+    ppo.seed_everything(seed)
+    if kind == "ball_control":
+        path = _final(out, "imitation", name)
+        pi, disc, low_cfg = ball_control.load_imitation(path)
+        _check_rate(low_cfg, env_cfg, path)
+        return ball_control.BallControlTask(env_cfg, task_cfg, pi, disc, seed), [path]
+    skills = mixer_skills(cfg, out)
+    u_path = _final(out, "imitation", "universal")
+    pi_u, _, low_cfg = ball_control.load_imitation(u_path)
+    _check_rate(low_cfg, env_cfg, u_path)
+    pis, discs, omegas, inputs = [], [], [], [u_path]
+    for s in skills:
+        p, d, _ = ball_control.load_imitation(_final(out, "imitation", s))
+        pis.append(p)
+        discs.append(d)
+        omegas.append(ball_control.load_ball_control(_final(out, "ball_control", s)))
+        inputs += [_final(out, "imitation", s), _final(out, "ball_control", s)]
+    return mixer.MixerTask(env_cfg, task_cfg, pi_u, skills, pis, omegas, discs, seed), inputs
+
+
+def _control_meta(cfg, kind, name, trainer, net, wall, seed) -> dict:
+    return {"policy": kind, "skill": name if kind == "ball_control" else "universal",
+            "obs_dim": trainer.task.obs_dim, "action_dim": trainer.task.act_dim,
+            "latent_dim": ball_control.LATENT_DIM,
+            "network": {"hidden": list(net.policy_hidden), "activation": "relu"}, "config": cfg,
+            "training": {"samples": int(trainer.ppo.samples) * distributed.world_size(),
+                         "updates": int(trainer.ppo.updates), "wall_time_s": float(wall), "seed": int(seed),
+                         "world_size": distributed.world_size()}}
+
+
+def _control_eval(cfg, out, kind, name, seed):
+    """A separate task of eval_episodes worlds, one episode each on fixed launches
+    and targets (the same before and after training); mixer: skills in turn."""
+    n = int(cfg[kind].get("eval_episodes", 0))
+    if not n:
+        return None
+    task, _ = build_control_task(cfg, out, kind, name, seed + 7, num_envs=n)
+    launches = ball_control.eval_launches(n, 12345, task.cfg, task.env.ball.params)
+    if kind == "mixer":
+        task.fixed_command = np.arange(n) % len(task.skills)
+    return task, launches
+
+
+def _control_evaluate(judge, trainer, writer, tag):
+    if judge is None:
+        return None
+    task, launches = judge
+    res = ball_control.evaluate(lambda o: trainer.ppo.act(o, deterministic=True), task, launches)
+    for k, v in res.items():
+        writer.add_scalar(f"eval_{tag}/{k}", v, trainer.ppo.updates)
+    return res
+
+
+def train_control(cfg: dict, kind: str, name: str, out: Path, resume: bool, seed: int) -> dict:
+    """Ball control omega^<name> or the mixer, with imitation's checkpoint and resume scheme."""
+    sec = cfg[kind]
+    folder = out / kind / name if kind == "ball_control" else out / "mixer"
+    tag = f"ball_control_{name}" if kind == "ball_control" else "mixer"
+    folder.mkdir(parents=True, exist_ok=True)
+    total, every = int(sec["updates"]), int(sec.get("checkpoint_every", 10))
+    _, task_cfg, net, ppo_cfg = _control_parts(cfg, kind)
+    rank = distributed.rank()
+    task, inputs = build_control_task(cfg, out, kind, name, distributed.rank_seed(seed, rank))
+    trainer = ball_control.ControlTrainer(task, net, ppo_cfg)
+    wall0, before = 0.0, None
+    latest = folder / "latest.pt"
+    if resume and latest.is_file():
+        try:
+            checkpoint_meta.verify_weights(latest.with_suffix(".json"))
+        except (base.SchemaError, FileNotFoundError) as e:
+            log.warning("%s: %s; resuming from the .pt itself", tag, e)
+        blob = torch.load(latest, map_location="cpu", weights_only=False)
+        trainer.load_state_dict(blob["trainer"])
+        ppo.set_rng_state(blob["rng"])
+        if rank:   # the checkpoint holds rank 0's generators
+            distributed.reseed(trainer, distributed.resume_seed(seed, rank, trainer.ppo.updates))
+        trainer.obs = task.reset()   # fresh episodes, as imitation's resume
+        wall0, before = blob["wall_time_s"], blob.get("eval_before")
+        log.info("%s: resumed at update %d (%d samples)", tag, trainer.ppo.updates, trainer.ppo.samples)
+    if trainer.ppo.updates >= total and (folder / "final.json").is_file():
+        log.info("%s: already trained (%d updates)", tag, trainer.ppo.updates)
+        return {}
+    extra = {"policy_variance": net.policy_variance, "decision_steps": task_cfg.decision_steps,
+             "skills": list(getattr(task, "skills", [name]))}
+
+    def save(path, wall):
+        blob = {"trainer": trainer.state_dict(), "rng": ppo.rng_state(), "wall_time_s": wall,
+                "eval_before": before, **extra}
+        base.atomic_write_with(path, lambda tmp: torch.save(blob, tmp))
+        meta = {**_control_meta(cfg, kind, name, trainer, net, wall, seed), "weights_file": path.name,
+                "weights_sha256": base.sha256_file(path)}
+        checkpoint_meta.save(path.with_suffix(".json"), meta, inputs)
+
+    distributed.attach(trainer)
+    writer = distributed.summary_writer(out / "tb" / tag, purge_step=trainer.ppo.updates)
+    judge = _control_eval(cfg, out, kind, name, seed) if distributed.is_main() else None
+    if before is None:
+        before = _control_evaluate(judge, trainer, writer, tag)
+    t_start = time.perf_counter()
+    first = last = None
+    for _ in core_log.progress(range(trainer.ppo.updates, total), desc=tag, unit="update",
+                               enabled=distributed.is_main()):
+        stats = distributed.mean_stats(trainer.update())
+        k = trainer.ppo.updates
+        for key, v in stats.items():
+            writer.add_scalar(f"{tag}/{key}", v, k)
+        first = first or stats
+        last = stats
+        wall = wall0 + time.perf_counter() - t_start
+        if distributed.is_main():
+            save(latest, wall)
+            if k % every == 0 or k == total:
+                save(folder / f"update_{k:06d}.pt", wall)
+    after = _control_evaluate(judge, trainer, writer, tag)
+    writer.close()
+    if not distributed.is_main():
+        distributed.barrier()   # rank 0 writes final.pt, which the next phase loads
+        return {}
+    save(folder / "final.pt", wall0 + time.perf_counter() - t_start)
+    if first and last:
+        log.info("%s: %d updates; reward %.3f -> %.3f", tag, trainer.ppo.updates, first["reward"], last["reward"])
+    if before is not None:
+        log.info("%s: evaluation (deterministic, fixed launches) before %s, after %s", tag, before, after)
+    result = {"first": first, "last": last, "eval_before": before, "eval_after": after}
+    base.atomic_write_bytes(folder / "summary.yaml", yaml.safe_dump(result, sort_keys=False).encode())
+    distributed.barrier()
+    return result
+
+
 def run(cfg: dict, motions_path: Path, out: Path, resume: bool = False) -> dict:
     torch.set_num_threads(int(cfg["torch_threads"]))
     seed = int(cfg["seed"])
     out.mkdir(parents=True, exist_ok=True)
-    base.atomic_write_bytes(out / "resolved_config.yaml", yaml.safe_dump(cfg, sort_keys=False).encode())
+    if distributed.is_main():
+        base.atomic_write_bytes(out / "resolved_config.yaml", yaml.safe_dump(cfg, sort_keys=False).encode())
     env_cfg = _dc(EnvConfig, cfg.get("env", {}))
     control_dt = env_cfg.physics_steps / 120.0
     motions = MotionSet.load(motions_path, control_dt=control_dt)
@@ -213,13 +415,22 @@ def run(cfg: dict, motions_path: Path, out: Path, resume: bool = False) -> dict:
         done = resume and all((folder / f"d_test_{s}.json").is_file() for s in motions.skills)
         if done:
             log.info("held-out discriminators already trained")
-        else:
+        elif distributed.is_main():   # small and not data-parallel: rank 0 trains them, the others wait
             results["held_out"] = discriminators.train_all(motions, folder, _dc(discriminators.HeldOutConfig, ho),
                                                            seed=seed, config=copy.deepcopy(cfg))
+        distributed.barrier()
     elif ho is not None:
         log.warning("held-out discriminators need 2+ skills; the library has %s: skipped", motions.skills)
-    for i, name in enumerate(policy_names(cfg, motions)):
+    names = policy_names(cfg, motions)
+    for i, name in enumerate(names):
         results["imitation"][name] = train_policy(cfg, motions, name, out, resume, seed + 1000 * i)
+    if cfg.get("ball_control") is not None:
+        results["ball_control"] = {}
+        for i, name in enumerate(control_names(cfg, names)):
+            results["ball_control"][name] = train_control(cfg, "ball_control", name, out, resume,
+                                                          seed + 100_000 + 1000 * i)
+    if cfg.get("mixer") is not None:
+        results["mixer"] = train_control(cfg, "mixer", "universal", out, resume, seed + 200_000)
     return results
 
 
@@ -232,7 +443,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("-v", "--verbose", action="count", default=0)
     a = ap.parse_args(argv)
-    core_log.setup_logging(a.verbose)
+    ctx = distributed.init_from_env()
+    core_log.setup_logging(a.verbose if ctx.is_main else -1)
     cfg = load_config(a.config, {"seed": a.seed})
     motions = a.motions or paths.stage_dir("motions") / "motion_library.json"
     if not Path(motions).is_file():
@@ -240,7 +452,10 @@ def main(argv=None) -> int:
         return 2
     out = a.out or paths.stage_dir("checkpoints") / "skills"
     cfg["motions"], cfg["out"] = str(Path(motions).resolve()), str(Path(out).resolve())
-    run(cfg, Path(motions), Path(out), a.resume)
+    try:
+        run(cfg, Path(motions), Path(out), a.resume)
+    finally:
+        distributed.shutdown()
     log.info("wrote %s", out)
     return 0
 
