@@ -16,7 +16,7 @@ export TT_DATA := $(abspath $(DATA))
 STAMP := $(VENV)/.setup-done
 
 .PHONY: help setup test fixtures sample-mocap demo segment retarget annotate ball-cases render \
-        train-skills eval-skills train-strategy eval-strategy bench clean
+        train-skills eval-skills train-strategy eval-strategy match-video bench clean
 
 help:
 	@echo "make demo      set up and run every built stage on the built-in sample data"
@@ -49,7 +49,7 @@ segment: sample-mocap
 	$(PY) -m pipeline.mocap.segment --mocap $(MOCAP) --out $(DATA)/segments $(if $(LABELS),--labels $(LABELS))
 
 # Stages whose issues have not landed yet: they say so and fail, never fake an output.
-NOT_BUILT = annotate:6 eval-skills:7
+NOT_BUILT = annotate:6
 define not_built
 	@echo "make $@: this stage is not built yet (issue #$(1)); nothing was written." >&2; exit 2
 endef
@@ -80,20 +80,38 @@ SKILLS_CONFIG ?= configs/skills_tiny.yaml
 train-skills: setup
 	@test -e $(DATA)/motions/motion_library.json || $(MAKE) --no-print-directory retarget
 	$(PY) -m training.train_skills --config $(SKILLS_CONFIG) --motions $(DATA)/motions/motion_library.json --out $(DATA)/checkpoints/skills --seed $(SEED)
-eval-skills: setup ; $(call not_built,7)
-# Strategy on the PRIOR-BASED stroke model (no physics skill controllers yet, issue #7).
+# Table 1 shape: ASE / ET-like / Ours rows of the skill controllers on random launches and the ball-log cases.
+EPISODES ?=
+eval-skills: setup
+	@test -e $(DATA)/checkpoints/skills/resolved_config.yaml || $(MAKE) --no-print-directory train-skills
+	@test -e $(DATA)/eval_cases/eval_cases.json || $(MAKE) --no-print-directory ball-cases
+	$(PY) -m training.eval_skills --skills $(DATA)/checkpoints/skills --cases $(DATA)/eval_cases/eval_cases.json --out $(DATA)/reports/skills --seed $(SEED) $(if $(EPISODES),--episodes $(EPISODES))
+# Strategy: trained on the stroke model; evaluated there and, when skill controllers
+# exist ($(SKILLS)), also in the full physics, plus a match video.
 STRATEGY_CONFIG ?= configs/strategy_tiny.yaml
+SKILLS ?= $(DATA)/checkpoints/skills
+PHYSICS_POINTS ?= 16
+# STROKE_MODEL=physics: fit the stroke model on rollouts of $(SKILLS)'s controllers (else the skill prior).
+STROKE_MODEL ?= prior
 train-strategy: setup
-	$(PY) -m training.strategy.train --config $(STRATEGY_CONFIG) --out $(DATA)/checkpoints/strategy
+	$(if $(filter physics,$(STROKE_MODEL)),@test -e $(SKILLS)/resolved_config.yaml || $(MAKE) --no-print-directory train-skills)
+	$(PY) -m training.strategy.train --config $(STRATEGY_CONFIG) --out $(DATA)/checkpoints/strategy $(if $(filter physics,$(STROKE_MODEL)),--skills $(SKILLS))
 eval-strategy: setup
 	@test -e $(DATA)/checkpoints/strategy/run.json || $(MAKE) --no-print-directory train-strategy
-	$(PY) -m training.strategy.eval --run $(DATA)/checkpoints/strategy --out $(DATA)/reports/strategy
+	$(PY) -m training.strategy.eval --run $(DATA)/checkpoints/strategy --out $(DATA)/reports/strategy \
+		$(if $(wildcard $(SKILLS)/resolved_config.yaml),--physics-skills $(SKILLS) --physics-points $(PHYSICS_POINTS))
+match-video: setup
+	@test -e $(DATA)/checkpoints/strategy/run.json || $(MAKE) --no-print-directory train-strategy
+	@test -e $(SKILLS)/resolved_config.yaml || $(MAKE) --no-print-directory train-skills
+	$(PY) -m training.strategy.match_video --run $(DATA)/checkpoints/strategy --skills $(SKILLS) --out $(DATA)/reports/strategy/match.mp4 --seed $(SEED)
 
 demo: fixtures
 	$(PY) -m training.scene --summary --render $(DATA)/sample/scene.png
-	$(MAKE) --no-print-directory segment retarget ball-cases render train-skills eval-strategy
+	$(MAKE) --no-print-directory segment retarget ball-cases render train-skills eval-skills
+	$(MAKE) --no-print-directory train-strategy STROKE_MODEL=physics
+	$(MAKE) --no-print-directory eval-strategy match-video
 	@echo
-	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions), ball-cases ($(DATA)/eval_cases), render ($(DATA)/reports/sim_preview.mp4), train-skills (tiny) and eval-strategy (tiny, stroke model)."
+	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions), ball-cases ($(DATA)/eval_cases), render ($(DATA)/reports/sim_preview.mp4), train-skills and eval-skills (tiny: $(DATA)/reports/skills), train-strategy (tiny, stroke model fitted on the tiny skills' physics rollouts), eval-strategy (stroke model and full physics: $(DATA)/reports/strategy) and match-video ($(DATA)/reports/strategy/match.mp4)."
 	@echo "demo: not built yet, skipped: $(NOT_BUILT)  (stage:issue)"
 
 clean:

@@ -114,3 +114,42 @@ def test_missing_skills_are_played_by_one_on_the_same_side():
     assert [S.SKILLS[k] for k in m] == ["forehand_drive", "forehand_drive", "forehand_drive", "backhand_push",
                                         "backhand_push"]
     assert physics.skill_map(HoldController()).tolist() == list(range(5))
+
+
+def test_train_on_physics_rollouts_and_evaluate_in_physics(tmp_path):
+    """The same strategy harness end to end on (barely trained) physics skill controllers."""
+    import json
+
+    import yaml
+    from test_skill_controllers import SK, _cfg
+
+    from data_schemas import eval_report
+    from training import motions as M
+    from training import train_skills
+    from training.strategy import eval as strategy_eval
+    from training.strategy import train as strategy_train
+
+    torch.set_num_threads(1)
+    lib = M.synthetic_library(tmp_path / "lib", skills=SK, motions_per_skill=1, n_frames=30)
+    skills = tmp_path / "skills"
+    assert train_skills.main(["--config", str(_cfg(tmp_path, 1, 1)), "--motions", str(lib), "--out", str(skills)]) == 0
+    cfg = yaml.safe_load(open("configs/strategy_tiny.yaml"))
+    cfg["stroke_model"].update(rollouts=600, physics_rollouts=40, num_envs=8)
+    cfg["demos"]["points"] = 40
+    cfg["iterate"].update(iterations=1, points=40, modes=["competition"], opponents=["random"])
+    cfg["ppo"].update(updates=1, points=40)
+    cfg["cvae"].update(steps_init=20, steps_iter=10)
+    path = tmp_path / "strategy.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    run = tmp_path / "run"
+    assert strategy_train.main(["--config", str(path), "--out", str(run), "--skills", str(skills), "-q"]) == 0
+    model = S.StrokeModel.load(run / "stroke_model.json")
+    assert model.source == "physics"
+    assert "physics skill controller rollouts" in json.loads((run / "run.json").read_text())["produced_by"]
+    out = tmp_path / "eval"
+    strategy_eval.evaluate(run, out, points=8, physics_skills=skills, num_envs=8)
+    rep = eval_report.load(out / "eval_report_physics.json").meta
+    assert rep["produced_by"] == "physics" and "FULL PHYSICS" in rep["notes"]
+    assert [r["name"] for r in rep["rows"]] == ["iteration_0", "iteration_1", "PPO", "Ours_vs_PPO"]
+    assert 0.0 <= rep["rows"][0]["values"]["win_rate_vs_random"] <= 1.0
+    assert (out / "strategy_physics.md").is_file()

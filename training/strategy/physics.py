@@ -223,11 +223,13 @@ def stroke_rollouts(controller, n: int, rng: np.random.Generator, env_cfg: EnvCo
     played = skill_map(controller)
     N = env.n
     cols = {k: [] for k in S.ROLLOUT_COLUMNS}
-    for _ in progress(range(0, n, N), desc="stroke rollouts", unit="batch"):
+    starts = range(0, n, N)
+    every = rng.permutation(np.arange(len(starts) * N) % NSKILL)   # every skill about equally often
+    for start in progress(starts, desc="stroke rollouts", unit="batch"):
         ball = LaunchDistribution().sample(rng, N, env.ball.params)
         obs = env.reset(None, ball, striker=OPP)
         controller.reset(np.arange(N))
-        skill = rng.integers(0, NSKILL, N)
+        skill = every[start:start + N]
         tgt = np.stack([rng.uniform(0, S.B.HALF_L, N), rng.uniform(-S.B.HALF_W, S.B.HALF_W, N)], 1)
         env.targets[:, AGENT] = tgt
         best = np.full(N, np.inf)
