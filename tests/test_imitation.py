@@ -13,6 +13,7 @@ from training import imitation as I
 from training import motions as M
 from training import scene, train_skills
 from training.networks import DiscEncoder, GaussianPolicy
+from training.ppo import PPOConfig
 from training.sim.env import EnvConfig
 
 REPO = Path(__file__).resolve().parents[1]
@@ -175,3 +176,19 @@ def test_resume_restores_state(library, tmp_path):
     blob3 = torch.load(out / "imitation" / "forehand_drive" / "update_000002.pt", weights_only=False)
     for k, v in blob["trainer"]["ppo"]["policy"].items():   # the update-2 snapshot was not rewritten
         assert torch.equal(blob3["trainer"]["ppo"]["policy"][k], v)
+
+
+def test_latent_init_gain_makes_the_first_layer_depend_more_on_z(library):
+    motions = M.MotionSet.load(library).subset(["forehand_drive"])
+    task = I.ImitationTask(motions, EnvConfig(num_envs=2, nthread=1), I.ImitationConfig(latent_dim=8), seed=0)
+    net = I.NetConfig(policy_hidden=(32, 32), value_hidden=(32, 32), disc_hidden=(32,))
+    spread = {}
+    for gain in (1.0, 8.0):
+        cfg = I.ImitationConfig(latent_dim=8, latent_init_gain=gain)
+        torch.manual_seed(0)
+        tr = I.ImitationTrainer(task, motions, cfg, net, PPOConfig(horizon=4, minibatch_size=8), seed=0)
+        w = tr.ppo.policy.mean_net[0].weight
+        spread[gain] = (w[:, -8:].norm().item(), w[:, :-8].norm().item())
+    # the same init up to the z columns, which are exactly 8x
+    assert spread[8.0][1] == pytest.approx(spread[1.0][1], rel=1e-6)
+    assert spread[8.0][0] == pytest.approx(8 * spread[1.0][0], rel=1e-6)

@@ -49,6 +49,7 @@ class ImitationConfig:
     kappa: float = 1.0              # vMF concentration of q(z | s, s')
     grad_penalty: float = 5.0       # on reference samples (SPEC)
     diversity_weight: float = 0.01  # (SPEC)
+    latent_init_gain: float = 1.0   # x the policy's first-layer weights on z at init (see ImitationTrainer)
     encoder_weight: float = 1.0
     logit_reg: float = 0.01         # L2 on the discriminator head (keeps logits bounded)
     disc_lr: float = 1e-5
@@ -231,6 +232,12 @@ class ImitationTrainer:
         self.task, self.motions, self.cfg = task, motions, cfg
         self.rng = np.random.default_rng(seed + 3)
         policy = GaussianPolicy(task.obs_dim, task.act_dim, net.policy_hidden, net.policy_variance)
+        # A unit z in 64-d has components ~0.125 beside ~1 for the normalised s, so
+        # at init the policy hardly depends on z; once it ignores z the diversity
+        # gradient (quadratic in the action difference) vanishes too. A gain > 1
+        # starts it z-dependent (ours; 1 = the plain init).
+        with torch.no_grad():
+            policy.mean_net[0].weight[:, -cfg.latent_dim:] *= cfg.latent_init_gain
         value = ValueNet(task.obs_dim, net.value_hidden)
         self.ppo = PPO(policy, value, ppo_cfg, norm_dim=sim_obs.S_DIM)
         self.disc = DiscEncoder(PAIR_DIM, cfg.latent_dim, net.disc_hidden)
