@@ -25,3 +25,15 @@ def real_bvh() -> Path:
     if not path.is_file():
         skip_unless_ci(f"real capture not found at {path} (set TT_SHARED)")
     return path
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One torch thread per test: the small nets here only contend on 2 cores, and
+    results then do not depend on the machine's thread count."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

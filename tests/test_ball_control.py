@@ -16,14 +16,6 @@ from training.sim.env import EnvConfig
 R = B.RADIUS
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_paddle_reward_before_and_after_the_touch():
     d = torch.tensor([[0.3, 0.4, 0.0], [0.0, 0.0, 0.0], [0.3, 0.4, 0.0]])
     r = BC.paddle_reward(d, torch.tensor([False, False, True]))

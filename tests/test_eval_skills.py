@@ -25,14 +25,6 @@ TWO = ("forehand_drive", "backhand_push")
 HC = ES.HarnessConfig(episodes=4, num_envs=4, max_hits=3, nthread=1)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def library(tmp_path_factory):
     return M.synthetic_library(tmp_path_factory.mktemp("lib"), skills=TWO, motions_per_skill=1, n_frames=30)

@@ -25,14 +25,6 @@ def library(tmp_path_factory):
                                motions_per_skill=1, n_frames=30)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_ase_reward_constructed():
     z = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
     mu = torch.tensor([[1.0, 0.0], [1.0, 0.0]])

@@ -5,12 +5,11 @@ import math
 import numpy as np
 import pytest
 import torch
+from test_ball_control import _disc
 
 from data_schemas.skills import SKILLS
 from training import ball_control as BC
 from training import mixer
-from training.motions import PAIR_DIM
-from training.networks import DiscEncoder
 from training.sim.env import EnvConfig
 
 
@@ -60,14 +59,6 @@ class _Omega:
         z = torch.zeros(s.shape[0], BC.LATENT_DIM)
         z[:, self.k] = 1.0
         return z
-
-
-def _disc(bias):
-    d = DiscEncoder(PAIR_DIM, latent_dim=4, hidden=())
-    with torch.no_grad():
-        d.disc_head.weight.zero_()
-        d.disc_head.bias.fill_(bias)
-    return d
 
 
 @pytest.fixture(scope="module")

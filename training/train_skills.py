@@ -126,6 +126,22 @@ def _blob(trainer, wall, before=None) -> dict:
             "act_offset": t.act_offset, "act_scale": t.act_scale}
 
 
+def _resume(trainer, latest: Path, tag: str, seed: int, rank: int) -> dict:
+    """Load ``latest.pt`` into the trainer and the global generators; returns the blob.
+
+    The .pt is renamed into place whole; a kill between it and its JSON leaves
+    the JSON one update behind, rewritten after the next update."""
+    try:
+        checkpoint_meta.verify_weights(latest.with_suffix(".json"))
+    except (base.SchemaError, FileNotFoundError) as e:
+        log.warning("%s: %s; resuming from the .pt itself", tag, e)
+    blob = torch.load(latest, map_location="cpu", weights_only=False)
+    trainer.load_state_dict(blob["trainer"])
+    ppo.set_rng_state(blob["rng"])
+    log.info("%s: resumed at update %d (%d samples)", tag, trainer.ppo.updates, trainer.ppo.samples)
+    return blob
+
+
 def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bool, seed: int) -> dict:
     ic = cfg["imitation"]
     folder = out / "imitation" / name
@@ -136,21 +152,12 @@ def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bo
     wall0, before = 0.0, None
     latest = folder / "latest.pt"
     if resume and latest.is_file():
-        # The .pt is renamed into place whole; a kill between it and its JSON
-        # leaves the JSON one update behind, rewritten after the next update.
-        try:
-            checkpoint_meta.verify_weights(latest.with_suffix(".json"))
-        except (base.SchemaError, FileNotFoundError) as e:
-            log.warning("%s: %s; resuming from the .pt itself", name, e)
-        blob = torch.load(latest, map_location="cpu", weights_only=False)
-        trainer.load_state_dict(blob["trainer"])
-        ppo.set_rng_state(blob["rng"])
+        blob = _resume(trainer, latest, name, seed, rank)
         trainer.task.rng.bit_generator.state = blob["task_rng"]
         trainer.task.gen.set_state(blob["task_gen"])
         if rank:   # the checkpoint holds rank 0's generators
             distributed.reseed(trainer, distributed.resume_seed(seed, rank, trainer.ppo.updates))
         wall0, before = blob["wall_time_s"], blob.get("eval_before")
-        log.info("%s: resumed at update %d (%d samples)", name, trainer.ppo.updates, trainer.ppo.samples)
     if trainer.ppo.updates >= total and (folder / "final.json").is_file():
         log.info("%s: already trained (%d updates)", name, trainer.ppo.updates)
         return {}
@@ -336,18 +343,11 @@ def train_control(cfg: dict, kind: str, name: str, out: Path, resume: bool, seed
     wall0, before = 0.0, None
     latest = folder / "latest.pt"
     if resume and latest.is_file():
-        try:
-            checkpoint_meta.verify_weights(latest.with_suffix(".json"))
-        except (base.SchemaError, FileNotFoundError) as e:
-            log.warning("%s: %s; resuming from the .pt itself", tag, e)
-        blob = torch.load(latest, map_location="cpu", weights_only=False)
-        trainer.load_state_dict(blob["trainer"])
-        ppo.set_rng_state(blob["rng"])
+        blob = _resume(trainer, latest, tag, seed, rank)
         if rank:   # the checkpoint holds rank 0's generators
             distributed.reseed(trainer, distributed.resume_seed(seed, rank, trainer.ppo.updates))
         trainer.obs = task.reset()   # fresh episodes, as imitation's resume
         wall0, before = blob["wall_time_s"], blob.get("eval_before")
-        log.info("%s: resumed at update %d (%d samples)", tag, trainer.ppo.updates, trainer.ppo.samples)
     if trainer.ppo.updates >= total and (folder / "final.json").is_file():
         log.info("%s: already trained (%d updates)", tag, trainer.ppo.updates)
         return {}
