@@ -1,0 +1,582 @@
+"""Detect and track the ball in broadcast frames (2D, pixels).
+
+Streaming API::
+
+    tracker = BallTracker(width, height, fps, table_mask=None)
+    for frame in video:                                   # video_io.Frame or images
+        det = tracker.update(frame.image, frame.time, frame.index)   # Detection or None
+        tracker.recovered                                 # earlier frames' points this update settled
+        tracker.retracted                                 # earlier frames whose points it withdrew
+
+``track_ball(frames, fps) -> BallTrack`` runs it over an iterable of frames
+(arrays frame, t, u, v, conf, kind), ``write_track_csv(track, path)`` writes
+the ``ball3d.read_track`` CSV (t,u,v,conf, plus frame and kind columns),
+atomically. Memory is O(1) in the clip length (two past frames at reduced
+size, the last three frames' candidates, at most MAX_TRACKS hypotheses of
+HISTORY points each).
+
+Candidates, per frame. The ball is small, bright, ball coloured and moving:
+- motion, at half size from about 720p up (speed): where the image became
+  brighter than both one and two frames before (the signed double
+  difference > DIFF_THRESH grey levels), so the ball's old positions and
+  still things (the scoreboard, the table's lines) drop out;
+- colour: a blob is kept if its brightest pixels are ball coloured (orange:
+  hue 4-24, saturation >= 145; white: unsaturated and bright, or bluish
+  over the blue table; skin and wood of the players are less saturated) or
+  if its pixels changed the way an orange ball changes a pixel (red up,
+  blue down: a blurred, washed-out streak keeps that); the score 0..1 is
+  the fraction that do, under MIN_COLOUR the blob is dropped;
+- shape: in a window round the blob, the connected patch of ``_ballness``
+  (max(R - B, min(B, G, R))) round its peak, above half-way from the
+  window's border level to the peak, must not reach the border (lines, the net, a player's edge
+  do); its weighted centroid is the ball's centre: the whole ball, and a
+  blur streak's middle (mid-exposure). Blobs up to ``max_area`` px;
+- ``table_mask`` (bool (H, W), optional): where the ball may be;
+  candidates outside it are dropped.
+A frame where over CUT_FRACTION of the pixels change is a shot cut: the
+history and the tracks restart.
+
+Tracker: up to MAX_TRACKS hypotheses, each a constant-acceleration Kalman
+filter per image axis (pixels, frames). A track starts from a candidate now
+and one in each of two of the last three frames (one frame may be missing)
+that move consistently (speed under ``max_speed`` px/frame, off a straight
+line by under START_ACCEL px/frame^2, mostly ball coloured). Each frame the
+tracks, best first, take the candidate nearest their prediction inside the
+gate (GATE_PX + GATE_SPEED * speed + GATE_MISS * missed frames: hits and
+bounces change the velocity at once) if it is at least TRACK_COLOUR ball
+coloured; a track that misses more than ``max_bridge`` frames ends. The
+best track (score: hits times colour, plus speed: a ball flies, a player's
+highlight drifts; less per miss) with MIN_HITS detections reports its
+detection; on a change of track its recent points replace the previous
+one's. A gap a track bridges is reported when it finds the ball again
+(``recovered``), the points on the chord between the two detections; a
+track that never does reports no guesses. Confidence: detected points
+0.5..1 from the candidate's colour score and its distance to the
+prediction; bridged points 0.4 * 0.7^k at the k-th missed frame.
+
+Evaluation (tests): a detection is a true positive if the ball is visible in
+that frame and the detection is within 5 px of its true centre; a detection
+on a frame where the ball is not in the image or more than 5 px away is a
+false positive; a detection on a frame where the ball is occluded or
+dropped but within 5 px of its true centre counts neither way; a visible
+ball without a true positive is a false negative.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable
+
+import cv2
+import numpy as np
+
+DIFF_THRESH = 22          # grey levels: the ball is this much brighter than before
+LAGS = (1, 2)             # frames back it is compared with
+MIN_AREA = 2              # px
+MAX_EDGE_FRACTION = 0.0   # of a candidate window's border that may be bright (else not a compact object)
+MIN_COLOUR = 0.25         # candidates less ball-coloured than this are dropped
+TRACK_COLOUR = 0.45       # and a live track takes only candidates at least this ball-coloured
+CUT_FRACTION = 0.08       # changed pixels of a shot cut
+START_ACCEL = 6.0         # px/frame^2: three starting points must be near a line
+GATE_PX = 8.0             # px: gate around the prediction ...
+GATE_SPEED = 0.5          # ... plus this times the speed in px/frame
+GATE_MISS = 6.0           # ... plus this per missed frame
+MAX_TRACKS = 4            # hypotheses kept at once
+HISTORY = 8               # points each keeps (reported when it becomes the best)
+MIN_HITS = 4              # detections before a track is believed (its earlier points come back then)
+MEAS_SIGMA = 1.0          # px: candidate centre noise
+ACCEL_SIGMA = 1.5         # px/frame^2: process noise (jerk integrated over a frame)
+
+
+@dataclasses.dataclass
+class Detection:
+    index: int
+    t: float
+    u: float
+    v: float
+    conf: float
+    kind: str                 # "detected" or "bridged"
+
+
+@dataclasses.dataclass
+class BallTrack:
+    frame: np.ndarray         # (N,) int frame index
+    t: np.ndarray             # (N,) s
+    u: np.ndarray             # (N,) px
+    v: np.ndarray
+    conf: np.ndarray          # (N,) 0..1
+    kind: np.ndarray          # (N,) str "detected"/"bridged"
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+
+@dataclasses.dataclass
+class _Candidate:
+    u: float
+    v: float
+    area: int
+    colour: float             # 0..1 ball-colour score
+
+
+def _ballness(patch: np.ndarray) -> np.ndarray:
+    """float32 image, high on a white or an orange ball: max(R - B, min(B, G, R)).
+    White ~ 240, orange ~ 220; a grey floor, the blue table and skin or wood
+    stay near or under 100 (grey brightness would not tell an orange ball
+    from a mid-grey floor)."""
+    p = patch.astype(np.int16)
+    return np.maximum(p[..., 2] - p[..., 0], p.min(axis=2)).astype(np.float32)
+
+
+def _object(win: np.ndarray):
+    """(weights, mask) of the compact bright object in a window, or None: the
+    connected pixels round the peak above half-way from the border's level to
+    the peak (other bright things may share the window), none of them on the
+    border; the peak at least DIFF_THRESH above the level."""
+    border = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
+    level = float(np.median(border))
+    peak = float(win.max())
+    if peak - level < DIFF_THRESH:
+        return None
+    bright = (win > 0.5 * (level + peak)).astype(np.uint8)
+    # the bright patch holding the peak (other bright things may share the window)
+    _, lab = cv2.connectedComponents(bright, connectivity=8)
+    bright = lab == lab.flat[int(np.argmax(win))]
+    edge = np.concatenate([bright[0], bright[-1], bright[1:-1, 0], bright[1:-1, -1]])
+    if edge.mean() > MAX_EDGE_FRACTION:
+        return None
+    return np.where(bright, win - level, 0.0), bright
+
+
+def _change_colour(now: np.ndarray, before: np.ndarray) -> np.ndarray:
+    """uint8 mask of pixels whose change from ``before`` to ``now`` (BGR) is
+    the change an orange ball brings (the ball's colour minus the
+    background's, scaled by how much of the pixel it covers): red up, green
+    not much down, blue down. A blurred orange streak keeps that even where
+    its own colour is washed out; a player getting brighter (shading, skin,
+    wood) raises blue too. (A white ball's change looks like a player's
+    brightening over the blue table, so white is judged by its colour only.)"""
+    d = now.astype(np.int16) - before.astype(np.int16)
+    db, dg, dr = d[..., 0], d[..., 1], d[..., 2]
+    orange = (dr > DIFF_THRESH) & (20 * db < -3 * dr) & (5 * dg > -dr)
+    return orange.astype(np.uint8) * 255
+
+
+class _Kalman:
+    """Constant acceleration, both axes share the matrices; units px and frames."""
+
+    def __init__(self, p3: np.ndarray):
+        # p3: (3, 2) consecutive positions, oldest first
+        vel = p3[2] - p3[1]
+        acc = p3[2] - 2 * p3[1] + p3[0]
+        self.x = np.stack([p3[2], vel, acc])              # (3, 2): pos, vel, acc
+        self.P = np.diag([MEAS_SIGMA ** 2, 2 * MEAS_SIGMA ** 2, 6 * MEAS_SIGMA ** 2])
+        self.F = np.array([[1, 1, 0.5], [0, 1, 1], [0, 0, 1.0]])
+        g = np.array([[1 / 6], [0.5], [1.0]])
+        self.Q = ACCEL_SIGMA ** 2 * (g @ g.T)
+
+    def predict(self):
+        self.x = self.F @ self.x
+        self.P = self.F @ self.P @ self.F.T + self.Q
+        return self.x[0]
+
+    def update(self, z):
+        S = self.P[0, 0] + MEAS_SIGMA ** 2
+        K = self.P[:, 0] / S
+        self.x = self.x + K[:, None] * (np.asarray(z) - self.x[0])[None]
+        self.P = self.P - np.outer(K, self.P[0])
+
+    @property
+    def speed(self) -> float:
+        return float(np.linalg.norm(self.x[1]))
+
+
+def _check_frame(frame, width, height) -> np.ndarray:
+    if not isinstance(frame, np.ndarray):
+        raise ValueError(f"frame must be a numpy array (H, W, 3) uint8 BGR, got {type(frame).__name__}")
+    if frame.dtype != np.uint8:
+        raise ValueError(f"frame must be uint8 BGR, got dtype {frame.dtype}")
+    if frame.shape != (height, width, 3):
+        raise ValueError(f"frame must have shape ({height}, {width}, 3), got {frame.shape}")
+    return frame
+
+
+class BallTracker:
+    """Streaming ball detector and tracker (see the module doc)."""
+
+    def __init__(self, width: int, height: int, fps: float, table_mask: np.ndarray | None = None,
+                 max_bridge: int = 5, max_area: int | None = None, max_speed: float | None = None):
+        for name, val in (("width", width), ("height", height)):
+            if not isinstance(val, (int, np.integer)) or val < 16:
+                raise ValueError(f"{name} must be a whole number of pixels >= 16, got {val!r}")
+        if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be a positive number, got {fps!r}")
+        if table_mask is not None:
+            table_mask = np.asarray(table_mask)
+            if table_mask.shape != (height, width):
+                raise ValueError(f"table_mask must have shape ({height}, {width}), got {table_mask.shape}")
+            table_mask = table_mask.astype(bool)
+        self.width, self.height, self.fps = int(width), int(height), float(fps)
+        self.table_mask = table_mask
+        self.ds = 2 if width >= 960 else 1          # motion at half size from about 720p up
+        self.max_bridge = int(max_bridge)
+        diag = math.hypot(width, height)
+        # the largest blob: a blurred ball streak at 1080p is a few hundred px
+        self.max_area = int(max_area if max_area is not None else 0.003 * width * height)
+        # fastest image motion: a 30 m/s smash seen across the frame
+        self.max_speed = float(max_speed if max_speed is not None else 0.06 * diag * 50 / fps)
+        self.reset()
+
+    def reset(self) -> None:
+        self._grey: list[np.ndarray] = []           # the last LAGS[-1] grey frames (reduced size)
+        self._small: list[np.ndarray] = []          # and in colour
+        self._cands: list[tuple[int, float, list[_Candidate]]] = []   # the last three frames' candidates
+        self._tracks: list[_Track] = []
+        self._shown: _Track | None = None          # the track reported last
+        self._shown_index = -1                      # and the frame it last reported
+        self.recovered: list[Detection] = []
+        self.retracted: list[int] = []
+
+    # ---------------------------------------------------------------- candidates
+    def _candidates(self, frame, grey, small) -> list[_Candidate] | None:
+        """Ball candidates of this frame; None at a shot cut. The motion and
+        colour masks are computed at 1 / self.ds of the size (speed), the
+        centre and the colour score at full size."""
+        g1, g2 = (self._grey[-lag] for lag in LAGS)
+        sgrey = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+        if np.count_nonzero(cv2.absdiff(sgrey[::2, ::2], g1[::2, ::2]) > 40) > CUT_FRACTION * sgrey[::2, ::2].size:
+            return None
+        # saturating subtraction: only what became brighter than both frames before counts
+        moving = cv2.min(cv2.subtract(sgrey, g1), cv2.subtract(sgrey, g2))
+        _, mask = cv2.threshold(moving, DIFF_THRESH, 255, cv2.THRESH_BINARY)
+        hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+        coloured = cv2.inRange(hsv, (4, 120, 110), (24, 255, 255))          # loose: refined below
+        coloured |= cv2.inRange(hsv, (0, 0, 150), (180, 80, 255))
+        coloured |= cv2.inRange(hsv, (95, 0, 140), (130, 140, 255))
+        changed = _change_colour(small, self._small[-LAGS[-1]])
+        moving = mask
+        mask = cv2.dilate(mask & (coloured | changed), np.ones((3, 3), np.uint8))
+        n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        ds = self.ds
+        area = stats[1:, cv2.CC_STAT_AREA] * ds * ds
+        side = np.maximum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) * ds
+        keep = np.flatnonzero((area >= MIN_AREA) & (area <= self.max_area) & (side <= 4 * math.sqrt(self.max_area))) + 1
+        out = []
+        strict = cv2.inRange(hsv, (4, 145, 120), (24, 255, 255))           # _colour's classes, reduced size
+        strict |= cv2.inRange(hsv, (0, 0, 170), (180, 50, 255))
+        strict |= cv2.inRange(hsv, (95, 0, 150), (130, 130, 255))
+        for k in keep:
+            # ball coloured itself, or what changed there changed the way a
+            # passing ball changes a pixel (a blurred streak keeps little colour)
+            sx, sy, sw, sh = stats[k, :4]
+            mov = moving[sy:sy + sh, sx:sx + sw] > 0
+            if not mov.any():
+                continue
+            chg = float(np.mean(changed[sy:sy + sh, sx:sx + sw][mov] > 0))
+            if max(chg, float(np.mean(strict[sy:sy + sh, sx:sx + sw][mov] > 0))) < 0.5 * MIN_COLOUR:
+                continue                                 # cheap test first: most player blobs stop here
+            x, y, w, h, a = stats[k] * ds
+            found = self._centre(frame, x, y, w, h)
+            if found is None:
+                continue
+            u, v, sl, bright = found
+            colour = max(self._colour(frame[sl], bright), chg)
+            if colour < MIN_COLOUR:
+                continue
+            if self.table_mask is not None and not self.table_mask[min(int(round(v)), self.height - 1),
+                                                                   min(int(round(u)), self.width - 1)]:
+                continue
+            out.append(_Candidate(u, v, int(a), colour))
+        return out, sgrey
+
+    def _centre(self, frame, x, y, w, h):
+        """(u, v, window slices, object mask) of the ball near a moving blob
+        (box x, y, w, h), or None if nothing there is a compact object (see
+        ``_object``; the window is the box grown by half its size). The
+        weighted centroid is the whole ball's centre, not just the part that
+        moved, and a blur streak's middle. A streak washed out into a
+        mid-grey floor does not stand out this way and is missed."""
+        m = max(3, max(w, h) // 2 + 2)
+        x0, y0 = max(0, x - m), max(0, y - m)
+        x1, y1 = min(self.width, x + w + m), min(self.height, y + h + m)
+        sl = (slice(y0, y1), slice(x0, x1))
+        win = _ballness(frame[sl])
+        found = _object(win)
+        if found is None:
+            return None
+        wgt, bright = found
+        tot = wgt.sum()
+        ys, xs = np.mgrid[y0:y1, x0:x1]
+        return float((wgt * xs).sum() / tot), float((wgt * ys).sum() / tot), sl, bright
+
+    @staticmethod
+    def _colour(patch, blob) -> float:
+        """0..1: how ball-coloured the blob's brightest pixels are."""
+        px = patch[blob]
+        if len(px) > 4:
+            px = px[np.argsort(px.sum(1))[-max(2, len(px) // 3):]]
+        hsv = cv2.cvtColor(px.reshape(-1, 1, 3), cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(float)
+        hue, sat, val = hsv[:, 0], hsv[:, 1], hsv[:, 2]
+        # orange stays saturated even half blurred into the table; skin and
+        # wood of the same hue are much less saturated
+        orange = (hue >= 4) & (hue <= 24) & (sat >= 145) & (val >= 120)
+        # white, or white blurred into a blue table (bluish, brighter than the table)
+        white = ((sat <= 50) & (val >= 170)) | ((hue >= 95) & (hue <= 130) & (sat <= 130) & (val >= 150))
+        return float(np.mean(orange | white))
+
+    # ---------------------------------------------------------------- tracking
+    def _starts(self, cands_now, index, t) -> list[tuple[np.ndarray, list[Detection], list[float]]]:
+        """Possible new tracks, best first: a candidate now and one in each of
+        two of the last three frames (one may be missing: a frame the ball was
+        hidden in) moving consistently. Each: the positions the filter starts
+        from (the last three frames, on the fitted motion), the points (the
+        skipped frame bridged on the chord) and the candidates' colours."""
+        frames = [f for f in self._cands if f[0] >= index - 3]
+        found = []
+        for a in range(len(frames)):
+            for b in range(a + 1, len(frames)):
+                (ia, ta, ca), (ib, tb, cb) = frames[a], frames[b]
+                for c2 in cands_now:
+                    for c1 in cb:
+                        step = (index - ib)
+                        v = np.array([c2.u - c1.u, c2.v - c1.v]) / step
+                        speed = float(np.hypot(*v))
+                        if speed > self.max_speed or speed < 0.5:
+                            continue
+                        for c0 in ca:
+                            # c0 on the line back from c1 at that speed, within the start tolerance
+                            back = np.array([c1.u, c1.v]) - v * (ib - ia)
+                            acc = float(np.hypot(c0.u - back[0], c0.v - back[1])) / max(1, (ib - ia) * step)
+                            if acc > START_ACCEL:
+                                continue
+                            score = c0.colour + c1.colour + c2.colour - 0.05 * acc - 0.3 * (index - ia - 2)
+                            if score >= 1.5:         # mostly ball-coloured
+                                found.append((score, (ia, ta, c0), (ib, tb, c1), c2, v))
+        found.sort(key=lambda f: -f[0])
+        out, used = [], set()
+        for _, (ia, ta, c0), (ib, tb, c1), c2, v in found:   # each candidate starts one track at most
+            trip = (c0, c1, c2)
+            if used & {id(c) for c in trip}:
+                continue
+            used |= {id(c) for c in trip}
+            now = np.array([c2.u, c2.v])
+            p3 = np.array([now - 2 * v, now - v, now])
+            pts = [Detection(ia, ta, c0.u, c0.v, 0.5 + 0.3 * c0.colour, "detected")]
+            for i in range(ia + 1, index):
+                if i == ib:
+                    pts.append(Detection(ib, tb, c1.u, c1.v, 0.5 + 0.3 * c1.colour, "detected"))
+                else:                                # the skipped frame: on the chord
+                    lo, hi = (c0, ia), ((c1, ib) if i < ib else (c2, index))
+                    sfrac = (i - lo[1]) / (hi[1] - lo[1])
+                    ti = ta + (i - ia) * (t - ta) / (index - ia)
+                    pts.append(Detection(i, ti, lo[0].u + sfrac * (hi[0].u - lo[0].u),
+                                         lo[0].v + sfrac * (hi[0].v - lo[0].v), 0.4, "bridged"))
+            pts.append(Detection(index, t, c2.u, c2.v, 0.5 + 0.3 * c2.colour, "detected"))
+            out.append((p3, pts, [c0.colour, c1.colour, c2.colour]))
+        return out
+
+    def update(self, frame: np.ndarray, t: float, index: int) -> Detection | None:
+        """Process one frame (BGR uint8, the tracker's size); the ball's
+        detection in it (detected or bridged) or None."""
+        frame = _check_frame(frame, self.width, self.height)
+        if not math.isfinite(t):
+            raise ValueError(f"frame time must be finite, got {t!r}")
+        self.recovered, self.retracted = [], []
+        grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        small = frame if self.ds == 1 else cv2.resize(frame, (self.width // self.ds, self.height // self.ds),
+                                                      interpolation=cv2.INTER_AREA)
+        if len(self._grey) < LAGS[-1]:
+            self._grey.append(cv2.cvtColor(small, cv2.COLOR_BGR2GRAY))
+            self._small.append(small)
+            return None
+        found = self._candidates(frame, grey, small)
+        if found is None:                           # a cut: start afresh from this frame
+            self.reset()
+            self._grey = [cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)]
+            self._small = [small]
+            return None
+        cands, sgrey = found
+        self._grey = (self._grey + [sgrey])[-LAGS[-1]:]
+        self._small = (self._small + [small])[-LAGS[-1]:]
+        # every live track takes the candidate nearest its prediction, best tracks first
+        free = list(cands)
+        for tr in sorted(self._tracks, key=lambda tr: -tr.score):
+            pred = tr.kf.predict()
+            gate = GATE_PX + GATE_SPEED * tr.kf.speed + GATE_MISS * tr.missed
+            best = None
+            for c in free:
+                dist = math.hypot(c.u - pred[0], c.v - pred[1])
+                if c.colour < TRACK_COLOUR:          # weakly coloured: may start a track, never feeds one
+                    continue
+                if dist <= gate and (best is None or dist - 4.0 * c.colour < best[0]):
+                    best = (dist - 4.0 * c.colour, c, dist)
+            if best is not None:
+                _, c, dist = best
+                free.remove(c)
+                tr.kf.update((c.u, c.v))
+                tr.hit(Detection(index, t, c.u, c.v, 0.5 + 0.3 * c.colour + 0.2 * max(0.0, 1 - dist / gate),
+                                 "detected"), c.colour)
+            else:
+                tr.missed += 1
+                if 0 <= pred[0] < self.width and 0 <= pred[1] < self.height:
+                    tr.push(Detection(index, t, float(pred[0]), float(pred[1]), 0.4 * 0.7 ** (tr.missed - 1),
+                                      "bridged"))
+                else:
+                    tr.missed = self.max_bridge + 1          # left the image
+        self._tracks = [tr for tr in self._tracks if tr.missed <= self.max_bridge]
+        # new tracks from the candidates no track took
+        for p3, pts, colours in self._starts(free, index, t):
+            tr = _Track(_Kalman(p3))
+            colours = iter(colours)
+            for d in pts:
+                if d.kind == "detected":
+                    tr.hit(d, next(colours))
+                else:
+                    tr.push(d)
+            self._tracks.append(tr)
+        self._tracks = sorted(self._tracks, key=lambda tr: -tr.score)[:MAX_TRACKS]
+        self._cands = (self._cands + [(index, t, free)])[-3:]
+        return self._report(index)
+
+    def _report(self, index) -> Detection | None:
+        """The best track's detection in this frame, if it has one. Its
+        bridged points come out (in ``recovered``) once it finds the ball
+        again, interpolated across the gap; a track that never does reports
+        no guesses. On a change of track, the new one's recent points replace
+        what the previous one reported."""
+        live = [tr for tr in self._tracks if tr.missed == 0 and tr.history[-1].index == index
+                and tr.hits >= MIN_HITS]
+        if not live:
+            return None
+        best = live[0]
+        if best is not self._shown:
+            if self._shown is not None:
+                mine = {d.index for d in best.history}
+                self.retracted = [d.index for d in self._shown.history
+                                  if d.index >= best.history[0].index and d.index not in mine]
+            self.recovered = best.history[:-1]
+            self._shown = best
+        else:
+            self.recovered = [d for d in best.history[:-1] if d.index > self._shown_index]
+        self._shown_index = index
+        return best.history[-1]
+
+
+class _Track:
+    """One hypothesis: its filter, its recent points and how ball-like it is."""
+
+    def __init__(self, kf: _Kalman):
+        self.kf = kf
+        self.history: list[Detection] = []      # the last HISTORY points (detected or bridged)
+        self.hits = 0
+        self.colour = 0.0                       # running mean of the candidates' colour
+        self.missed = 0
+
+    def push(self, det: Detection) -> None:
+        self.history = (self.history + [det])[-HISTORY:]
+
+    def hit(self, det: Detection, colour: float) -> None:
+        # the frames bridged since the last detection: on the chord to this one
+        gap = []
+        for d in reversed(self.history):
+            if d.kind == "detected":
+                for b in gap:
+                    s = (b.index - d.index) / (det.index - d.index)
+                    b.u, b.v = d.u + s * (det.u - d.u), d.v + s * (det.v - d.v)
+                break
+            gap.append(d)
+        self.push(det)
+        self.hits += 1
+        self.missed = 0
+        self.colour += (colour - self.colour) / min(self.hits, 10)
+
+    @property
+    def score(self) -> float:
+        # a ball is ball coloured, flies (a player's highlight drifts) and is seen
+        return min(self.hits, 10) * self.colour + 0.3 * min(self.kf.speed, 15.0) - 2.0 * self.missed
+
+
+def track_ball(frames: Iterable, fps: float, width: int | None = None, height: int | None = None,
+               **kwargs) -> BallTrack:
+    """Run a BallTracker over frames (``video_io.Frame`` objects or images,
+    then indexed from 0 at times index / fps). Frames recovered at a track's
+    start are merged in frame order."""
+    tracker = None
+    rows: dict[int, Detection] = {}
+    for i, item in enumerate(frames):
+        image = getattr(item, "image", item)
+        index = int(getattr(item, "index", i))
+        t = float(getattr(item, "time", index / fps))
+        if tracker is None:
+            if not isinstance(image, np.ndarray) or image.ndim != 3:
+                raise ValueError(f"frames must be (H, W, 3) uint8 BGR images, got "
+                                 f"{getattr(image, 'shape', type(image).__name__)}")
+            tracker = BallTracker(width or image.shape[1], height or image.shape[0], fps, **kwargs)
+        det = tracker.update(image, t, index)
+        for k in tracker.retracted:
+            rows.pop(k, None)
+        for d in tracker.recovered + ([det] if det is not None else []):
+            rows[d.index] = d
+    ds = [rows[k] for k in sorted(rows)]
+    return BallTrack(np.array([d.index for d in ds], int), np.array([d.t for d in ds], float),
+                     np.array([d.u for d in ds], float), np.array([d.v for d in ds], float),
+                     np.array([d.conf for d in ds], float), np.array([d.kind for d in ds], dtype="<U8"))
+
+
+def track_csv(track: BallTrack) -> str:
+    """The track as CSV text: frame,t,u,v,conf,kind (``ball3d.read_track`` reads t,u,v,conf)."""
+    lines = ["frame,t,u,v,conf,kind"]
+    for i in range(len(track)):
+        lines.append(f"{track.frame[i]},{track.t[i]:.6f},{track.u[i]:.3f},{track.v[i]:.3f},"
+                     f"{track.conf[i]:.3f},{track.kind[i]}")
+    return "\n".join(lines) + "\n"
+
+
+def write_track_csv(track: BallTrack, path) -> None:
+    """Write the track CSV atomically (see ``track_csv``)."""
+    from data_schemas.base import atomic_write_bytes
+    if not np.isfinite(track.t).all() or (np.diff(track.t) <= 0).any():
+        raise ValueError(f"{path}: track times must be finite and increase strictly")
+    if not (np.isfinite(track.u).all() and np.isfinite(track.v).all()):
+        raise ValueError(f"{path}: track has non-finite pixel positions")
+    atomic_write_bytes(path, track_csv(track).encode())
+
+
+def main(argv=None) -> int:
+    import argparse
+    import logging
+    import sys
+    import time
+    from pathlib import Path
+
+    from core.log import progress, setup_logging
+    from pipeline.video_annotation.video_io import VideoError, open_video
+
+    ap = argparse.ArgumentParser(
+        prog="python -m pipeline.video_annotation.ball2d",
+        description="Track the ball in a video (2D, px) and write the track CSV (frame,t,u,v,conf,kind) "
+                    "that ball3d reads.")
+    ap.add_argument("--video", type=Path, required=True, help="input video (one shot, or the whole clip)")
+    ap.add_argument("--out", type=Path, required=True, help="output CSV")
+    ap.add_argument("--max-bridge", type=int, default=5, help="missed frames a track bridges (default 5)")
+    ap.add_argument("-v", "--verbose", action="count", default=0)
+    args = ap.parse_args(argv)
+    setup_logging(args.verbose)
+    log = logging.getLogger("pipeline.video_annotation.ball2d")
+    try:
+        video = open_video(args.video)
+        t0 = time.perf_counter()
+        track = track_ball(progress(video, "ball", total=video.n_frames, unit="frame"), video.fps,
+                           max_bridge=args.max_bridge)
+    except VideoError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    rate = video.n_frames / max(time.perf_counter() - t0, 1e-9)
+    write_track_csv(track, args.out)
+    log.info("%d points (%d bridged) in %d frames, %.0f frames/s (decode + ball) -> %s", len(track),
+             int((track.kind == "bridged").sum()), video.n_frames, rate, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

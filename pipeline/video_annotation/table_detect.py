@@ -1,0 +1,582 @@
+"""Find the ITTF table's named keypoints in broadcast frames and calibrate a shot.
+
+``detect_table(image_bgr, prev=None, camera=None, view=None) -> TableDetection``
+finds, in one BGR uint8 frame, the pixels of the keypoints of
+``camera.TABLE_KEYPOINTS`` it can see: the four corners always, the net post
+tops and the net top ends above the side lines where the net is measurable.
+``TableNotFound`` (a ValueError) says why not: no table-coloured region, the
+region too small, touching the image border, or edges not found. A bad image
+(not (H, W, 3) uint8) or camera (NaN, not a Camera) is a ValueError saying so.
+With ``prev`` the search starts from the last frame's table (its box, grown
+by a quarter, and its edges: a player covering a corner then does not move
+it), and the whole frame is searched if that fails.
+
+Method.
+1. Table colour: blue pixels (OpenCV hue 95-135, saturated); the largest
+   region, plus big pieces beside it (the net or a player can cut the top in
+   two), then only pixels near the region's median colour (so the darker side
+   face under the near edge is not top). Too small: under MIN_AREA_FRAC of
+   the image.
+2. Quadrilateral: the convex hull of the region (it bridges occluding
+   players), reduced to 4 vertices.
+3. Edges: along each side, profiles across the edge of "table or white line"
+   (so white edge lines, when painted, count as table: the table's edge is
+   the line's outer edge); per profile the subpixel 0.5 crossing; a robust
+   line fit (profiles through an occluder are outliers) and again from the
+   refined lines. Corners are the intersections of adjacent lines.
+4. Labels: the pair of opposite sides nearest horizontal in the image are the
+   near and far edges; if the table is much wider than deep in the image
+   (ratio > SIDE_RATIO) the camera looks along the long edge ("side" view,
+   camera on the y < 0 side), else it looks along the table ("end" view,
+   camera behind the agent's end, x < 0). A camera on the other side gives
+   the table frame turned by 180 degrees about z (the table is symmetric).
+5. Net: on the table-plane homography of the corners, the post bases are
+   (0, +-(w/2 + overhang), 0). Up is the image's up, or the vertical of
+   ``camera`` where one is given (detect twice, the second time with the
+   first calibration: ``calibrate_shot`` does). End view: the net band is not
+   table; its top edge (where the table shows again above the base line,
+   column by column) as a robust line; each post top is on that line at the
+   centre of the dark run (a post is darker than both the floor outside and
+   the net inside) next to where the vertical through the post base meets
+   it; if a post is not seen and a camera is given, the net top end above the
+   side line (the vertical through the side line's middle cut with the top
+   line) stands in. Side view: the net is seen edge-on; the far post top is
+   where the post stops standing out from its flanks above its base (half
+   the contrast just under its top). The near post is not measured.
+2b. With a ``prev`` detection, step 2 is its quadrilateral instead, and each
+   edge first keeps only the profiles within 3 px of the previous edge.
+
+``TableDetection.score`` (0..1) is the fraction of edge profiles that agree
+with the fitted lines; ``reason`` lists what was not measured.
+
+``calibrate_shot(frames, fps, every=5) -> ShotCalibration`` calibrates a
+shot's camera per frame: ``camera.calibrate_from_table`` on the first frame
+whose detection calibrates (rms <= MAX_RMS_PX; the detection is redone with
+that camera's vertical and calibrated again), then every ``every`` frames
+``camera.track_camera`` (pan, tilt, zoom about the fixed camera centre) warm-
+started from the last camera, the frames between interpolated (focal
+linearly, rotation by slerp); the last frame is a key frame too (else the
+frames after the last key frame hold its camera).
+Streaming: frames (``video_io.Frame`` or plain images, indexed from 0) are
+read once and only the last key camera is kept. ShotCalibration: cameras per
+frame index, reprojection_rms_px per calibrated (key) frame, failures as
+(frame index, reason).
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Iterable
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from pipeline.video_annotation.camera import (TABLE_KEYPOINTS, CalibrationError, Camera, calibrate_from_table,
+                                              track_camera)
+from training.scene import NET_HEIGHT, NET_OVERHANG, TABLE_LENGTH, TABLE_WIDTH
+
+log = logging.getLogger("pipeline.video_annotation.table_detect")
+
+HALF_L, HALF_W = TABLE_LENGTH / 2, TABLE_WIDTH / 2
+POST_Y = HALF_W + NET_OVERHANG
+TABLE_HUE = (95, 135)        # OpenCV hue (0-180) of a blue table top
+MIN_SAT = 90                 # 0-255: the table is a saturated colour
+MIN_AREA_FRAC = 0.01         # of the image: a smaller table is not calibratable
+SIDE_RATIO = 2.2             # image width / depth of the table above which the view is "side"
+PROFILE_HALF = 12.0          # px at 1280 wide (more in bigger images): edge profiles run this far
+                             # either side of the current line (a white edge line fits inside)
+MAX_RMS_PX = 3.0             # a calibration worse than this is a failure
+
+# Corner labels by (near/far, left/right) in the image, per view (see module doc).
+_CORNERS = {
+    "side": {("near", "left"): "corner_xneg_yneg", ("near", "right"): "corner_xpos_yneg",
+             ("far", "left"): "corner_xneg_ypos", ("far", "right"): "corner_xpos_ypos"},
+    "end": {("near", "left"): "corner_xneg_ypos", ("near", "right"): "corner_xneg_yneg",
+            ("far", "left"): "corner_xpos_ypos", ("far", "right"): "corner_xpos_yneg"},
+}
+
+
+# The corners in order round the table (a quadrilateral's vertex cycle).
+_CYCLE = ("corner_xneg_yneg", "corner_xpos_yneg", "corner_xpos_ypos", "corner_xneg_ypos")
+
+
+class TableNotFound(ValueError):
+    """No table found in a frame; the message says why."""
+
+
+@dataclasses.dataclass
+class TableDetection:
+    points: dict[str, tuple[float, float]]     # keypoint label -> (u, v) px
+    score: float                               # 0..1 edge support
+    reason: str                                # what was not measured ("" if all)
+    view: str = "side"                         # "side" or "end"
+    lines: np.ndarray | None = None            # (4, 3) edge lines a u + b v + c = 0, in order round the table
+
+
+def check_image(image) -> np.ndarray:
+    """The image as (H, W, 3) uint8 BGR, or a ValueError that says what is wrong."""
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"image must be a numpy array (H, W, 3) uint8 BGR, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"image must be uint8 BGR, got dtype {image.dtype}")
+    if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 16 or image.shape[1] < 16:
+        raise ValueError(f"image must have shape (H, W, 3) with H, W >= 16, got {image.shape}")
+    return image
+
+
+# --------------------------------------------------------------------------
+# Table region and edges.
+def _table_region(image, hsv, image_area):
+    """Binary mask (uint8 0/1) of the table top and its median HSV colour."""
+    seed = cv2.inRange(hsv, (TABLE_HUE[0], MIN_SAT, 40), (TABLE_HUE[1], 255, 255))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(seed, connectivity=8)
+    if n <= 1:
+        raise TableNotFound("no table-coloured (blue) region in the image")
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    big = int(np.argmax(areas)) + 1
+    if areas[big - 1] < MIN_AREA_FRAC * image_area:
+        raise TableNotFound(f"the table-coloured region is too small ({areas[big - 1]} px, "
+                            f"need {MIN_AREA_FRAC:.0%} of the image)")
+    # pieces of the top cut off by the net or a player: big and near the main one
+    x, y, bw, bh = stats[big, :4]
+    keep = [big]
+    for k in range(1, n):
+        if k == big or areas[k - 1] < 0.05 * areas[big - 1]:
+            continue
+        kx, ky, kw, kh = stats[k, :4]
+        if kx < x + bw + bw // 3 and kx + kw > x - bw // 3 and ky < y + bh + bh // 2 and ky + kh > y - bh // 2:
+            keep.append(k)
+    region = (lab == big) if len(keep) == 1 else np.isin(lab, keep)
+    step = max(1, int(math.sqrt(areas[big - 1] / 20000)))          # ~20k samples are plenty for a median
+    med = np.median(hsv[::step, ::step][region[::step, ::step]], axis=0)
+    # near the median colour only: the side face under the near edge is darker
+    lo = (max(0, med[0] - 12), 0.5 * med[1], 0.72 * med[2])
+    hi = (min(180, med[0] + 12), 255, 255)
+    top = cv2.inRange(hsv, lo, hi) > 0
+    top &= cv2.dilate(region.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    return top.astype(np.uint8), med
+
+
+def _quad_from_mask(mask) -> np.ndarray:
+    """(4, 2) vertices of the region's convex hull reduced to a quadrilateral."""
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    hull = cv2.convexHull(np.vstack(contours))
+    peri = cv2.arcLength(hull, True)
+    for frac in (0.01, 0.02, 0.03, 0.05, 0.08, 0.12):
+        approx = cv2.approxPolyDP(hull, frac * peri, True)
+        if len(approx) <= 4:
+            break
+    if len(approx) != 4:
+        raise TableNotFound(f"the table region is not a quadrilateral ({len(approx)} sides)")
+    return approx.reshape(4, 2).astype(float)
+
+
+def _fit_line(pts, keep_px=1.0, prior=None, prior_px=3.0):
+    """Robust total-least-squares line (a, b, c), a^2 + b^2 = 1, and the inlier
+    mask; with a ``prior`` line, only points within prior_px of it start."""
+    ok = np.ones(len(pts), bool)
+    if prior is not None:
+        near = np.abs(pts @ prior[:2] + prior[2]) <= prior_px
+        if near.sum() >= 6:
+            ok = near
+    for _ in range(4):
+        if ok.sum() < 4:
+            return None, ok
+        c0 = pts[ok].mean(0)
+        _, vecs = np.linalg.eigh(np.cov((pts[ok] - c0).T))
+        nrm = vecs[:, 0]                               # least spread: the normal
+        line = np.array([nrm[0], nrm[1], -nrm @ c0])
+        r = np.abs(pts @ line[:2] + line[2])
+        mad = np.median(r[ok])
+        ok = r <= max(keep_px, 3.0 * mad)
+    return line, ok
+
+
+def _edge_points(T, a, b, outward, n_samples, half):
+    """Subpixel edge points along the side a -> b: where the tableness T falls
+    through 0.5 going outward (profiles that do not start inside and end
+    outside, e.g. through an occluder, are left out)."""
+    s = np.linspace(0.06, 0.94, n_samples)
+    base = a[None] + s[:, None] * (b - a)[None]
+    d = np.arange(-half, half + 0.25, 0.5)
+    xy = base[:, None, :] + d[None, :, None] * outward[None, None, :]
+    prof = cv2.remap(T, xy[..., 0].astype(np.float32), xy[..., 1].astype(np.float32),
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    inside = prof >= 0.5
+    # the last fall below 0.5: a white edge line (or a gap before it) is table
+    last = prof.shape[1] - 1 - np.argmax(inside[:, ::-1], axis=1)
+    ok = inside[:, 0] & ~inside[:, -1]
+    rows = np.flatnonzero(ok)
+    k = last[ok] + 1
+    p0, p1 = prof[rows, k - 1], prof[rows, k]
+    off = d[k - 1] + (p0 - 0.5) / (p0 - p1) * (d[k] - d[k - 1])
+    return base[rows] + off[:, None] * outward[None]
+
+
+def _intersect(l1, l2):
+    p = np.cross(l1, l2)
+    if abs(p[2]) < 1e-12:
+        return np.array([np.nan, np.nan])
+    return p[:2] / p[2]
+
+
+def _refine_quad(T, quad, tracked=False, half=PROFILE_HALF):
+    """Edge lines (4, 3), corners (4, 2) (corner i between lines i-1 and i) and
+    support. ``tracked``: the quad is the last frame's table, so the edges
+    start near its sides (an occluder's boundary further away is ignored)."""
+    centre = quad.mean(0)
+    lines, support = [], []
+    for i in range(4):
+        a, b = quad[i], quad[(i + 1) % 4]
+        for _ in range(2):                    # from the quad, then from the fitted line
+            tang = (b - a) / np.linalg.norm(b - a)
+            outward = np.array([tang[1], -tang[0]])
+            if outward @ ((a + b) / 2 - centre) < 0:
+                outward = -outward
+            n = int(np.clip(np.linalg.norm(b - a) / 3, 12, 160))
+            pts = _edge_points(T, a, b, outward, n, half)
+            prior = None
+            if tracked or _ > 0:
+                prior = np.array([outward[0], outward[1], -outward @ a])
+            line, ok = _fit_line(pts, prior=prior) if len(pts) >= 6 else (None, None)
+            if line is None:
+                raise TableNotFound(f"the table's edge lines were not found (side {i}: "
+                                    f"{len(pts)} of {n} edge profiles)")
+            # the fitted line's points nearest a and b: the next pass runs along it
+            a = a - (line[:2] @ a + line[2]) * line[:2]
+            b = b - (line[:2] @ b + line[2]) * line[:2]
+        lines.append(line)
+        support.append(ok.sum() / n)
+    lines = np.array(lines)
+    corners = np.array([_intersect(lines[i - 1], lines[i]) for i in range(4)])
+    return lines, corners, float(np.mean(support))
+
+
+def _label_corners(corners, view):
+    """label -> corner pixel, and the view ("side"/"end")."""
+    # opposite side pairs (0, 2) and (1, 3); side i runs corner i -> corner i+1
+    def horiz(i):
+        d = corners[(i + 1) % 4] - corners[i]
+        return abs(d[0]) / (np.linalg.norm(d) + 1e-9)
+    pair = (0, 2) if horiz(0) + horiz(2) >= horiz(1) + horiz(3) else (1, 3)
+    sides = [(corners[i], corners[(i + 1) % 4]) for i in pair]
+    mid_v = [(p[1] + q[1]) / 2 for p, q in sides]
+    near, far = (sides[0], sides[1]) if mid_v[0] > mid_v[1] else (sides[1], sides[0])
+    if view is None:
+        width = max(abs(near[0][0] - near[1][0]), abs(far[0][0] - far[1][0]))
+        depth = abs(np.mean([near[0][1], near[1][1]]) - np.mean([far[0][1], far[1][1]]))
+        view = "side" if width > SIDE_RATIO * max(depth, 1.0) else "end"
+    names = _CORNERS[view]
+    out = {}
+    for tag, (p, q) in (("near", near), ("far", far)):
+        left, right = (p, q) if p[0] < q[0] else (q, p)
+        out[names[(tag, "left")]] = left
+        out[names[(tag, "right")]] = right
+    return out, view
+
+
+# --------------------------------------------------------------------------
+# Net.
+def _up(camera: Camera | None, X, uv):
+    """Unit image direction of the world vertical at table point X (pixel uv)."""
+    if camera is not None:
+        # the direction only: the camera may be a few frames old
+        d = camera.project(np.asarray(X) + (0, 0, NET_HEIGHT)) - camera.project(np.asarray(X, float))
+        if np.isfinite(d).all() and np.linalg.norm(d) > 1e-6:
+            return d / np.linalg.norm(d)
+    return np.array([0.0, -1.0])
+
+
+def _sample(img, pts):
+    """Bilinear samples of a float image (H, W[, C]) at points (N, 2)."""
+    return cv2.remap(img, pts[:, 0].astype(np.float32)[None], pts[:, 1].astype(np.float32)[None],
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0]
+
+
+def _falls(p, d, start=0):
+    """Subpixel offset where the profile p (over offsets d) first drops below
+    0.5 after ``start``, or None (never above, or never below)."""
+    if p[start] < 0.5:
+        return None
+    below = np.flatnonzero(p[start:] < 0.5)
+    if not len(below):
+        return None
+    k = start + int(below[0])
+    t = (p[k - 1] - 0.5) / (p[k - 1] - p[k])
+    return d[k - 1] + t * (d[k] - d[k - 1])
+
+
+def _post_along(image, p0, tang, up, line, max_width, reach=12.0, depth=3.0):
+    """The post top near p0 on the net's top line: the centre of the dark run
+    (a post is darker than what is beside it) sampled ``depth`` px under the line."""
+    t = np.arange(-reach, reach + 0.25, 0.5)
+    pts = p0[None] + t[:, None] * tang[None] - depth * up[None]
+    g = _sample(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32), pts)
+    # darker than what is on either side (background outside, the net inside)
+    dark = g < min(np.median(g[:6]), np.median(g[-6:])) - 25.0
+    if not dark.any():
+        return None
+    runs = np.split(np.flatnonzero(dark), np.flatnonzero(np.diff(np.flatnonzero(dark)) > 1) + 1)
+    run = min(runs, key=lambda r: abs(t[r].mean()))                   # the run nearest the prediction
+    if len(run) * 0.5 > max_width:                                     # wider than a post
+        return None
+    q = p0 + t[run].mean() * tang
+    return q - (line[:2] @ q + line[2]) * line[:2]                     # back onto the top line
+
+
+def _net_points(image, T, Hm, view, camera, shape, origin):
+    """Net keypoints: label -> (u, v), and a note on what was not measured.
+    T: the table top's mask (float32 0/1, no white lines)."""
+    h, w = shape
+
+    def H(x, y):
+        p = Hm @ np.array([x, y, 1.0])
+        return p[:2] / p[2]
+
+    def _up_vector(cam, X, uv):
+        return _up(cam, X, uv + origin)
+
+    bases = {s: H(0.0, s * POST_Y) for s in (-1, 1)}
+    mids = {s: H(0.0, s * HALF_W) for s in (-1, 1)}
+    # the net's height in px is at most about its height at the scale of the table's width
+    scale = max(np.linalg.norm(mids[1] - mids[-1]) / TABLE_WIDTH,       # px/m across the image
+                np.linalg.norm(H(HALF_L, 0.0) - H(-HALF_L, 0.0)) / TABLE_LENGTH)
+    hmax = max(6.0, 2.0 * NET_HEIGHT * scale)
+    names = {-1: "yneg", 1: "ypos"}
+    out = {}
+    d = np.arange(0.5, hmax, 0.5)
+
+    def inside(p):
+        return np.isfinite(p).all() and 1 <= p[0] < w - 2 and 1 <= p[1] < h - 2
+
+    if view == "end":
+        # the net band (not table) above its base line, up to where the table shows again
+        tops = []
+        for s in np.linspace(0.1, 0.9, 40):
+            b = mids[-1] + s * (mids[1] - mids[-1])
+            up = _up_vector(camera, (0.0, (2 * s - 1) * HALF_W, 0.0), b)
+            off = _falls(1.0 - _sample(T, b[None] + d[:, None] * up[None]), d, 1)
+            if off is not None:
+                tops.append(b + off * up)
+        if len(tops) < 10:
+            return out, "net top edge not found"
+        line, ok = _fit_line(np.array(tops), keep_px=1.0)
+        if line is None or ok.mean() < 0.5:
+            return out, "net top edge not straight"
+        tang = np.array([line[1], -line[0]])
+        for s in (-1, 1):
+            for base, y, label in ((bases[s], POST_Y, f"net_post_top_{names[s]}"),
+                                   (mids[s], HALF_W, f"net_top_{names[s]}")):
+                up = _up_vector(camera, (0.0, s * y, 0.0), base)
+                # the vertical through the base, cut with the top line
+                p = _intersect(line, np.cross([*base, 1.0], [*(base + up), 1.0]))
+                if inside(p) and 0 < (p - base) @ up < hmax:
+                    out[label] = p
+            # the post itself: the dark run along the top line, just under it
+            label = f"net_post_top_{names[s]}"
+            if label in out:
+                post = _post_along(image, out[label], tang, up, line, max(4.0, 0.06 * scale),
+                                   reach=max(12.0, 0.12 * scale))
+                if post is not None:
+                    out[label] = post
+                    out.pop(f"net_top_{names[s]}", None)    # measured only through the vertical
+                else:
+                    out.pop(label)
+            if camera is None:                  # the image's up is too rough a vertical for these
+                out.pop(f"net_top_{names[s]}", None)
+        return out, "" if len(out) == 2 else "net posts not found" + ("" if camera else " (no camera yet)")
+    # side view, net seen edge-on: the far post (and net) stand out from the
+    # background beside them, above the far post's base
+    b = bases[1]
+    up = _up_vector(camera, (0.0, POST_Y, 0.0), b)
+    side = np.array([-up[1], up[0]])
+    img = image.astype(np.float32)
+    dd = np.arange(-2.0, hmax, 0.5)
+    line_pts = b[None] + dd[:, None] * up[None]
+    flank = 0.5 * (_sample(img, line_pts + 6 * side) + _sample(img, line_pts - 6 * side))
+    # the strongest difference across the post's width (a thin post may be a
+    # dark outline round a light net edge; sampling one column could miss it)
+    contrast = np.max([np.linalg.norm(_sample(img, line_pts + o * side) - flank, axis=-1)
+                       for o in (-2, -1, 0, 1, 2)], axis=0)
+    # the post's run starts at its base (within 3 px: the base pixel mixes with
+    # the table) and ends where the contrast is gone for good (its top part may
+    # be fainter than the rest)
+    first = [i for i in range(len(dd)) if 0 <= dd[i] <= 3 and contrast[i] > 12.0]
+    off = None
+    if first:
+        i0 = first[0]
+        run = contrast[i0:][contrast[i0:] > 12.0]
+        lo = max(20.0, 0.3 * float(np.median(run)))
+        above = np.flatnonzero(contrast[i0:] > lo)
+        last = i0 + int(above[-1])
+        if last < len(dd) - 1:
+            # the top: half the contrast just under it
+            half = 0.5 * float(np.max(contrast[max(i0, last - 3):last + 1]))
+            k = last + 1
+            while k > i0 + 1 and contrast[k - 1] < half:
+                k -= 1
+            p0, p1 = contrast[k - 1], contrast[k]
+            off = dd[k - 1] + (p0 - half) / max(p0 - p1, 1e-6) * (dd[k] - dd[k - 1])
+    if off is None or off < 0.3 * hmax / 2:
+        return out, "far net post not found"
+    top = b + off * up
+    if not inside(top):
+        return out, "far net post out of view"
+    out["net_post_top_ypos"] = top
+    return out, "near net post not measured (side view)"
+
+
+# --------------------------------------------------------------------------
+def detect_table(image_bgr, prev: TableDetection | None = None, camera: Camera | None = None,
+                 view: str | None = None) -> TableDetection:
+    """Table keypoints in one frame (see the module doc). ``prev`` (the last
+    detection) fixes the view; ``camera`` (a rough calibration of this frame)
+    gives the true vertical for the net; ``view`` forces "side" or "end"."""
+    image = check_image(image_bgr)
+    if camera is not None:
+        if not isinstance(camera, Camera):
+            raise ValueError(f"camera must be a camera.Camera, got {type(camera).__name__}")
+        parts = (camera.fx, camera.fy, camera.cx, camera.cy, *camera.R.ravel(), *camera.t, *camera.dist)
+        if not np.isfinite(parts).all() or camera.fx <= 0:
+            raise ValueError("camera has non-finite values or a focal length <= 0 (fx, fy, cx, cy, R, t, dist)")
+    if view is None and prev is not None:
+        view = prev.view
+    if view not in (None, "side", "end"):
+        raise ValueError(f"view must be 'side' or 'end', got {view!r}")
+    h, w = image.shape[:2]
+    if prev is not None and prev.points:
+        # search near the last table only (speed); the whole frame if it left that box
+        pts = np.array(list(prev.points.values()))
+        lo, hi = pts.min(0), pts.max(0)
+        pad = 0.25 * (hi - lo) + 16
+        x0, y0 = (int(max(0, v)) for v in lo - pad)
+        x1, y1 = int(min(w, hi[0] + pad[0])), int(min(h, hi[1] + pad[1]))
+        corners = [prev.points.get(k) for k in _CYCLE]
+        quad = np.array(corners, float) if all(c is not None for c in corners) else None
+        if x1 - x0 >= 32 and y1 - y0 >= 32:
+            try:
+                return _detect(image, (x0, y0, x1, y1), camera, view, quad)
+            except TableNotFound:
+                pass
+    return _detect(image, (0, 0, w, h), camera, view)
+
+
+def _detect(image, box, camera, view, prev_quad=None) -> TableDetection:
+    x0, y0, x1, y1 = box
+    h, w = image.shape[:2]
+    crop = image[y0:y1, x0:x1]
+    off = np.array([x0, y0], float)
+    hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
+    top, med = _table_region(crop, hsv, h * w)
+    quad = _quad_from_mask(top) if prev_quad is None else prev_quad - off
+    ch, cw = crop.shape[:2]
+    if (quad <= 1).any() or (quad[:, 0] >= cw - 2).any() or (quad[:, 1] >= ch - 2).any():
+        what = "image border (corners out of view)" if (cw, ch) == (w, h) else "search box"
+        raise TableNotFound(f"the table touches the {what}")
+    white = (hsv[..., 1] < 60) & (hsv[..., 2] > max(150, med[2]))
+    half = PROFILE_HALF * max(1.0, w / 1280)
+    reach = 2 * int(half * 0.7) + 1                  # white within this of the blue counts as an edge line
+    T = (top.astype(bool) | (white & (cv2.dilate(top, np.ones((reach, reach), np.uint8)) > 0))).astype(np.float32)
+    lines, corners, score = _refine_quad(T, quad, tracked=prev_quad is not None, half=half)
+    if not np.isfinite(corners).all() or (corners < -0.5).any() or (corners[:, 0] > cw - 0.5).any() \
+            or (corners[:, 1] > ch - 0.5).any():
+        raise TableNotFound("the table's corners fall outside the image")
+    points, view = _label_corners(corners, view)
+    src = np.array([TABLE_KEYPOINTS[k][:2] for k in points], np.float32)
+    Hm = cv2.getPerspectiveTransform(src, np.array(list(points.values()), np.float32))
+    net, note = _net_points(crop, top.astype(np.float32), Hm, view, camera, (ch, cw), off)
+    points.update(net)
+    lines = lines.copy()
+    lines[:, 2] -= lines[:, :2] @ off                  # back to full-image pixels
+    return TableDetection({k: (float(p[0] + x0), float(p[1] + y0)) for k, p in points.items()},
+                          score, note, view, lines)
+
+
+# --------------------------------------------------------------------------
+# A shot.
+@dataclasses.dataclass
+class ShotCalibration:
+    cameras: dict[int, Camera]                 # frame index -> camera (interpolated between key frames)
+    reprojection_rms_px: dict[int, float]      # key frame index -> rms of its keypoints
+    failures: list[tuple[int, str]]            # (frame index, reason)
+    detections: dict[int, TableDetection] = dataclasses.field(default_factory=dict)   # key frames
+
+
+def _frame_parts(item, i):
+    image = getattr(item, "image", item)
+    return int(getattr(item, "index", i)), image
+
+
+def _calibrate_first(image):
+    """Detection and calibration of a shot's first frame (two passes: the second
+    measures the net along the first camera's vertical)."""
+    det = detect_table(image)
+    cal = calibrate_from_table(det.points, image_size=(image.shape[1], image.shape[0]))
+    det = detect_table(image, camera=cal.camera, view=det.view)
+    cal = calibrate_from_table(det.points, image_size=(image.shape[1], image.shape[0]))
+    return det, cal
+
+
+def _interpolate(c0: Camera, c1: Camera, s: float) -> Camera:
+    rot = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([c0.R, c1.R])))([s]).as_matrix()[0]
+    centre = (1 - s) * c0.centre + s * c1.centre
+    f = (1 - s) * c0.fx + s * c1.fx
+    return Camera(c0.width, c0.height, f, f * c0.fy / c0.fx, c0.cx, c0.cy, rot, -rot @ centre, c0.dist)
+
+
+def calibrate_shot(frames: Iterable, fps: float, every: int = 5) -> ShotCalibration:
+    """Per-frame cameras of one shot (see the module doc)."""
+    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    if not isinstance(every, int) or every < 1:
+        raise ValueError(f"every must be a positive whole number of frames, got {every!r}")
+    out = ShotCalibration({}, {}, [])
+    state = {"idx": None, "cam": None, "det": None}
+    pending: list[int] = []                     # frames since the last key frame
+    last = None                                 # the latest of them (index, image): the shot's end
+
+    def key_frame(idx, image) -> bool:
+        try:
+            if state["cam"] is None:
+                det, cal = _calibrate_first(check_image(image))
+            else:
+                det = detect_table(check_image(image), prev=state["det"], camera=state["cam"])
+                cal = track_camera(state["cam"], det.points)
+            if not (cal.rms_px <= MAX_RMS_PX):
+                raise CalibrationError(f"reprojection rms {cal.rms_px:.2f} px > {MAX_RMS_PX} px")
+        except (TableNotFound, CalibrationError) as exc:
+            log.debug("frame %d: no calibration: %s", idx, exc)
+            out.failures.append((idx, str(exc)))
+            return False
+        if state["cam"] is not None:
+            span = idx - state["idx"]
+            for j in pending:
+                out.cameras[j] = _interpolate(state["cam"], cal.camera, (j - state["idx"]) / span)
+        pending.clear()
+        state.update(idx=idx, cam=cal.camera, det=det)
+        out.cameras[idx] = cal.camera
+        out.reprojection_rms_px[idx] = cal.rms_px
+        out.detections[idx] = det
+        return True
+
+    for i, item in enumerate(frames):
+        idx, image = _frame_parts(item, i)
+        if state["cam"] is None or (idx - state["idx"]) % every == 0:
+            if key_frame(idx, image):
+                last = None
+                continue
+            if state["cam"] is None:
+                continue
+        pending.append(idx)
+        last = (idx, image)
+    # the shot's last frame is a key frame too (no holding over the end of a pan),
+    # else the frames after the last key frame hold its camera
+    if last is not None and pending and pending[-1] == last[0]:
+        pending.pop()
+        if not key_frame(*last):
+            pending.append(last[0])
+    for j in pending:
+        out.cameras[j] = state["cam"]
+    return out

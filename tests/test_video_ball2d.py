@@ -1,0 +1,288 @@
+"""2D ball detection and tracking: synthetic frames (a blurred ball over a
+table scene with a moving player and a scoreboard) and the MuJoCo broadcast
+fixture.
+
+Scoring (as in ball2d's docstring): a detection is a true positive if the
+ball is visible in that frame and the detection lies within 5 px of its true
+centre; a detection on a frame without a visible ball that is not within 5 px
+of the (hidden) ball, or one more than 5 px away, is a false positive; a
+correct detection of an occluded or dropped ball counts neither way; a
+visible ball without a true positive is a false negative."""
+import functools
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.video_annotation.ball2d import BallTrack, BallTracker, track_ball, write_track_csv
+from pipeline.video_annotation.ball3d import read_track
+
+W, H, FPS = 640, 360, 50
+TOL = 5.0
+# floors under the F1 measured on the fixture clip below, over all frames (side 0.92, end 0.85)
+# and over the main-view frames the pipeline tracks in (side 0.94, end 0.89): the end view is
+# harder (the near player hides the ball; washed-out orange streaks), close-ups more so
+F1_SIDE, F1_END = (0.9, 0.92), (0.8, 0.87)
+
+
+def f1_score(track: BallTrack, truth_px, vis, tol=TOL):
+    """F1, precision, recall of a track against per-frame truth (see the module doc)."""
+    tp, fp, hit = 0, 0, set()
+    for f, u, v in zip(track.frame, track.u, track.v):
+        d = np.hypot(u - truth_px[f, 0], v - truth_px[f, 1]) if np.isfinite(truth_px[f]).all() else np.inf
+        if vis[f] == "visible" and d <= tol:
+            tp += 1
+            hit.add(int(f))
+        elif not (vis[f] in ("occluded", "dropped") and d <= tol):
+            fp += 1
+    fn = sum(1 for f in np.flatnonzero(vis == "visible") if int(f) not in hit)
+    p, r = tp / max(tp + fp, 1), tp / max(tp + fn, 1)
+    return 2 * p * r / max(p + r, 1e-9), p, r
+
+
+def background(i, rng, player=True, board_text="0 0"):
+    """Grey floor, a blue table, a brown 'player' drifting sideways, a scoreboard."""
+    img = np.full((H, W, 3), (92, 86, 90), np.uint8)
+    cv2.fillPoly(img, [np.array([[150, 200], [490, 200], [560, 300], [80, 300]])], (115, 51, 13))
+    if player:
+        cx = int(560 - 1.5 * i)
+        cv2.ellipse(img, (cx, 170), (18, 60), 0, 0, 360, (80, 120, 170), -1)
+        cv2.circle(img, (cx, 100), 14, (95, 140, 190), -1)
+    cv2.rectangle(img, (10, 10), (150, 45), (40, 30, 30), -1)
+    cv2.putText(img, board_text, (20, 37), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2)
+    return np.clip(img + rng.normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
+
+
+def draw_ball(img, p0, p1, radius=4.0, colour=(238, 238, 238), samples=7):
+    """A blurred ball: the average of discs from p0 to p1 (the exposure), supersampled."""
+    ss = 4
+    acc = np.zeros((H * ss, W * ss), np.float32)
+    for s in np.linspace(0, 1, samples):
+        c = (np.asarray(p0) + s * (np.asarray(p1) - np.asarray(p0))) * ss + (ss - 1) / 2
+        disc = np.zeros_like(acc)
+        cv2.circle(disc, (int(round(c[0] * 16)), int(round(c[1] * 16))), int(radius * ss * 16), 1.0, -1,
+                   cv2.LINE_8, 4)
+        acc += disc
+    alpha = cv2.resize(acc / samples, (W, H), interpolation=cv2.INTER_AREA)[..., None]
+    return (img * (1 - alpha) + np.array(colour, np.float32) * alpha).astype(np.uint8)
+
+
+def ball_path(n, p0=(60.0, 150.0), v0=(11.0, -6.0), acc=(0.0, 0.45)):
+    k = np.arange(n, dtype=float)[:, None]
+    return np.asarray(p0) + np.asarray(v0) * k + 0.5 * np.asarray(acc) * k ** 2
+
+
+@functools.lru_cache(maxsize=8)
+def make_clip(n=44, drop=(), with_ball=True, seed=0, colour=(238, 238, 238)):
+    rng = np.random.default_rng(seed)
+    path = ball_path(n + 1)
+    frames, vis = [], []
+    for i in range(n):
+        img = background(i, rng, board_text=f"{i // 20} 0")
+        if with_ball and i not in drop:
+            # exposure of half a frame centred on the frame time
+            img = draw_ball(img, path[i] - 0.25 * (path[i + 1] - path[i]), path[i] + 0.25 * (path[i + 1] - path[i]),
+                            colour=colour)
+            vis.append("visible")
+        else:
+            vis.append("dropped" if with_ball else "outside")
+        frames.append(img)
+    return frames, path[:n], np.array(vis)
+
+
+def test_track_on_synthetic_frames():
+    frames, path, vis = make_clip()
+    t0 = time.perf_counter()
+    track = track_ball(frames, FPS)
+    rate = len(frames) / (time.perf_counter() - t0)
+    f1, p, r = f1_score(track, path, vis)
+    print(f"synthetic {W}x{H}: F1 {f1:.3f} (P {p:.3f}, R {r:.3f}), {rate:.0f} frames/s")
+    assert f1 >= 0.95 and p == 1.0
+    det = track.kind == "detected"
+    err = np.hypot(track.u - path[track.frame, 0], track.v - path[track.frame, 1])
+    assert np.median(err[det]) < 0.7 and err[det].max() < 2.0
+    assert np.all(np.diff(track.frame) > 0) and np.allclose(track.t, track.frame / FPS)
+    assert ((track.conf > 0) & (track.conf <= 1)).all()
+    # same frames, same track
+    again = track_ball(frames, FPS)
+    assert np.array_equal(again.u, track.u) and np.array_equal(again.kind, track.kind)
+
+
+def test_orange_ball():
+    frames, path, vis = make_clip(colour=(30, 130, 250), seed=3)
+    f1, p, _ = f1_score(track_ball(frames, FPS), path, vis)
+    assert f1 >= 0.95 and p == 1.0
+
+
+def test_bridges_a_three_frame_gap():
+    gap = (20, 21, 22)
+    frames, path, vis = make_clip(drop=gap)
+    track = track_ball(frames, FPS)
+    rows = {int(f): i for i, f in enumerate(track.frame)}
+    assert all(g in rows for g in gap)
+    for g in gap:
+        i = rows[g]
+        assert track.kind[i] == "bridged"
+        assert np.hypot(track.u[i] - path[g, 0], track.v[i] - path[g, 1]) < 3.0
+        assert track.conf[i] < 0.5
+    assert track.conf[rows[19]] > 0.5 and track.kind[rows[23]] == "detected"
+    # streaming: the gap's points come back in `recovered` when the ball is seen again
+    tracker = BallTracker(W, H, FPS)
+    seen = {}
+    for i, img in enumerate(frames):
+        det = tracker.update(img, i / FPS, i)
+        for d in tracker.recovered:
+            seen[d.index] = d
+        if det is not None:
+            seen[det.index] = det
+        if i in gap:
+            assert det is None
+    assert {seen[g].kind for g in gap} == {"bridged"}
+
+
+def test_no_false_track_without_a_ball():
+    frames, _, _ = make_clip(with_ball=False)
+    track = track_ball(frames, FPS)
+    assert len(track) == 0
+
+
+def test_a_long_gap_ends_the_track_and_a_cut_resets():
+    frames, path, vis = make_clip(drop=tuple(range(20, 30)))
+    track = track_ball(frames, FPS)
+    assert not set(range(20, 30)) & set(track.frame.tolist())      # no guesses over 10 frames
+    assert {18, 35} <= set(track.frame.tolist())                   # but the ball before and after
+    # a shot cut (every pixel changes) restarts: no track across it, the ball found again after
+    cut = frames[:20] + [np.clip(f.astype(int) + 90, 0, 255).astype(np.uint8)[::-1].copy() for f in frames[20:]]
+    track = track_ball(cut, FPS)
+    assert not {20, 21}.intersection(track.frame.tolist())
+    assert {19, 30} <= set(track.frame.tolist())
+
+
+def test_track_csv_round_trip(tmp_path):
+    frames, path, vis = make_clip(drop=(20,))
+    track = track_ball(frames, FPS)
+    out = tmp_path / "track.csv"
+    write_track_csv(track, out)
+    t, uv, conf = read_track(out)
+    assert np.allclose(t, track.t, atol=1e-6) and np.allclose(uv[:, 0], track.u, atol=1e-3)
+    assert np.allclose(conf, track.conf, atol=1e-3)
+    header = out.read_text().splitlines()[0]
+    assert header == "frame,t,u,v,conf,kind"
+    # a bad track is refused and nothing is written
+    bad = BallTrack(track.frame, track.t, track.u.copy(), track.v, track.conf, track.kind)
+    bad.u[3] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        write_track_csv(bad, tmp_path / "bad.csv")
+    assert not list(tmp_path.glob("bad.csv*")) and not list(tmp_path.glob(".bad.csv*"))
+
+
+def test_bad_input():
+    tr = BallTracker(W, H, FPS)
+    with pytest.raises(ValueError, match="uint8"):
+        tr.update(np.zeros((H, W, 3), np.float32), 0.0, 0)
+    with pytest.raises(ValueError, match="shape"):
+        tr.update(np.zeros((H, W), np.uint8), 0.0, 0)
+    with pytest.raises(ValueError, match="shape"):
+        tr.update(np.zeros((H + 2, W, 3), np.uint8), 0.0, 0)
+    with pytest.raises(ValueError, match="numpy array"):
+        tr.update([[0, 0, 0]], 0.0, 0)
+    with pytest.raises(ValueError, match="finite"):
+        tr.update(np.zeros((H, W, 3), np.uint8), float("nan"), 0)
+    with pytest.raises(ValueError, match="fps"):
+        BallTracker(W, H, 0)
+    with pytest.raises(ValueError, match="width"):
+        BallTracker(3.5, H, FPS)
+    with pytest.raises(ValueError, match="table_mask"):
+        BallTracker(W, H, FPS, table_mask=np.ones((10, 10), bool))
+    with pytest.raises(ValueError, match="frames must be"):
+        track_ball([np.zeros((H, W), np.uint8)], FPS)
+
+
+def test_table_mask_drops_candidates_outside():
+    frames, path, vis = make_clip()
+    mask = np.zeros((H, W), bool)
+    mask[:, :200] = True                                   # only the left part of the image
+    track = track_ball(frames, FPS, table_mask=mask)
+    assert len(track) and (track.u < 205).all()
+
+
+# --------------------------------------------------------------------------
+# The MuJoCo broadcast fixture (blurred ball composited into rendered frames,
+# players, scoreboard, a cut to a close-up, H.264): the main evidence.
+def fixture_clip(tmp_path_factory, view):
+    """A 3 s 720p clip with a cut, made once per test session (shared by the
+    video test files through the session's base temp folder)."""
+    from pipeline.fixtures.video import load_truth, make_broadcast_clip
+    out = tmp_path_factory.getbasetemp() / "video_fixture_clips"
+    path = out / f"{view}_720p_s0.truth.json"
+    if path.is_file():
+        return load_truth(path)
+    return make_broadcast_clip(out, view=view, seconds=3.0, seed=0, cut=True, show_progress=False)
+
+
+@pytest.mark.parametrize("view,min_f1", [("side", F1_SIDE), ("end", F1_END)])
+def test_track_on_the_fixture(tmp_path_factory, view, min_f1):
+    from pipeline.video_annotation.table_detect import calibrate_shot
+    from pipeline.video_annotation.video_io import open_video
+    truth = fixture_clip(tmp_path_factory, view)
+    a = truth.arrays
+    # the whole per-frame chain, streaming from the file: decode, table (every 5th frame), ball
+    tracker = BallTracker(*truth.size, truth.fps)
+    rows, ball_s = {}, [0.0]
+
+    def feed(video):
+        for fr in video:
+            t0 = time.perf_counter()
+            d = tracker.update(fr.image, fr.time, fr.index)
+            ball_s[0] += time.perf_counter() - t0
+            for k in tracker.retracted:
+                rows.pop(k, None)
+            rows.update({x.index: x for x in tracker.recovered + ([d] if d is not None else [])})
+            yield fr
+
+    t0 = time.perf_counter()
+    calibrate_shot(feed(open_video(truth.video)), truth.fps, every=5)
+    chain = truth.n_frames / (time.perf_counter() - t0)
+    ds = [rows[k] for k in sorted(rows)]
+    track = BallTrack(*(np.array([getattr(d, k) for d in ds]) for k in ("index", "t", "u", "v", "conf", "kind")))
+    f1, p, r = f1_score(track, a["ball_px"], a["ball_vis"])
+    main = a["shot_kind"] == "main"
+    keep = main[track.frame]
+    main_track = BallTrack(*(getattr(track, k)[keep] for k in ("frame", "t", "u", "v", "conf", "kind")))
+    f1_main, _, _ = f1_score(main_track, a["ball_px"], np.where(main, a["ball_vis"], "outside"))
+    det = track.kind == "detected"
+    err = np.hypot(track.u - a["ball_px"][track.frame, 0], track.v - a["ball_px"][track.frame, 1])
+    good = det & (a["ball_vis"][track.frame] == "visible") & (err <= TOL)
+    print(f"fixture {view} 720p: F1 {f1:.3f} (P {p:.3f}, R {r:.3f}), main-view frames F1 {f1_main:.3f}, "
+          f"median error {np.median(err[good]):.2f} px; ball2d {truth.n_frames / ball_s[0]:.0f} frames/s, "
+          f"decode + table + ball {chain:.0f} frames/s")
+    assert f1 >= min_f1[0] and f1_main >= min_f1[1] and p >= 0.85
+    assert np.median(err[good]) < 1.0
+    # the batch API gives the same track
+    batch = track_ball(open_video(truth.video), truth.fps)
+    assert np.array_equal(batch.frame, track.frame) and np.allclose(batch.u, track.u)
+    # nothing across the cuts: the two frames after each are needed to see motion again
+    for c in truth.cuts:
+        assert not {c, c + 1}.intersection(track.frame.tolist())
+
+
+def test_command_line(tmp_path, capsys):
+    from pipeline.video_annotation.ball2d import main
+    from pipeline.video_annotation.video_io import VideoWriter
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0 and "--video" in capsys.readouterr().out
+    frames, path, vis = make_clip()
+    video = tmp_path / "clip.mp4"
+    with VideoWriter(video, fps=FPS, size=(W, H), crf=18) as w:
+        for img in frames:
+            w.write(img)
+    out = tmp_path / "track.csv"
+    assert main(["--video", str(video), "--out", str(out)]) == 0
+    t, uv, conf = read_track(out)
+    frame = np.round(t * FPS).astype(int)
+    err = np.hypot(uv[:, 0] - path[frame, 0], uv[:, 1] - path[frame, 1])
+    assert len(t) >= 0.9 * len(frames) and np.median(err) < 1.0        # through H.264 too
+    assert main(["--video", str(tmp_path / "missing.mp4"), "--out", str(tmp_path / "x.csv")]) == 2
+    assert "missing.mp4" in capsys.readouterr().err and not (tmp_path / "x.csv").exists()

@@ -1,0 +1,227 @@
+"""Table keypoints in frames and the calibration of a shot: synthetic frames
+drawn with cv2 from a known camera, and the MuJoCo broadcast fixture."""
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.video_annotation.camera import TABLE_KEYPOINTS, Camera
+from pipeline.video_annotation.table_detect import (TableNotFound, calibrate_shot, check_image, detect_table)
+from training.scene import NET_HEIGHT, NET_OVERHANG, TABLE_LENGTH, TABLE_WIDTH
+
+SIZE = (1280, 720)
+HL, HW = TABLE_LENGTH / 2, TABLE_WIDTH / 2
+POST = HW + NET_OVERHANG
+# (name, eye, focal px): a high side view, a wider one, and the end-on view behind the agent
+VIEWS = [("side", (0.4, -7.0, 3.5), 1800.0), ("side_wide", (-0.3, -8.0, 4.2), 1300.0),
+         ("end", (-4.5, 0.2, 2.8), 1700.0)]
+SS = 3                                       # supersampling of the renderer
+SHIFT = 4                                    # cv2 fixed-point bits for subpixel polygons
+
+
+def _poly(img, cam, X, colour, alpha=1.0):
+    uv = cam.project(np.asarray(X, float))
+    if not np.isfinite(uv).all():            # partly behind the camera: not drawn
+        return
+    pts = np.round(uv * (1 << SHIFT)).astype(np.int32)
+    if alpha >= 1:
+        cv2.fillPoly(img, [pts], colour, cv2.LINE_8, SHIFT)
+        return
+    layer = img.copy()
+    cv2.fillPoly(layer, [pts], colour, cv2.LINE_8, SHIFT)
+    cv2.addWeighted(layer, alpha, img, 1 - alpha, 0, dst=img)
+
+
+def _rect(x0, x1, y0, y1, z=0.0):
+    return [(x0, y0, z), (x1, y0, z), (x1, y1, z), (x0, y1, z)]
+
+
+def render_table(cam: Camera, seed=0, lines=True, noise=3.0, table_colour=(115, 51, 13)) -> np.ndarray:
+    """A broadcast-like frame: floor, the table top (blue, 2 cm white edge lines,
+    3 mm centre line), its darker side faces, the net band and its posts, noise."""
+    # drawn at SS times the size without antialiasing and averaged down: exact
+    # area coverage at the edges (pixel centres at integers at both sizes)
+    w, h = cam.width * SS, cam.height * SS
+    cam = Camera(w, h, cam.fx * SS, cam.fy * SS, cam.cx * SS + (SS - 1) / 2, cam.cy * SS + (SS - 1) / 2,
+                 cam.R, cam.t, cam.dist)
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = (88, 84, 92)
+    _poly(img, cam, _rect(-6, 6, -5, 5, -0.76), (60, 70, 80))                 # floor
+    dark = tuple(int(c * 0.45) for c in table_colour)
+    for face in ([(-HL, -HW, 0), (HL, -HW, 0), (HL, -HW, -0.025), (-HL, -HW, -0.025)],
+                 [(-HL, -HW, 0), (-HL, HW, 0), (-HL, HW, -0.025), (-HL, -HW, -0.025)]):
+        _poly(img, cam, face, dark)
+    _poly(img, cam, _rect(-HL, HL, -HW, HW), table_colour)
+    if lines:
+        e, white = 0.02, (235, 235, 235)
+        for r in (_rect(-HL, HL, -HW, -HW + e), _rect(-HL, HL, HW - e, HW), _rect(-HL, -HL + e, -HW, HW),
+                  _rect(HL - e, HL, -HW, HW), _rect(-HL, HL, -0.0015, 0.0015)):
+            _poly(img, cam, r, white)
+    _poly(img, cam, [(0, -POST, 0), (0, POST, 0), (0, POST, NET_HEIGHT), (0, -POST, NET_HEIGHT)], (200, 200, 200), 0.6)
+    _poly(img, cam, [(0, -POST, NET_HEIGHT - 0.01), (0, POST, NET_HEIGHT - 0.01), (0, POST, NET_HEIGHT),
+                     (0, -POST, NET_HEIGHT)], (245, 245, 245))                  # the net's top tape
+    for s in (-1, 1):                        # posts, 2 cm thick: a cross of two rectangles
+        for dx, dy in ((0.01, 0.0), (0.0, 0.01)):
+            _poly(img, cam, [(-dx, s * POST - dy, 0), (dx, s * POST + dy, 0), (dx, s * POST + dy, NET_HEIGHT),
+                             (-dx, s * POST - dy, NET_HEIGHT)], (25, 25, 25))
+    rng = np.random.default_rng(seed)
+    img = cv2.resize(img, (w // SS, h // SS), interpolation=cv2.INTER_AREA)
+    img = cv2.GaussianBlur(img, (0, 0), 0.7)
+    return np.clip(img + rng.normal(0, noise, img.shape), 0, 255).astype(np.uint8)
+
+
+def _truth_px(cam, label):
+    return cam.project(np.array(TABLE_KEYPOINTS[label]))
+
+
+@pytest.fixture(scope="module")
+def frames():
+    out = {}
+    for name, eye, f in VIEWS:
+        cam = Camera.look_at(eye, (0, 0, 0), f, *SIZE)
+        out[name] = (cam, render_table(cam, seed=len(out)))
+    return out
+
+
+@pytest.mark.parametrize("name", [v[0] for v in VIEWS])
+def test_keypoints_on_synthetic_frames(frames, name):
+    cam, img = frames[name]
+    det = detect_table(img)
+    assert det.view == ("end" if name == "end" else "side")
+    corners = [k for k in TABLE_KEYPOINTS if k.startswith("corner")]
+    assert set(corners) <= set(det.points)
+    err = {k: np.linalg.norm(np.array(p) - _truth_px(cam, k)) for k, p in det.points.items()}
+    assert max(err[k] for k in corners) < 1.0, err
+    assert max(err.values()) < 1.5, err
+    # the net is measured: both post tops end-on, the far post top from the side
+    assert ("net_post_top_ypos" in det.points) and (name != "end" or "net_post_top_yneg" in det.points)
+    assert det.score > 0.8
+
+
+@pytest.mark.parametrize("eye,f", [((-4.5, 0.2, 2.8), 2550.0), ((0.4, -7.0, 3.5), 2700.0)])
+def test_keypoints_at_1080p(eye, f):
+    # wider white lines in pixels: the edge profiles grow with the image
+    cam = Camera.look_at(eye, (0, 0, 0), f, 1920, 1080)
+    det = detect_table(render_table(cam, seed=4))
+    err = [np.linalg.norm(np.array(p) - _truth_px(cam, k)) for k, p in det.points.items()]
+    assert len(err) >= 5 and max(err) < 1.0
+
+
+@pytest.mark.parametrize("name", [v[0] for v in VIEWS])
+def test_calibrate_shot_with_pan_and_zoom(name):
+    _, eye, f = next(v for v in VIEWS if v[0] == name)
+    n, every = 9, 4
+    # a slow pan, tilt and zoom about a fixed camera centre
+    cams = [Camera.look_at(eye, (0.03 * i, 0.01 * i, -0.005 * i), f * (1 + 0.004 * i), *SIZE) for i in range(n)]
+    imgs = [render_table(c, seed=i) for i, c in enumerate(cams)]
+    shot = calibrate_shot(imgs, fps=50, every=every)
+    assert not shot.failures
+    assert sorted(shot.cameras) == list(range(n))
+    assert sorted(shot.reprojection_rms_px) == list(range(0, n, every))
+    assert max(shot.reprojection_rms_px.values()) <= 2.0
+    X = np.array([TABLE_KEYPOINTS[k] for k in TABLE_KEYPOINTS] + [[0.5, 0.3, 0.4], [-1.0, -0.5, 0.2]])
+    for i, c in enumerate(cams):
+        est = shot.cameras[i]
+        assert abs(est.fx / c.fx - 1) < 0.03, (i, est.fx, c.fx)
+        assert np.nanmax(np.linalg.norm(est.project(X) - c.project(X), axis=1)) < 2.5, i
+
+
+def test_table_not_found_reasons(frames):
+    grey = np.full((720, 1280, 3), 90, np.uint8)
+    with pytest.raises(TableNotFound, match="no table-coloured"):
+        detect_table(grey)
+    small = Camera.look_at((0.4, -30.0, 12.0), (0, 0, 0), 300.0, *SIZE)
+    with pytest.raises(TableNotFound, match="too small"):
+        detect_table(render_table(small))
+    close = Camera.look_at((0.0, -2.0, 1.5), (0, 0, 0), 1800.0, *SIZE)   # corners out of view
+    with pytest.raises(TableNotFound, match="border"):
+        detect_table(render_table(close))
+    # a failing frame is a failure with its reason, the others still calibrate
+    cam, img = frames["side"]
+    shot = calibrate_shot([grey, img, img], fps=50, every=1)
+    assert shot.failures and shot.failures[0][0] == 0 and "no table" in shot.failures[0][1]
+    assert sorted(shot.cameras) == [1, 2]
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="uint8"):
+        detect_table(np.zeros((720, 1280, 3), np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        detect_table(np.zeros((720, 1280), np.uint8))
+    with pytest.raises(ValueError, match="numpy array"):
+        check_image([[1, 2, 3]])
+    with pytest.raises(ValueError, match="view"):
+        detect_table(np.zeros((720, 1280, 3), np.uint8), view="top")
+    cam = Camera.look_at((0.4, -7.0, 3.5), (0, 0, 0), 1800.0, *SIZE)
+    img = render_table(cam)
+    cam.t[2] = math.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        detect_table(img, camera=cam)
+    with pytest.raises(ValueError, match="camera.Camera"):
+        detect_table(img, camera={"fx": 1800})
+    with pytest.raises(ValueError, match="fps"):
+        calibrate_shot([], fps=math.nan)
+    with pytest.raises(ValueError, match="every"):
+        calibrate_shot([], fps=50, every=0)
+    assert calibrate_shot([], fps=50).cameras == {}
+
+
+# --------------------------------------------------------------------------
+# The MuJoCo broadcast fixture (rendered table, players, H.264): the main evidence.
+def fixture_clip(tmp_path_factory, view):
+    """A 3 s 720p clip with a cut, made once per test session (shared by the
+    video test files through the session's base temp folder)."""
+    from pipeline.fixtures.video import load_truth, make_broadcast_clip
+    out = tmp_path_factory.getbasetemp() / "video_fixture_clips"
+    path = out / f"{view}_720p_s0.truth.json"
+    if path.is_file():
+        return load_truth(path)
+    return make_broadcast_clip(out, view=view, seconds=3.0, seed=0, cut=True, show_progress=False)
+
+
+@pytest.fixture(scope="module", params=["side", "end"])
+def clip(request, tmp_path_factory):
+    from pipeline.video_annotation.video_io import open_video
+    truth = fixture_clip(tmp_path_factory, request.param)
+    return truth, list(open_video(truth.video))
+
+
+def test_keypoints_on_the_fixture(clip):
+    truth, frames = clip
+    a = truth.arrays
+    first = truth.shots[0]
+    assert first["kind"] == "main"
+    det = None
+    errs = {}
+    for fr in frames[first["start"]:first["end"] + 1:5]:
+        det = detect_table(fr.image, prev=det)
+        assert det.view == truth.meta["view"]
+        for k, p in det.points.items():
+            true = a["keypoints_px"][fr.index, list(TABLE_KEYPOINTS).index(k)]
+            errs.setdefault(k, []).append(np.linalg.norm(np.array(p) - true))
+    corners = [k for k in TABLE_KEYPOINTS if k.startswith("corner")]
+    assert max(max(errs[k]) for k in corners) < 2.0, {k: max(v) for k, v in errs.items()}
+    assert np.median(np.concatenate([errs[k] for k in corners])) < 0.7
+    assert any(k.startswith("net_post") for k in errs)          # the net is measured too
+
+
+def test_calibrate_shot_on_the_fixture(clip):
+    truth, frames = clip
+    a = truth.arrays
+    X = np.array([TABLE_KEYPOINTS[k] for k in TABLE_KEYPOINTS])
+    for shot in truth.shots:
+        sel = frames[shot["start"]:shot["end"] + 1]
+        cal = calibrate_shot(sel, fps=truth.fps, every=5)
+        if shot["kind"] == "closeup":
+            # the table is mostly out of view: failures with reasons, no camera
+            assert not cal.cameras and cal.failures and all(reason for _, reason in cal.failures)
+            continue
+        assert not cal.failures
+        assert sorted(cal.cameras) == list(range(shot["start"], shot["end"] + 1))
+        assert max(cal.reprojection_rms_px.values()) <= 2.0
+        for i, cam in cal.cameras.items():
+            assert abs(cam.fx / a["cam_f"][i] - 1) < 0.03, (i, cam.fx, a["cam_f"][i])
+            vis = a["keypoints_visible"][i]
+            err = np.linalg.norm(cam.project(X) - a["keypoints_px"][i], axis=1)[vis]
+            assert err.max() < 3.0 and np.median(err) < 1.5, (i, err)
