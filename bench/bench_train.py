@@ -13,7 +13,10 @@ config's imitation section):
   discriminator features, termination, RSI resets), samples per second;
 * update: discriminator epochs + PPO epochs on that rollout, samples per second
   (rollout samples / update time);
-* total: samples / (collect + update).
+* total: samples / (collect + update);
+* ball control: the same three figures for a ball-control policy (omega on the
+  untrained imitation policy just built, frozen; config's ball_control section),
+  one sample = one 15 Hz decision = ``decision_steps`` env control steps.
 
 The first update is a warm-up and not counted; the best of the counted updates
 is kept (other work on a shared machine only slows a round down). Without
@@ -33,6 +36,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch  # noqa: E402
 
+from training import ball_control as BC  # noqa: E402
+from training import imitation as I  # noqa: E402
 from training import motions as M  # noqa: E402
 from training import ppo, train_skills  # noqa: E402
 from training.sim.env import EnvConfig, TableTennisEnv  # noqa: E402
@@ -57,7 +62,8 @@ def main() -> int:
     net = cfg["imitation"]["net"]
     print(f"# nets: policy {net.get('policy_hidden')}, value {net.get('value_hidden')}, "
           f"disc {net.get('disc_hidden')}; horizon {cfg['imitation']['ppo'].get('horizon')}")
-    print(f"{'N':>6} {'env raw/s':>10} {'collect/s':>10} {'update/s':>10} {'total/s':>10}")
+    print(f"{'N':>6} {'env raw/s':>10} {'collect/s':>10} {'update/s':>10} {'total/s':>10} "
+          f"{'bc collect/s':>12} {'bc update/s':>12} {'bc total/s':>11}")
     for n in a.envs:
         c = {**cfg, "env": {**cfg.get("env", {}), "num_envs": n}}
         env = TableTennisEnv(EnvConfig(**{**c["env"], "opponent": False, "max_time": 1e9}))
@@ -83,10 +89,34 @@ def main() -> int:
                 continue
             s = st.rewards.numel()
             best_c, best_u, best_t = max(best_c, s / (t1 - t0)), max(best_u, s / (t2 - t1)), max(best_t, s / (t2 - t0))
-        print(f"{n:>6} {raw:>10.0f} {best_c:>10.0f} {best_u:>10.0f} {best_t:>10.0f}")
+        bc = ball_control_rates(c, trainer, a.updates) if "ball_control" in c else (float("nan"),) * 3
+        print(f"{n:>6} {raw:>10.0f} {best_c:>10.0f} {best_u:>10.0f} {best_t:>10.0f} "
+              f"{bc[0]:>12.0f} {bc[1]:>12.0f} {bc[2]:>11.0f}")
     if tmp:
         tmp.cleanup()
     return 0
+
+
+def ball_control_rates(cfg: dict, imitation_trainer, updates: int):
+    """Best (collect, update, total) decisions/s of a ball-control trainer on the
+    frozen imitation policy of ``imitation_trainer``."""
+    env_cfg, task_cfg, net, ppo_cfg = train_skills._control_parts(cfg, "ball_control")
+    t = imitation_trainer.task
+    low = I.FrozenImitationPolicy(imitation_trainer.ppo.policy, imitation_trainer.ppo.norm, t.act_offset,
+                                  t.act_scale, t.cfg.latent_dim)
+    task = BC.BallControlTask(env_cfg, task_cfg, low, imitation_trainer.disc, seed=0)
+    trainer = BC.ControlTrainer(task, net, ppo_cfg)
+    best = [0.0, 0.0, 0.0]
+    for k in range(updates + 1):
+        t0 = time.perf_counter()
+        st, trainer.obs = trainer.ppo.collect(task, trainer.obs)
+        t1 = time.perf_counter()
+        trainer.ppo.update(st)
+        t2 = time.perf_counter()
+        if k:
+            s = st.rewards.numel()
+            best = [max(best[0], s / (t1 - t0)), max(best[1], s / (t2 - t1)), max(best[2], s / (t2 - t0))]
+    return best
 
 
 if __name__ == "__main__":
