@@ -48,19 +48,18 @@ LABELS ?=
 segment: sample-mocap
 	$(PY) -m pipeline.mocap.segment --mocap $(MOCAP) --out $(DATA)/segments $(if $(LABELS),--labels $(LABELS))
 
-# Stages whose issues have not landed yet: they say so and fail, never fake an output.
-NOT_BUILT = annotate:6
-define not_built
-	@echo "make $@: this stage is not built yet (issue #$(1)); nothing was written." >&2; exit 2
-endef
-
 # Needs `make segment` first (its clips/ and segment lists); FPS is the training rate.
 FPS ?= 30
 MAP ?=
 retarget: setup
 	@test -e $(DATA)/segments/summary.json || $(MAKE) --no-print-directory segment
 	$(PY) -m pipeline.mocap.retarget --segments $(DATA)/segments --out $(DATA)/motions --fps $(FPS) $(if $(MAP),--map $(MAP))
-annotate: setup ; $(call not_built,6)
+# VIDEO: one or more broadcast videos (empty: the built-in sample clip, generated on first use);
+# CORRECTIONS: a CSV of manual labels that win over the automatic ones.
+VIDEO ?=
+CORRECTIONS ?=
+annotate: setup
+	$(PY) -m pipeline.video_annotation.annotate $(foreach v,$(VIDEO),--video $(v)) --out $(DATA)/demos $(if $(CORRECTIONS),--corrections $(CORRECTIONS)) --seed $(SEED)
 # BALL_LOGS: a log file, a folder of logs or a parsed ball_events .json; empty = the synthetic sample.
 BALL_LOGS ?=
 ball-cases: setup
@@ -107,12 +106,11 @@ match-video: setup
 
 demo: fixtures
 	$(PY) -m training.scene --summary --render $(DATA)/sample/scene.png
-	$(MAKE) --no-print-directory segment retarget ball-cases render train-skills eval-skills
+	$(MAKE) --no-print-directory segment retarget ball-cases annotate render train-skills eval-skills
 	$(MAKE) --no-print-directory train-strategy STROKE_MODEL=physics
 	$(MAKE) --no-print-directory eval-strategy match-video
 	@echo
-	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions), ball-cases ($(DATA)/eval_cases), render ($(DATA)/reports/sim_preview.mp4), train-skills and eval-skills (tiny: $(DATA)/reports/skills), train-strategy (tiny, stroke model fitted on the tiny skills' physics rollouts), eval-strategy (stroke model and full physics: $(DATA)/reports/strategy) and match-video ($(DATA)/reports/strategy/match.mp4)."
-	@echo "demo: not built yet, skipped: $(NOT_BUILT)  (stage:issue)"
+	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions), ball-cases ($(DATA)/eval_cases), annotate (the sample broadcast clip to demonstrations: $(DATA)/demos), render ($(DATA)/reports/sim_preview.mp4), train-skills and eval-skills (tiny: $(DATA)/reports/skills), train-strategy (tiny, stroke model fitted on the tiny skills' physics rollouts), eval-strategy (stroke model and full physics: $(DATA)/reports/strategy) and match-video ($(DATA)/reports/strategy/match.mp4)."
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache

@@ -21,6 +21,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 
 STAGE_DIRS = {
     "sample_mocap": "sample/mocap",
+    "sample_video": "sample/video",
     "segments": "segments",
     "motions": "motions",
     "demos": "demos",

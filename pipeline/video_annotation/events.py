@@ -1,0 +1,340 @@
+"""Ball events of a reconstructed rally: paddle hits, table bounces, net crossings.
+
+    hits_2d(camera, times, uv) -> [t]          # hit times from the 2D track (cut it for ball3d)
+    find_events(traj, frames=None, params=None, camera=None) -> Events
+
+``hits_2d`` (rule in its docstring) finds hits in the 2D track before any
+3D fit, so the track can be cut there (``reconstruct_ball_3d(events=...)``).
+
+Input of ``find_events``: a ``ball3d.Trajectory`` (table frame; segments cut
+at hits and at some bounces) and, optionally, the frame index of each of its
+samples (the 2D track's ``frame`` column) so events carry the video frame
+nearest to them.
+
+Hits. Every boundary between two fitted segments is a candidate. Both
+flights are extended across the gap with the ball model (the earlier one
+forwards from its last observation, the later one backwards from its first,
+RK4 on ``training.sim.ball.acceleration``, no contacts: a few frames only);
+the event time is their closest approach on a 1 ms grid over the gap plus one
+frame each side, its point the midpoint of the two there. The boundary is
+    a hit       when the motion along the table reverses (vx changes sign, the
+                slower side at least MIN_VX m/s) and the two flights meet
+                within MAX_MEET_M, or (given the camera) within MAX_MEET_PX in
+                the image: a flight with no bounce (a ball hit long) is
+                poorly fixed in depth from one view, so it may miss the other
+                in 3D; the contact point then comes from the flight whose
+                depth a bounce pins (``Hit.image_only``);
+    a bounce    when the meeting point is at the table top (z < BOUNCE_Z, over
+                the table) with vz turning from down to up and no reversal;
+    neither     otherwise (a cut of the fit, or two flights that do not meet,
+                e.g. across a long gap): logged, no event.
+The striker of a hit is the player at the end the ball leaves from: side -1
+(x < 0) when the outgoing vx > 0, else +1.
+
+Bounces: the fitted flights' own table contacts (``traj.bounces``, the
+model's exact z = r crossing) plus the bounce boundaries above, merged when
+within MERGE_S; side = sign(x).
+
+Net crossings: x = 0 crossings of the reconstructed path inside a segment
+(linear interpolation between samples), with the height of the ball centre,
+its clearance over the net top (z - NET_HEIGHT; the ball touches the tape
+when the clearance is under its radius) and ``over`` (centre above the tape
+and within the posts).
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import numpy as np
+
+from pipeline.video_annotation.ball3d import KINK_WINDOW, Trajectory, kinks
+from training.scene import BALL_RADIUS, NET_HEIGHT, NET_OVERHANG, TABLE_LENGTH, TABLE_WIDTH
+from training.sim.ball import BallParams, acceleration
+
+log = logging.getLogger("pipeline.video_annotation.events")
+
+HALF_L, HALF_W = TABLE_LENGTH / 2, TABLE_WIDTH / 2
+MAX_GAP_S = 0.5          # s: segments further apart are not paired (a lost ball, a new rally)
+MAX_MEET_M = 0.3         # m: two flights of one hit meet within this
+MAX_MEET_PX = 10.0       # px: ... or, one of them off in depth, within this in the image
+MIN_VX = 0.5             # m/s: a reversal along the table needs this much speed on both sides
+BOUNCE_Z = 0.08          # m: a bounce boundary meets at the table top (centre at z = r)
+MERGE_S = 0.03           # s: bounces closer in time are one
+GRID_S = 0.001           # s: closest-approach search step
+RK4_STEP = 1 / 240       # s: step of the short flight extensions
+REVERSE_SHARE = 0.2      # a 2D hit: motion along the table axis this share of the speed, both sides
+END_MARGIN = 0.1         # m: an end-on kink whose table point is this far beyond an end line is a hit
+NEAR_HIT_X = 1.1         # m: an end-on near hit's table point lies at |x| >= this
+
+
+@dataclasses.dataclass
+class Hit:
+    t: float                  # s, closest approach of the two flights
+    frame: int                # video frame nearest to t (-1: no frame numbers given)
+    position: np.ndarray      # (3,) ball centre at contact, table frame, m
+    vel_in: np.ndarray        # (3,) incoming ball velocity at t, m/s
+    vel_out: np.ndarray       # (3,) outgoing
+    spin_out: np.ndarray      # (3,) fitted spin of the outgoing flight, rad/s
+    side: int                 # striker's end: -1 (x < 0) or +1
+    segment_in: int
+    segment_out: int
+    meet_m: float             # distance of the two flights at t (fit quality)
+    image_only: bool = False  # the flights met in the image only (see the module docstring)
+
+
+@dataclasses.dataclass
+class TableBounce:
+    t: float
+    frame: int
+    position: np.ndarray      # (3,) ball centre at contact (z = r)
+    side: int                 # -1: x < 0 half, +1: x > 0 half
+    segment: int
+    source: str               # "flight" (inside a fitted flight) or "boundary"
+
+
+@dataclasses.dataclass
+class NetCrossing:
+    t: float
+    frame: int
+    y: float
+    z: float                  # ball centre height above the playing surface, m
+    clearance: float          # z - NET_HEIGHT, m
+    over: bool                # above the tape, between the posts
+    direction: int            # +1 towards +x
+    segment: int
+
+
+@dataclasses.dataclass
+class Events:
+    hits: list[Hit]
+    bounces: list[TableBounce]
+    crossings: list[NetCrossing]
+    rejected: list[dict]      # boundaries that are neither (t, reason)
+
+
+# --------------------------------------------------------------------------
+def hits_2d(camera, times, uv, kink_px: float = 8.0) -> list[float]:
+    """Hit times seen in the 2D track alone, to cut it before the 3D fit.
+
+    Candidates are the kinks of the track (``ball3d.kinks``: the velocities of
+    the local quadratics either side differ by more than kink_px per frame);
+    P is where the kink's ray meets the table plane. A kink is a hit when
+      side view (the image shows the long axis apart from the vertical): the
+        image motion along that axis reverses, each side moving along it at
+        least REVERSE_SHARE of its own speed;
+      end-on view (x is depth and shares the image's vertical with z): P is
+        beyond an end line (more than END_MARGIN) or there is none (no bounce
+        projects there: the far player's hits), or P is on the camera's half
+        near its end line (|x| >= NEAR_HIT_X: the near player's contact, 0.2-
+        0.3 m above the table behind the line, projects there; bounces land
+        mostly nearer the net) and the ball turns from coming towards the
+        camera to going away (REVERSE_SHARE of its speed; a bounce keeps
+        coming, except a serve's own bounce). A deep bounce taken for a hit
+        only adds a cut: events.find_events still calls it a bounce.
+    The time is the middle of the gap."""
+    times = np.asarray(times, float)
+    uv = np.asarray(uv, float)
+    seen = np.flatnonzero(np.isfinite(uv).all(1))
+    if len(seen) < 2 * KINK_WINDOW:
+        return []
+    t, p = times[seen], uv[seen]
+    out = []
+    cx = camera.centre[0]
+    for j, _, vb, va in kinks(t, p, kink_px):
+        P, ax, up = _image_axes(camera, p[j])
+        if ax is None:
+            continue
+        if abs(ax @ up) <= 0.5:          # the view shows the long axis: a reversal along it
+            before, after = float(vb @ ax), float(va @ ax)
+            hit = (before * after < 0 and abs(before) > REVERSE_SHARE * np.linalg.norm(vb)
+                   and abs(after) > REVERSE_SHARE * np.linalg.norm(va))
+        else:                            # end-on: x is depth (see the docstring)
+            away = -np.sign(cx) * ax     # image direction of moving away from the camera
+            beyond = P is None or abs(P[0]) > HALF_L + END_MARGIN
+            near = P is not None and np.sign(P[0]) == np.sign(cx) and NEAR_HIT_X <= abs(P[0]) <= HALF_L + END_MARGIN
+            turn = float(vb @ away) < 0 < float(va @ away) and float(va @ away) > REVERSE_SHARE * np.linalg.norm(va)
+            hit = beyond or (near and turn)
+        if hit:
+            out.append(float(0.5 * (t[j] + t[j + 1])))
+    return out
+
+
+def _image_axes(camera, uv):
+    """The table-plane point seen at uv (None if the ray does not come down to
+    it) and the unit image directions of the table's +x and +z there (at the
+    table centre when there is no such point)."""
+    d = camera.R.T @ np.array([(uv[0] - camera.cx) / camera.fx, (uv[1] - camera.cy) / camera.fy, 1.0])
+    c = camera.centre
+    P = None
+    if abs(d[2]) > 1e-9 and (BALL_RADIUS - c[2]) / d[2] > 0:
+        P = c + (BALL_RADIUS - c[2]) / d[2] * d
+    Q = np.zeros(3) if P is None else P
+    q = camera.project(np.array([Q, Q + (0.1, 0.0, 0.0), Q + (0.0, 0.0, 0.1)]))
+    if not np.isfinite(q).all():
+        return P, None, None
+    ax, up = q[1] - q[0], q[2] - q[0]
+    return P, ax / np.linalg.norm(ax), up / np.linalg.norm(up)
+
+
+def extend(pos, vel, spin, t0, times, params: BallParams) -> np.ndarray:
+    """Positions (T, 3) of a free flight (no contacts) from (pos, vel) at t0
+    to each of ``times`` (either direction), RK4 steps of at most RK4_STEP."""
+    out = np.empty((len(times), 3))
+    w = np.asarray(spin, float)[None]
+    for sgn in (1.0, -1.0):
+        idx = np.flatnonzero((np.asarray(times) - t0) * sgn >= 0)
+        idx = idx[np.argsort(np.abs(times[idx] - t0))]
+        p, v, t = np.asarray(pos, float)[None].copy(), np.asarray(vel, float)[None].copy(), t0
+        for i in idx:
+            span = times[i] - t
+            n = max(1, math.ceil(abs(span) / RK4_STEP - 1e-9)) if span else 0
+            h = span / n if n else 0.0
+            for _ in range(n):
+                k1 = acceleration(v, w, params)          # RK4 as training.sim.ball flies
+                v2 = v + 0.5 * h * k1
+                k2 = acceleration(v2, w, params)
+                v3 = v + 0.5 * h * k2
+                k3 = acceleration(v3, w, params)
+                v4 = v + h * k3
+                k4 = acceleration(v4, w, params)
+                p = p + h / 6.0 * (v + 2 * v2 + 2 * v3 + v4)
+                v = v + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            out[i], t = p[0], times[i]
+    return out
+
+
+def _frame_at(t, times, frames):
+    if frames is None:
+        return -1
+    return int(frames[int(np.argmin(np.abs(times - t)))])
+
+
+def _observed_range(traj: Trajectory, k: int):
+    """First and last sample of segment k with an observation (residual known)."""
+    seg = traj.segments[k]
+    seen = np.flatnonzero(np.isfinite(traj.residual_px[seg.start:seg.stop])) + seg.start
+    return (int(seen[0]), int(seen[-1])) if len(seen) else (seg.start, seg.stop - 1)
+
+
+def _meet(traj: Trajectory, k: int, params: BallParams, camera=None):
+    """Closest approach of segments k and k + 1: (t, point, dist, vel_in, vel_out,
+    image_only) or None. With a camera, flights that do not meet in 3D may meet
+    in the image (one of them off in depth): then t is the image's closest
+    approach and the point comes from the flight with a table bounce (its depth
+    is pinned), else the one with more observations."""
+    ia = _observed_range(traj, k)[1]
+    ib = _observed_range(traj, k + 1)[0]
+    ta, tb = traj.times[ia], traj.times[ib]
+    if tb - ta > MAX_GAP_S:
+        return None
+    frame = float(np.median(np.diff(traj.times))) if len(traj.times) > 1 else 0.02
+    grid = np.arange(ta - frame, tb + frame + GRID_S / 2, GRID_S)
+    sa, sb = traj.segments[k].state, traj.segments[k + 1].state
+    pa = extend(traj.pos[ia], traj.vel[ia], sa[6:9], ta, grid, params)
+    pb = extend(traj.pos[ib], traj.vel[ib], sb[6:9], tb, grid, params)
+    d = np.linalg.norm(pa - pb, axis=1)
+    j = int(np.argmin(d))
+    image_only = False
+    if d[j] > MAX_MEET_M and camera is not None:
+        dpx = np.linalg.norm(camera.project(pa) - camera.project(pb), axis=1)
+        jpx = int(np.nanargmin(np.where(np.isfinite(dpx), dpx, np.inf)))
+        if dpx[jpx] <= MAX_MEET_PX:
+            j, image_only = jpx, True
+    t = float(grid[j])
+    # velocities at t: finite differences of the two extended flights
+    j0, j1 = max(j - 1, 0), min(j + 1, len(grid) - 1)
+    va = (pa[j1] - pa[j0]) / (grid[j1] - grid[j0])
+    vb = (pb[j1] - pb[j0]) / (grid[j1] - grid[j0])
+    point = 0.5 * (pa[j] + pb[j])
+    if image_only:
+        pinned = {b.segment for b in traj.bounces}
+        a_first = (k in pinned) if (k in pinned) != (k + 1 in pinned) else \
+            traj.segments[k].n_obs >= traj.segments[k + 1].n_obs
+        point = pa[j] if a_first else pb[j]
+    return t, point, float(d[j]), va, vb, image_only
+
+
+def classify_boundary(point, dist, vel_in, vel_out, image_only=False) -> tuple[str, str]:
+    """("hit" | "bounce" | "none", reason) of a segment boundary (rule in the module docstring)."""
+    reverse = vel_in[0] * vel_out[0] < 0 and min(abs(vel_in[0]), abs(vel_out[0])) >= MIN_VX
+    on_table = point[2] < BOUNCE_Z and abs(point[0]) <= HALF_L + 0.05 and abs(point[1]) <= HALF_W + 0.05
+    if image_only and reverse:
+        return "hit", f"motion along the table reverses; the flights meet in the image only ({dist:.2f} m apart)"
+    if dist > MAX_MEET_M:
+        return "none", f"the flights do not meet (closest {dist:.2f} m)"
+    if reverse:
+        return "hit", "motion along the table reverses"
+    if on_table and vel_in[2] < 0 < vel_out[2]:
+        return "bounce", "meets on the table top, vz turns up"
+    return "none", "no reversal along the table and not at the table top"
+
+
+def find_events(traj: Trajectory, frames=None, params: BallParams | None = None, camera=None) -> Events:
+    """Hits, table bounces and net crossings of a reconstructed trajectory
+    (``camera``: the one the trajectory was reconstructed in, for the image
+    fallback of the hit meeting test)."""
+    params = BallParams() if params is None else params
+    times = traj.times
+    frames = None if frames is None else np.asarray(frames)
+    hits, bounces, rejected = [], [], []
+    for k in range(len(traj.segments) - 1):
+        m = _meet(traj, k, params, camera)
+        if m is None:
+            rejected.append({"t": float(times[traj.segments[k + 1].start]),
+                             "reason": f"gap over {MAX_GAP_S} s between segments {k} and {k + 1}"})
+            continue
+        t, point, dist, vin, vout, image_only = m
+        kind, reason = classify_boundary(point, dist, vin, vout, image_only)
+        if kind == "hit":
+            hits.append(Hit(t, _frame_at(t, times, frames), point, vin, vout,
+                            traj.segments[k + 1].state[6:9].copy(), -1 if vout[0] > 0 else 1, k, k + 1, dist,
+                            image_only))
+        elif kind == "bounce":
+            p = point.copy()
+            p[2] = BALL_RADIUS
+            bounces.append(TableBounce(t, _frame_at(t, times, frames), p, -1 if p[0] < 0 else 1, k, "boundary"))
+        else:
+            rejected.append({"t": t, "reason": reason})
+            log.debug("boundary %d/%d at %.3f s: %s", k, k + 1, t, reason)
+    for b in traj.bounces:
+        near = [x for x in bounces if abs(x.t - b.t) < MERGE_S]
+        if near:          # the flight's own contact is exact: it replaces the boundary estimate
+            bounces.remove(near[0])
+        bounces.append(TableBounce(b.t, _frame_at(b.t, times, frames), np.asarray(b.position, float).copy(),
+                                   -1 if b.position[0] < 0 else 1, b.segment, "flight"))
+    bounces.sort(key=lambda b: b.t)
+    crossings = net_crossings(traj, frames)
+    return Events(hits, bounces, crossings, rejected)
+
+
+def net_crossings(traj: Trajectory, frames=None) -> list[NetCrossing]:
+    """x = 0 crossings inside each segment (see the module docstring)."""
+    out = []
+    x, seg = traj.pos[:, 0], traj.segment
+    for i in range(len(x) - 1):
+        if seg[i] < 0 or seg[i] != seg[i + 1] or not (np.isfinite(x[i]) and np.isfinite(x[i + 1])):
+            continue
+        if x[i] == 0 or np.sign(x[i]) == np.sign(x[i + 1]):
+            continue
+        f = x[i] / (x[i] - x[i + 1])
+        p = traj.pos[i] + f * (traj.pos[i + 1] - traj.pos[i])
+        t = float(traj.times[i] + f * (traj.times[i + 1] - traj.times[i]))
+        clearance = float(p[2] - NET_HEIGHT)
+        over = clearance > BALL_RADIUS and abs(p[1]) <= HALF_W + NET_OVERHANG
+        out.append(NetCrossing(t, _frame_at(t, traj.times, frames), float(p[1]), float(p[2]), clearance,
+                               bool(over), 1 if x[i + 1] > x[i] else -1, int(seg[i])))
+    return out
+
+
+def events_csv(ev: Events) -> str:
+    """One row per event: kind, t, frame, x, y, z, side/direction, detail."""
+    rows = ["kind,t,frame,x,y,z,side,detail"]
+    items = ([(h.t, "hit", h.frame, h.position, h.side, f"meet_m={h.meet_m:.3f}") for h in ev.hits]
+             + [(b.t, "bounce", b.frame, b.position, b.side, b.source) for b in ev.bounces]
+             + [(c.t, "net", c.frame, (0.0, c.y, c.z), c.direction,
+                 f"clearance_m={c.clearance:.3f} over={int(c.over)}") for c in ev.crossings])
+    for t, kind, frame, p, side, detail in sorted(items, key=lambda r: r[0]):
+        rows.append(f"{kind},{t:.4f},{frame},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},{side},{detail}")
+    return "\n".join(rows) + "\n"

@@ -1,0 +1,130 @@
+"""The annotate stage end to end on a short synthetic broadcast clip (with a
+cut to a close-up), plus bad videos and corrections files; the rotation
+homography into the shot's reference camera."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from data_schemas import demonstrations as demo_schema
+from data_schemas.skills import SKILLS
+from pipeline.video_annotation import annotate as AN
+from pipeline.video_annotation.camera import Camera
+from pipeline.video_annotation.video_io import VideoWriter
+
+
+@pytest.fixture(scope="session")
+def clip(tmp_path_factory):
+    from pipeline.fixtures.video import make_broadcast_clip
+    return make_broadcast_clip(tmp_path_factory.mktemp("annotate_clip"), view="side", size=(960, 540),
+                               seconds=4.0, seed=0, cut=True)
+
+
+@pytest.fixture(scope="session")
+def bad_videos(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bad_videos")
+    (d / "broken.mp4").write_bytes(b"this is not a video\n" * 10)
+    rng = np.random.default_rng(0)
+    with VideoWriter(d / "no_table.mp4", fps=50, size=(320, 180)) as w:     # a grey hall, no table
+        for _ in range(60):
+            w.write(np.clip(rng.normal(110, 4, (180, 320, 3)), 0, 255).astype(np.uint8))
+    return d / "broken.mp4", d / "no_table.mp4"
+
+
+@pytest.fixture(scope="session")
+def run(clip, bad_videos, tmp_path_factory):
+    out = tmp_path_factory.mktemp("annotate_out")
+    fix = out / "corrections.csv"
+    # stroke 0 relabelled; a row for another video is ignored; one matches no stroke
+    fix.write_text("video,stroke,skill,land_x,land_y\n"
+                   f"{clip.video.name},0,forehand_push,,\n"
+                   "elsewhere.mp4,3,backhand_push,,\n"
+                   f"{clip.video.stem},99,backhand_drive,,\n")
+    code = AN.main(["--video", str(clip.video), "--video", str(bad_videos[0]), "--video", str(bad_videos[1]),
+                    "--out", str(out), "--corrections", str(fix), "-q"])
+    return code, out, json.loads((out / "summary.json").read_text())
+
+
+def test_end_to_end_outputs(run, clip):
+    code, out, summary = run
+    assert code == 0
+    art = demo_schema.load(out / "demonstrations.json")
+    n = art.meta["n"]
+    assert n >= 1 and summary["demonstrations"] == n
+    assert art.meta["sources"][0] == str(clip.video) and (art.arrays["match_index"] == 0).all()
+    assert (art.arrays["o"][:, 0] < 0).all() and (art.arrays["c"][:, 5] > 0).all()      # mirrored
+    assert {r["path"] for r in art.inputs} >= {str(clip.video), str(out / "corrections.csv")}
+    rows = list(csv.DictReader((out / "review.csv").open()))
+    assert rows and set(AN.REVIEW_COLUMNS) <= set(rows[0])
+    assert sum(r["status"] == "ok" for r in rows) == n
+    assert (out / "review_0.png").stat().st_size > 10_000
+    video = summary["videos"][0]
+    kinds = [s["kind"] for s in video["shots"]]
+    assert kinds == ["main", "other", "main"]            # the close-up is not annotated
+    for s in video["shots"]:
+        if s["kind"] == "main" and s["status"] == "ok":
+            assert s["rms_px_median"] < 2.0 and s["calibrated_frames"] == s["end"] - s["start"] + 1
+            stem = out / clip.video.stem
+            for part in ("track", "trajectory", "events", "players"):
+                assert (stem / f"shot{s['index']}_{part}.csv").is_file()
+
+
+def test_against_the_fixture_truth(run):
+    _, _, summary = run
+    e = summary["videos"][0]["evaluation"]
+    # what came through matches the truth (numbers of the current detectors: see the report)
+    assert e["strokes_matched"] >= 2
+    assert e["bounce_error_m"]["median"] <= 0.05
+    assert e["landing_error_m"]["median"] <= 0.10
+    assert e["root_error_m"]["x<0"]["median"] <= 0.10 and e["root_error_m"]["x>0"]["median"] <= 0.10
+    assert e["hits_within_one_frame"] >= 0.5
+
+
+def test_manual_correction_wins(run, clip):
+    _, out, summary = run
+    rows = list(csv.DictReader((out / "review.csv").open()))
+    first = next(r for r in rows if r["video"] == clip.video.name and r["stroke"] == "0")
+    assert first["skill"] == "forehand_push" and first["label_source"] == "manual"
+    assert float(first["confidence"]) == 1.0 and first["auto_skill"] in SKILLS
+    problems = summary["videos"][0]["correction_problems"]
+    assert len(problems) == 1 and "line 4: matches no stroke" in problems[0]
+
+
+def test_bad_videos_are_reported_and_skipped(run, bad_videos):
+    _, _, summary = run
+    broken, no_table = summary["videos"][1], summary["videos"][2]
+    assert broken["status"] == "error" and str(bad_videos[0]) in broken["message"]
+    assert no_table["status"] == "error" and "no usable main-view shot" in no_table["message"]
+
+
+def test_nothing_through_exits_non_zero(bad_videos, tmp_path):
+    assert AN.main(["--video", str(bad_videos[0]), "--video", str(bad_videos[1]), "--out", str(tmp_path), "-q"]) == 1
+    assert not (tmp_path / "demonstrations.json").exists()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["demonstrations"] == 0 and len(summary["videos"]) == 2
+
+
+@pytest.mark.parametrize("text,message", [("stroke,skill\n0,backhand_smash\n", "unknown skill"),
+                                          ("stroke,land_x\n0,0.5\n", "column 'skill' or columns")])
+def test_bad_corrections_stop_before_any_work(bad_videos, tmp_path, capsys, text, message):
+    fix = tmp_path / "fix.csv"
+    fix.write_text(text)
+    assert AN.main(["--video", str(bad_videos[0]), "--out", str(tmp_path / "out"), "--corrections", str(fix)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and str(fix) in err
+    assert not (tmp_path / "out" / "summary.json").exists()
+
+
+def test_help(capsys):
+    with pytest.raises(SystemExit) as exc:
+        AN.main(["--help"])
+    assert exc.value.code == 0 and "--corrections" in capsys.readouterr().out
+
+
+def test_rotation_homography_into_the_reference_camera():
+    ref = Camera.look_at((0.3, -7.5, 3.5), (0, 0, 0), 1800.0)
+    turned = Camera.look_at((0.3, -7.5, 3.5), (0.6, 0.2, -0.1), 2100.0)     # pan, tilt, zoom about the centre
+    X = np.array([[0.5, 0.3, 0.4], [-1.2, -0.5, 0.1], [1.3, 0.7, 0.25]])
+    for p, q in zip(turned.project(X), ref.project(X)):
+        assert np.allclose(AN.to_reference(ref, turned, *p), q, atol=1e-6)
