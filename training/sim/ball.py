@@ -152,7 +152,8 @@ def acceleration(v: np.ndarray, w: np.ndarray, params: BallParams) -> np.ndarray
     return a
 
 
-def _rk4(p, v, w, h, params):
+def rk4_step(p, v, w, h, params):
+    """One RK4 step of free flight (N balls): positions and velocities after h seconds."""
     k1v = acceleration(v, w, params)
     v2 = v + 0.5 * h * k1v
     k2v = acceleration(v2, w, params)
@@ -278,7 +279,7 @@ class BallSim:
         pads = [(k, pm) for k, pm in enumerate(pads) if pm.reach(self.pos, self.vel).any()]
         for j in range(K):
             p0, v0, w = self.pos, self.vel, self.spin
-            p1, v1 = _rk4(p0, v0, w, h, p)
+            p1, v1 = rk4_step(p0, v0, w, h, p)
             t0 = self.time
             # earliest collision in the substep: fraction t in [0, 1] and its kind
             best = np.full(self.n, np.inf)
@@ -364,7 +365,7 @@ class BallSim:
                 vb[quiet, 2] = 0.0
                 vc[bounce], wc[bounce] = vb, wb
                 # the rest of the substep in flight (one collision per substep)
-                pr, vr = _rk4(pc[coll], vc[coll], wc[coll], (1.0 - t[coll]) * h, p)
+                pr, vr = rk4_step(pc[coll], vc[coll], wc[coll], (1.0 - t[coll]) * h, p)
                 still = np.zeros(self.n, bool)
                 still[np.flatnonzero(bounce)[quiet]] = True
                 s_ = still[coll]
