@@ -142,6 +142,28 @@ def _resume(trainer, latest: Path, tag: str, seed: int, rank: int) -> dict:
     return blob
 
 
+def _run_updates(trainer, tag: str, desc: str, total: int, every: int, folder: Path, save, wall0: float, writer):
+    """The update loop of every phase: update, log, checkpoint (latest after each
+    update, update_<k> every ``every``; rank 0 only). Returns (first stats, last
+    stats, start time)."""
+    t_start = time.perf_counter()
+    first = last = None
+    for _ in core_log.progress(range(trainer.ppo.updates, total), desc=desc, unit="update",
+                               enabled=distributed.is_main()):
+        stats = distributed.mean_stats(trainer.update())
+        k = trainer.ppo.updates
+        for key, v in stats.items():
+            writer.add_scalar(f"{tag}/{key}", v, k)
+        first = first or stats
+        last = stats
+        wall = wall0 + time.perf_counter() - t_start
+        if distributed.is_main():
+            save(folder / "latest.pt", wall)
+            if k % every == 0 or k == total:
+                save(folder / f"update_{k:06d}.pt", wall)
+    return first, last, t_start
+
+
 def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bool, seed: int) -> dict:
     ic = cfg["imitation"]
     folder = out / "imitation" / name
@@ -166,22 +188,11 @@ def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bo
     judge = _eval_setup(cfg, motions, name, out, seed) if distributed.is_main() else None
     if before is None:   # the untrained policy's figures; a resume keeps the first run's
         before = _evaluate(judge, trainer, writer)
-    t_start = time.perf_counter()
-    first = last = None
-    for _ in core_log.progress(range(trainer.ppo.updates, total), desc=f"imitation {name}", unit="update",
-                               enabled=distributed.is_main()):
-        stats = distributed.mean_stats(trainer.update())
-        k = trainer.ppo.updates
-        for key, v in stats.items():
-            writer.add_scalar(f"{name}/{key}", v, k)
-        first = first or stats
-        last = stats
-        wall = wall0 + time.perf_counter() - t_start
-        meta = _meta(cfg, trainer, net, name, wall, seed)
-        if distributed.is_main():
-            _save_pt(latest, _blob(trainer, wall, before), meta)
-            if k % every == 0 or k == total:
-                _save_pt(folder / f"update_{k:06d}.pt", _blob(trainer, wall, before), meta)
+
+    def save(path, wall):
+        _save_pt(path, _blob(trainer, wall, before), _meta(cfg, trainer, net, name, wall, seed))
+
+    first, last, t_start = _run_updates(trainer, name, f"imitation {name}", total, every, folder, save, wall0, writer)
     after = _evaluate(judge, trainer, writer)
     writer.close()
     wall = wall0 + time.perf_counter() - t_start
@@ -367,21 +378,7 @@ def train_control(cfg: dict, kind: str, name: str, out: Path, resume: bool, seed
     judge = _control_eval(cfg, out, kind, name, seed) if distributed.is_main() else None
     if before is None:
         before = _control_evaluate(judge, trainer, writer, tag)
-    t_start = time.perf_counter()
-    first = last = None
-    for _ in core_log.progress(range(trainer.ppo.updates, total), desc=tag, unit="update",
-                               enabled=distributed.is_main()):
-        stats = distributed.mean_stats(trainer.update())
-        k = trainer.ppo.updates
-        for key, v in stats.items():
-            writer.add_scalar(f"{tag}/{key}", v, k)
-        first = first or stats
-        last = stats
-        wall = wall0 + time.perf_counter() - t_start
-        if distributed.is_main():
-            save(latest, wall)
-            if k % every == 0 or k == total:
-                save(folder / f"update_{k:06d}.pt", wall)
+    first, last, t_start = _run_updates(trainer, tag, tag, total, every, folder, save, wall0, writer)
     after = _control_evaluate(judge, trainer, writer, tag)
     writer.close()
     if not distributed.is_main():
