@@ -91,10 +91,12 @@ STRATEGY_CONFIG ?= configs/strategy_tiny.yaml
 SKILLS ?= $(DATA)/checkpoints/skills
 PHYSICS_POINTS ?= 16
 # STROKE_MODEL=physics: fit the stroke model on rollouts of $(SKILLS)'s controllers (else the skill prior).
+# DEMOS=file: demonstrations to clone (e.g. $(DATA)/demos/demonstrations.json from annotate); empty: synthetic.
 STROKE_MODEL ?= prior
+DEMOS ?=
 train-strategy: setup
 	$(if $(filter physics,$(STROKE_MODEL)),@test -e $(SKILLS)/resolved_config.yaml || $(MAKE) --no-print-directory train-skills)
-	$(PY) -m training.strategy.train --config $(STRATEGY_CONFIG) --out $(DATA)/checkpoints/strategy $(if $(filter physics,$(STROKE_MODEL)),--skills $(SKILLS))
+	$(PY) -m training.strategy.train --config $(STRATEGY_CONFIG) --out $(DATA)/checkpoints/strategy $(if $(filter physics,$(STROKE_MODEL)),--skills $(SKILLS)) $(if $(DEMOS),--demos $(DEMOS))
 eval-strategy: setup
 	@test -e $(DATA)/checkpoints/strategy/run.json || $(MAKE) --no-print-directory train-strategy
 	$(PY) -m training.strategy.eval --run $(DATA)/checkpoints/strategy --out $(DATA)/reports/strategy \

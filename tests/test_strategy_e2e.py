@@ -42,3 +42,12 @@ def test_train_then_eval_writes_the_report(tmp_path):
 def test_wilson_interval():
     lo, hi = ev.wilson(50, 100)
     assert abs(lo - 0.4038) < 1e-3 and abs(hi - 0.5962) < 1e-3
+
+
+def test_train_refuses_a_missing_demonstrations_file(tmp_path, capsys):
+    from training.strategy import train as strategy_train
+
+    rc = strategy_train.main(["--config", "configs/strategy_tiny.yaml", "--out", str(tmp_path / "run"),
+                              "--demos", str(tmp_path / "none.json"), "-q"])
+    assert rc == 2 and "none.json: no such demonstrations file" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

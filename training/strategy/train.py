@@ -153,6 +153,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--skills", type=Path, help="fit the stroke model on rollouts of this train-skills folder's "
                                                 "controllers (sets stroke_model.source: physics)")
+    ap.add_argument("--demos", type=Path, help="a demonstrations .json (e.g. make annotate's) instead of the "
+                                               "config's demos (sets demos.path)")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
     setup_logging(-1 if args.quiet else 0)
@@ -163,6 +165,11 @@ def main(argv=None) -> int:
         return 2
     if args.skills:
         cfg["stroke_model"].update(source="physics", skills=str(args.skills))
+    if args.demos:
+        if not args.demos.is_file():
+            print(f"error: {args.demos}: no such demonstrations file", file=sys.stderr)
+            return 2
+        cfg["demos"]["path"] = str(args.demos)
     torch.set_num_threads(int(cfg.get("threads", 1)))
     run(cfg, args.out)
     return 0
