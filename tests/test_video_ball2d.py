@@ -20,10 +20,13 @@ from pipeline.video_annotation.ball3d import read_track
 
 W, H, FPS = 640, 360, 50
 TOL = 5.0
-# floors under the F1 measured on the fixture clip below, over all frames (side 0.92, end 0.85)
-# and over the main-view frames the pipeline tracks in (side 0.94, end 0.89): the end view is
-# harder (the near player hides the ball; washed-out orange streaks), close-ups more so
-F1_SIDE, F1_END = (0.9, 0.92), (0.8, 0.87)
+# floors under the F1 measured on the fixture clip below, over all frames (side 0.925, end 0.855)
+# and over the main-view frames the pipeline tracks in (side 0.947, end 0.903): the end view is
+# harder (the near player hides the ball, the net's tape hides it as it crosses), close-ups
+# more so (the fast ball at a hit in the end view's close-up is missed: 7 of its 18 misses)
+F1_SIDE, F1_END = (0.91, 0.93), (0.83, 0.89)
+FAR_PX = 20.0         # a reported detection this far from the ball is a wrong object
+MAX_FAR_SHARE = 0.01  # measured 0 on both fixture clips (and on 8 clips, side and end, seeds 0-2)
 
 
 def f1_score(track: BallTrack, truth_px, vis, tol=TOL):
@@ -207,6 +210,71 @@ def test_table_mask_drops_candidates_outside():
     assert len(track) and (track.u < 205).all()
 
 
+def test_detects_the_ball_crossing_a_white_line():
+    """Over a table line the ball's bright patch joins the line's: it is found on
+    the pixels that moved (a weak candidate feeding the track), measured, not bridged."""
+    rng = np.random.default_rng(4)
+    path = ball_path(45)
+    frames = []
+    for i in range(44):
+        img = background(i, rng)
+        cv2.line(img, (318, 0), (318, H - 1), (235, 235, 235), 3)
+        img = draw_ball(img, path[i] - 0.25 * (path[i + 1] - path[i]), path[i] + 0.25 * (path[i + 1] - path[i]))
+        frames.append(img)
+    track = track_ball(frames, FPS)
+    f1, p, _ = f1_score(track, path, np.array(["visible"] * len(frames)))
+    assert f1 >= 0.95 and p == 1.0
+    on_line = [i for i in range(len(frames)) if abs(path[i, 0] - 318) < 12]
+    assert on_line                                           # the path does cross it
+    rows = {int(f): i for i, f in enumerate(track.frame)}
+    for f in on_line:
+        i = rows[f]
+        assert track.kind[i] == "detected", f"frame {f} only bridged"
+        assert np.hypot(track.u[i] - path[f, 0], track.v[i] - path[f, 1]) < 2.0
+
+
+# --------------------------------------------------------------------------
+# A paddle hit: the image velocity reverses at once, beside a moving paddle.
+def hit_clip(n=40, k=20, v_in=(13.0, -6.0), v_out=(-15.0, -9.0), seed=5):
+    """The ball flies right, is hit at frame k (its velocity turns from v_in
+    to v_out, gravity throughout) by a red paddle swinging into it; returns
+    frames, the true path and visibility."""
+    rng = np.random.default_rng(seed)
+    g = np.array([0.0, 0.4])
+
+    def at(t):
+        s = np.asarray(v_out) if t > k else np.asarray(v_in)
+        return np.array([180.0, 230.0]) + np.asarray(v_in) * min(t, k) + s * max(t - k, 0) + 0.5 * g * t * t
+
+    frames = []
+    for i in range(n):
+        img = background(i, rng)
+        if abs(i - k) <= 6:                  # the paddle: a red disc swinging through the contact point
+            c = at(k) + (9.0, 7.0) + (i - k) * np.array([-6.0, -3.0])
+            cv2.circle(img, (int(round(c[0])), int(round(c[1]))), 9, (40, 40, 200), -1, cv2.LINE_AA)
+        img = draw_ball(img, at(i - 0.25), at(i + 0.25))
+        frames.append(img)
+    return frames, np.array([at(i) for i in range(n)]), np.array(["visible"] * n)
+
+
+@pytest.mark.parametrize("k,v_in,v_out,seed", [(20, (13.0, -6.0), (-15.0, -9.0), 5),
+                                               (24, (9.0, -5.0), (-20.0, -6.0), 0),
+                                               (18, (14.0, -3.0), (-9.0, -12.0), 2)])
+def test_follows_a_paddle_hit_within_two_frames(k, v_in, v_out, seed):
+    frames, path, vis = hit_clip(k=k, v_in=v_in, v_out=v_out, seed=seed)
+    tracker = BallTracker(W, H, FPS)
+    for i, img in enumerate(frames):
+        det = tracker.update(img, i / FPS, i)
+        if i >= k + 2:       # the turned ball is reported from the second frame after the hit
+            assert det is not None and det.kind == "detected", f"frame {i}: no detection"
+            assert np.hypot(det.u - path[i, 0], det.v - path[i, 1]) <= TOL, f"frame {i}: off the ball"
+    track = track_ball(frames, FPS)
+    err = np.hypot(track.u - path[track.frame, 0], track.v - path[track.frame, 1])
+    # no point off the ball (the paddle is not followed), the frames round the hit come back
+    assert err.max() <= TOL, f"worst point {err.max():.1f} px at frame {track.frame[np.argmax(err)]}"
+    assert set(range(k - 10, len(frames))) <= set(track.frame.tolist())
+
+
 # --------------------------------------------------------------------------
 # The MuJoCo broadcast fixture (blurred ball composited into rendered frames,
 # players, scoreboard, a cut to a close-up, H.264): the main evidence.
@@ -253,11 +321,15 @@ def test_track_on_the_fixture(tmp_path_factory, view, min_f1):
     f1_main, _, _ = f1_score(main_track, a["ball_px"], np.where(main, a["ball_vis"], "outside"))
     det = track.kind == "detected"
     err = np.hypot(track.u - a["ball_px"][track.frame, 0], track.v - a["ball_px"][track.frame, 1])
+    err = np.where(np.isfinite(err), err, np.inf)       # the ball behind the camera: far from anything
     good = det & (a["ball_vis"][track.frame] == "visible") & (err <= TOL)
+    far = float(np.mean(err[det] > FAR_PX))
     print(f"fixture {view} 720p: F1 {f1:.3f} (P {p:.3f}, R {r:.3f}), main-view frames F1 {f1_main:.3f}, "
-          f"median error {np.median(err[good]):.2f} px; ball2d {truth.n_frames / ball_s[0]:.0f} frames/s, "
+          f"median error {np.median(err[good]):.2f} px, detections over {FAR_PX:.0f} px off {far:.3f}; "
+          f"ball2d {truth.n_frames / ball_s[0]:.0f} frames/s, "
           f"decode + table + ball {chain:.0f} frames/s")
-    assert f1 >= min_f1[0] and f1_main >= min_f1[1] and p >= 0.85
+    assert f1 >= min_f1[0] and f1_main >= min_f1[1] and p >= 0.95
+    assert far <= MAX_FAR_SHARE, f"{far:.3f} of the detections are wrong objects"
     assert np.median(err[good]) < 1.0
     # the batch API gives the same track
     batch = track_ball(open_video(truth.video), truth.fps)

@@ -23,14 +23,21 @@ Candidates, per frame. The ball is small, bright, ball coloured and moving:
 - colour: a blob is kept if its brightest pixels are ball coloured (orange:
   hue 4-24, saturation >= 145; white: unsaturated and bright, or bluish
   over the blue table; skin and wood of the players are less saturated) or
-  if its pixels changed the way an orange ball changes a pixel (red up,
-  blue down: a blurred, washed-out streak keeps that); the score 0..1 is
-  the fraction that do, under MIN_COLOUR the blob is dropped;
+  if the object's pixels (below) changed the way an orange ball changes a
+  pixel (red up, blue down: a blurred, washed-out streak keeps that; a
+  player's part moving over the floor changes the pixels round it that
+  way, not its highlight); the score 0..1 is the fraction that do, under
+  MIN_COLOUR the blob is dropped;
 - shape: in a window round the blob, the connected patch of ``_ballness``
   (max(R - B, min(B, G, R))) round its peak, above half-way from the
   window's border level to the peak, must not reach the border (lines, the net, a player's edge
   do); its weighted centroid is the ball's centre: the whole ball, and a
-  blur streak's middle (mid-exposure). Blobs up to ``max_area`` px;
+  blur streak's middle (mid-exposure). If it does reach the border, the
+  same test on the pixels that moved: a "weak" candidate (a ball over a
+  table line or a white shirt; also a line's edge sliding in a pan), which
+  only feeds a believed track, near its prediction (WEAK_GATE of its gate),
+  at most MAX_WEAK_RUN frames in a row, and never starts one. Blobs up to
+  ``max_area`` px;
 - ``table_mask`` (bool (H, W), optional): where the ball may be;
   candidates outside it are dropped.
 A frame where over CUT_FRACTION of the pixels change is a shot cut: the
@@ -44,11 +51,24 @@ line by under START_ACCEL px/frame^2, mostly ball coloured). Each frame the
 tracks, best first, take the candidate nearest their prediction inside the
 gate (GATE_PX + GATE_SPEED * speed + GATE_MISS * missed frames: hits and
 bounces change the velocity at once) if it is at least TRACK_COLOUR ball
-coloured; a track that misses more than ``max_bridge`` frames ends. The
-best track (score: hits times colour, plus speed: a ball flies, a player's
-highlight drifts; less per miss) with MIN_HITS detections reports its
-detection; on a change of track its recent points replace the previous
-one's. A gap a track bridges is reported when it finds the ball again
+coloured; a track that misses more than ``max_bridge`` frames ends.
+Restarts, before that: a hit or a bounce turns the ball at once, so the
+prediction runs the wrong way and the candidates the ball leaves are off
+the gate (or taken by the paddle's track). A believed track that missed
+the last frames is restarted from its last detection c0 through a
+candidate c1 since and one now, c2, when c0 -> c1 fits a corner path (on
+with the track's velocity, then with c1 -> c2's; within KINK_PX plus
+gravity's drift, c0 at most KINK_BACK frames back); c1 and c2 may be taken
+back from a track of less standing. The restart keeps the track's points
+and standing, so the turned ball is reported from the second frame after
+the hit. Reporting: the best track (score: hits times colour, plus speed:
+a ball flies, a player's highlight drifts; less per miss) with MIN_HITS
+detections reports its detection; on a change of track its recent points
+replace the previous one's. While the reported track is alive but missing
+the ball, another takes over only if it beats that track's score without
+the miss penalty: a miss is reported rather than something else that
+lines up (downstream bridges misses). A gap a track bridges is reported
+when it finds the ball again
 (``recovered``), the points on the chord between the two detections; a
 track that never does reports no guesses. Confidence: detected points
 0.5..1 from the candidate's colour score and its distance to the
@@ -83,7 +103,11 @@ GATE_SPEED = 0.5          # ... plus this times the speed in px/frame
 GATE_MISS = 6.0           # ... plus this per missed frame
 MAX_TRACKS = 4            # hypotheses kept at once
 HISTORY = 8               # points each keeps (reported when it becomes the best)
+MAX_WEAK_RUN = 2          # a track takes at most this many weak candidates in a row ...
+WEAK_GATE = 0.5           # ... each within this share of its gate
 MIN_HITS = 4              # detections before a track is believed (its earlier points come back then)
+KINK_PX = 4.0             # px: a restart's first point may miss the corner of its two straight flights by this
+KINK_BACK = 4             # frames: a restart's corner point lies at most this far back
 MEAS_SIGMA = 1.0          # px: candidate centre noise
 ACCEL_SIGMA = 1.5         # px/frame^2: process noise (jerk integrated over a frame)
 
@@ -117,6 +141,8 @@ class _Candidate:
     v: float
     area: int
     colour: float             # 0..1 ball-colour score
+    weak: bool = False        # found on its moved pixels only: may feed a believed track, never start one
+    owner: object = dataclasses.field(default=None, compare=False, repr=False)   # the track that took it
 
 
 def _ballness(patch: np.ndarray) -> np.ndarray:
@@ -128,24 +154,44 @@ def _ballness(patch: np.ndarray) -> np.ndarray:
     return np.maximum(p[..., 2] - p[..., 0], p.min(axis=2)).astype(np.float32)
 
 
-def _object(win: np.ndarray):
-    """(weights, mask) of the compact bright object in a window, or None: the
+def _object(win: np.ndarray, moved=None):
+    """(weights, mask, weak) of the compact bright object in a window, or None: the
     connected pixels round the peak above half-way from the border's level to
     the peak (other bright things may share the window), none of them on the
-    border; the peak at least DIFF_THRESH above the level."""
+    border; the peak at least DIFF_THRESH above the level. If that patch
+    reaches the border and ``moved`` (a function giving the window's pixels
+    that became brighter, bool) is given, the same test on the moved bright
+    pixels alone (the third value, weak, is then True): a ball over a table
+    line or in front of a white shirt joins them in brightness but not in
+    motion."""
     border = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
     level = float(np.median(border))
     peak = float(win.max())
     if peak - level < DIFF_THRESH:
         return None
     bright = (win > 0.5 * (level + peak)).astype(np.uint8)
-    # the bright patch holding the peak (other bright things may share the window)
+    found, weak = _patch(win, bright), False
+    if found is None and moved is not None:
+        moved = moved()
+    if found is None and moved is not None and moved.any():
+        peak = float(win[moved].max())
+        if peak - level < DIFF_THRESH:
+            return None
+        found = _patch(np.where(moved, win, 0), ((win > 0.5 * (level + peak)) & moved).astype(np.uint8))
+        weak = True
+    if found is None:
+        return None
+    return np.where(found, win - level, 0.0), found, weak
+
+
+def _patch(win, bright):
+    """The bright patch (bool mask) holding the window's peak, None if it reaches the border."""
     _, lab = cv2.connectedComponents(bright, connectivity=8)
     bright = lab == lab.flat[int(np.argmax(win))]
     edge = np.concatenate([bright[0], bright[-1], bright[1:-1, 0], bright[1:-1, -1]])
-    if edge.mean() > MAX_EDGE_FRACTION:
+    if edge.mean() > MAX_EDGE_FRACTION or not bright.any():
         return None
-    return np.where(bright, win - level, 0.0), bright
+    return bright
 
 
 def _change_colour(now: np.ndarray, before: np.ndarray) -> np.ndarray:
@@ -230,7 +276,8 @@ class BallTracker:
     def reset(self) -> None:
         self._grey: list[np.ndarray] = []           # the last LAGS[-1] grey frames (reduced size)
         self._small: list[np.ndarray] = []          # and in colour
-        self._cands: list[tuple[int, float, list[_Candidate]]] = []   # the last three frames' candidates
+        # the last three frames' candidates: (index, t, those no track took, all)
+        self._cands: list[tuple[int, float, list[_Candidate], list[_Candidate]]] = []
         self._tracks: list[_Track] = []
         self._shown: _Track | None = None          # the track reported last
         self._shown_index = -1                      # and the frame it last reported
@@ -276,23 +323,28 @@ class BallTracker:
             if max(chg, float(np.mean(strict[sy:sy + sh, sx:sx + sw][mov] > 0))) < 0.5 * MIN_COLOUR:
                 continue                                 # cheap test first: most player blobs stop here
             x, y, w, h, a = stats[k] * ds
-            found = self._centre(frame, x, y, w, h)
+            found = self._centre(frame, x, y, w, h, moving)
             if found is None:
                 continue
-            u, v, sl, bright = found
+            u, v, sl, bright, weak = found
+            # the change test on the object itself: a player's part moving over
+            # the floor changes pixels the orange way too, its highlight does not
+            ys, xs = np.nonzero(bright)
+            chg = float(np.mean(changed[(ys + sl[0].start) // ds, (xs + sl[1].start) // ds] > 0))
             colour = max(self._colour(frame[sl], bright), chg)
             if colour < MIN_COLOUR:
                 continue
             if self.table_mask is not None and not self.table_mask[min(int(round(v)), self.height - 1),
                                                                    min(int(round(u)), self.width - 1)]:
                 continue
-            out.append(_Candidate(u, v, int(a), colour))
+            out.append(_Candidate(u, v, int(a), colour, weak))
         return out, sgrey
 
-    def _centre(self, frame, x, y, w, h):
-        """(u, v, window slices, object mask) of the ball near a moving blob
-        (box x, y, w, h), or None if nothing there is a compact object (see
-        ``_object``; the window is the box grown by half its size). The
+    def _centre(self, frame, x, y, w, h, moving):
+        """(u, v, window slices, object mask, weak) of the ball near a moving
+        blob (box x, y, w, h; ``moving``: the motion mask at 1 / ds of the
+        size), or None if nothing there is a compact object (see ``_object``;
+        the window is the box grown by half its size). The
         weighted centroid is the whole ball's centre, not just the part that
         moved, and a blur streak's middle. A streak washed out into a
         mid-grey floor does not stand out this way and is missed."""
@@ -301,13 +353,19 @@ class BallTracker:
         x1, y1 = min(self.width, x + w + m), min(self.height, y + h + m)
         sl = (slice(y0, y1), slice(x0, x1))
         win = _ballness(frame[sl])
-        found = _object(win)
+        ds = self.ds
+
+        def moved():                                # computed only when needed
+            m = moving[np.arange(y0, y1)[:, None] // ds, np.arange(x0, x1)[None] // ds]
+            return cv2.dilate(m, np.ones((3, 3), np.uint8)) > 0
+
+        found = _object(win, moved)
         if found is None:
             return None
-        wgt, bright = found
+        wgt, bright, weak = found
         tot = wgt.sum()
         ys, xs = np.mgrid[y0:y1, x0:x1]
-        return float((wgt * xs).sum() / tot), float((wgt * ys).sum() / tot), sl, bright
+        return float((wgt * xs).sum() / tot), float((wgt * ys).sum() / tot), sl, bright, weak
 
     @staticmethod
     def _colour(patch, blob) -> float:
@@ -331,8 +389,9 @@ class BallTracker:
         hidden in) moving consistently. Each: the positions the filter starts
         from (the last three frames, on the fitted motion), the points (the
         skipped frame bridged on the chord) and the candidates' colours."""
-        frames = [f for f in self._cands if f[0] >= index - 3]
         found = []
+        cands_now = [c for c in cands_now if not c.weak]
+        frames = [(i, ti, [c for c in cs if not c.weak]) for i, ti, cs, _ in self._cands if i >= index - 3]
         for a in range(len(frames)):
             for b in range(a + 1, len(frames)):
                 (ia, ta, ca), (ib, tb, cb) = frames[a], frames[b]
@@ -350,7 +409,8 @@ class BallTracker:
                             if acc > START_ACCEL:
                                 continue
                             score = c0.colour + c1.colour + c2.colour - 0.05 * acc - 0.3 * (index - ia - 2)
-                            if score >= 1.5:         # mostly ball-coloured
+                            weak = sum(c.colour < TRACK_COLOUR for c in (c0, c1, c2))
+                            if score >= 1.5 and weak <= 1:   # mostly ball-coloured
                                 found.append((score, (ia, ta, c0), (ib, tb, c1), c2, v))
         found.sort(key=lambda f: -f[0])
         out, used = [], set()
@@ -373,6 +433,75 @@ class BallTracker:
                                          lo[0].v + sfrac * (hi[0].v - lo[0].v), 0.4, "bridged"))
             pts.append(Detection(index, t, c2.u, c2.v, 0.5 + 0.3 * c2.colour, "detected"))
             out.append((p3, pts, [c0.colour, c1.colour, c2.colour]))
+        return out
+
+    def _restarts(self, cands, index, t) -> list[tuple[_Track, _Track]]:
+        """(old, new) pairs: a believed track that missed the ball in the last
+        frames, restarted from its last detection c0 through a candidate c1 in
+        one of the frames since and one now, c2 (either may have been taken by
+        a track of less standing: the paddle the ball turned at, say). A hit
+        or a bounce turns the ball at once, so c0 -> c1 is a corner: on with
+        the track's velocity, then with the c1 -> c2 velocity; c1 must lie
+        within KINK_PX (plus gravity's drift over the gap) of such a path. The
+        new track keeps the old one's points up to c0 and its standing
+        (believed at once: it continues a ball); the frames between are
+        bridged on the corner's path and on the chord c1 -> c2."""
+        out, used = [], set()
+        for tr in self._tracks:
+            last = next((d for d in reversed(tr.history) if d.kind == "detected"), None)
+            if tr.hits < MIN_HITS or tr.missed == 0 or last is None or last.index < index - KINK_BACK:
+                continue
+            c0 = np.array([last.u, last.v])
+            best = None
+            for ib, tb, _, cb in self._cands:
+                if not last.index < ib < index:
+                    continue
+                gap = ib - last.index
+                for c1 in cb:
+                    for c2 in cands:
+                        if (id(c1) in used or id(c2) in used or min(c1.colour, c2.colour) < TRACK_COLOUR
+                                or c1.weak or c2.weak or not (tr.outranks(c1.owner) and tr.outranks(c2.owner))):
+                            continue
+                        v = np.array([c2.u - c1.u, c2.v - c1.v]) / (index - ib)
+                        speed = float(np.hypot(*v))
+                        if speed > self.max_speed or speed < 0.5:
+                            continue
+                        # c1 - c0 = s * gap * v_in + (1 - s) * gap * v, the turn at s in 0..1
+                        r = np.array([c1.u, c1.v]) - c0 - gap * v
+                        dv = tr.vel - v
+                        frac = float(np.clip(r @ dv / (gap * float(dv @ dv) + 1e-9), 0.0, 1.0))
+                        miss = float(np.hypot(*(r - frac * gap * dv)))
+                        if miss > KINK_PX + 0.5 * gap * gap:
+                            continue
+                        score = c1.colour + c2.colour - 0.05 * miss
+                        if best is None or score > best[0]:
+                            best = (score, ib, tb, c1, c2, v, frac)
+            if best is None:
+                continue
+            _, ib, tb, c1, c2, v, frac = best
+            used |= {id(c1), id(c2)}
+            now = np.array([c2.u, c2.v])
+            new = _Track(_Kalman(np.array([now - 2 * v, now - v, now])))
+            new.history = [dataclasses.replace(d) for d in tr.history if d.index <= last.index]
+            new.hits, new.colour = tr.hits, tr.colour
+            step = (t - last.t) / (index - last.index)
+            for i in range(last.index + 1, index + 1):
+                ti = last.t + (i - last.index) * step
+                if i == ib or i == index:
+                    c = c1 if i == ib else c2
+                    new.hit(Detection(i, tb if i == ib else t, c.u, c.v, 0.5 + 0.3 * c.colour, "detected"),
+                            c.colour)
+                else:                   # placed on the chord by the next hit
+                    new.push(Detection(i, ti, 0.0, 0.0, 0.4 * 0.7 ** (i - last.index - 1), "bridged"))
+            # the frames between c0 and c1 on the corner's path, not the chord
+            turn = frac * (ib - last.index)
+            for d in new.history:
+                if last.index < d.index < ib:
+                    k = d.index - last.index
+                    d.u, d.v = c0 + min(k, turn) * tr.vel + max(0.0, k - turn) * v
+            new.vel = v
+            new.taken = c2
+            out.append((tr, new))
         return out
 
     def update(self, frame: np.ndarray, t: float, index: int) -> Detection | None:
@@ -398,9 +527,19 @@ class BallTracker:
         cands, sgrey = found
         self._grey = (self._grey + [sgrey])[-LAGS[-1]:]
         self._small = (self._small + [small])[-LAGS[-1]:]
-        # every live track takes the candidate nearest its prediction, best tracks first
+        # a believed track that lost the ball may find it turned (a hit, a bounce);
+        # first, so that what it turned near (the paddle) cannot take it over
         free = list(cands)
+        for old, new in self._restarts(cands, index, t):
+            self._tracks[self._tracks.index(old)] = new
+            if self._shown is old:
+                self._shown = new
+            free = [c for c in free if c is not new.taken]
+            new.taken.owner = new
+        # every live track takes the candidate nearest its prediction, best tracks first
         for tr in sorted(self._tracks, key=lambda tr: -tr.score):
+            if tr.history and tr.history[-1].index == index:
+                continue                             # restarted on this frame
             pred = tr.kf.predict()
             gate = GATE_PX + GATE_SPEED * tr.kf.speed + GATE_MISS * tr.missed
             best = None
@@ -408,12 +547,16 @@ class BallTracker:
                 dist = math.hypot(c.u - pred[0], c.v - pred[1])
                 if c.colour < TRACK_COLOUR:          # weakly coloured: may start a track, never feeds one
                     continue
+                if c.weak and (tr.hits < MIN_HITS or tr.weak_run >= MAX_WEAK_RUN or dist > WEAK_GATE * gate):
+                    continue                         # (a line's edge sliding in a pan is found that way too)
                 if dist <= gate and (best is None or dist - 4.0 * c.colour < best[0]):
                     best = (dist - 4.0 * c.colour, c, dist)
             if best is not None:
                 _, c, dist = best
                 free.remove(c)
+                c.owner = tr
                 tr.kf.update((c.u, c.v))
+                tr.weak_run = tr.weak_run + 1 if c.weak else 0
                 tr.hit(Detection(index, t, c.u, c.v, 0.5 + 0.3 * c.colour + 0.2 * max(0.0, 1 - dist / gate),
                                  "detected"), c.colour)
             else:
@@ -435,7 +578,7 @@ class BallTracker:
                     tr.push(d)
             self._tracks.append(tr)
         self._tracks = sorted(self._tracks, key=lambda tr: -tr.score)[:MAX_TRACKS]
-        self._cands = (self._cands + [(index, t, free)])[-3:]
+        self._cands = (self._cands + [(index, t, free, cands)])[-3:]
         return self._report(index)
 
     def _report(self, index) -> Detection | None:
@@ -446,6 +589,11 @@ class BallTracker:
         what the previous one reported."""
         live = [tr for tr in self._tracks if tr.missed == 0 and tr.history[-1].index == index
                 and tr.hits >= MIN_HITS]
+        shown = self._shown if self._shown in self._tracks else None
+        if shown is not None and shown not in live:
+            # the shown track lost the ball for now: another takes over only if
+            # it beats it unpenalised (prefer a miss to something else lined up)
+            live = [tr for tr in live if tr.score > shown.standing]
         if not live:
             return None
         best = live[0]
@@ -471,6 +619,9 @@ class _Track:
         self.hits = 0
         self.colour = 0.0                       # running mean of the candidates' colour
         self.missed = 0
+        self.vel = kf.x[1].copy()               # px/frame at the last detection
+        self.taken: _Candidate | None = None    # a restart's candidate of this frame
+        self.weak_run = 0                       # weak candidates taken in a row
 
     def push(self, det: Detection) -> None:
         self.history = (self.history + [det])[-HISTORY:]
@@ -488,12 +639,21 @@ class _Track:
         self.push(det)
         self.hits += 1
         self.missed = 0
+        self.vel = self.kf.x[1].copy()
         self.colour += (colour - self.colour) / min(self.hits, 10)
+
+    def outranks(self, other) -> bool:
+        """A candidate ``other`` (a track or None) took may be taken back by this one."""
+        return other is None or (other is not self and other.standing < self.standing)
+
+    @property
+    def standing(self) -> float:
+        # a ball is ball coloured, flies (a player's highlight drifts) and is seen
+        return min(self.hits, 10) * self.colour + 0.3 * min(self.kf.speed, 15.0)
 
     @property
     def score(self) -> float:
-        # a ball is ball coloured, flies (a player's highlight drifts) and is seen
-        return min(self.hits, 10) * self.colour + 0.3 * min(self.kf.speed, 15.0) - 2.0 * self.missed
+        return self.standing - 2.0 * self.missed
 
 
 def track_ball(frames: Iterable, fps: float, width: int | None = None, height: int | None = None,
