@@ -37,3 +37,15 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+def broadcast_clip(tmp_path_factory, view: str):
+    """A 3 s 720p synthetic broadcast clip with a cut (pipeline.fixtures.video),
+    made once per test session and view, shared by the video test files
+    through the session's base temp folder."""
+    from pipeline.fixtures.video import load_truth, make_broadcast_clip
+    out = tmp_path_factory.getbasetemp() / "video_fixture_clips"
+    path = out / f"{view}_720p_s0.truth.json"
+    if path.is_file():
+        return load_truth(path)
+    return make_broadcast_clip(out, view=view, seconds=3.0, seed=0, cut=True, show_progress=False)

@@ -14,6 +14,7 @@ import time
 import cv2
 import numpy as np
 import pytest
+from conftest import broadcast_clip
 
 from pipeline.video_annotation.ball2d import BallTrack, BallTracker, track_ball, write_track_csv
 from pipeline.video_annotation.ball3d import read_track
@@ -278,22 +279,14 @@ def test_follows_a_paddle_hit_within_two_frames(k, v_in, v_out, seed):
 # --------------------------------------------------------------------------
 # The MuJoCo broadcast fixture (blurred ball composited into rendered frames,
 # players, scoreboard, a cut to a close-up, H.264): the main evidence.
-def fixture_clip(tmp_path_factory, view):
-    """A 3 s 720p clip with a cut, made once per test session (shared by the
-    video test files through the session's base temp folder)."""
-    from pipeline.fixtures.video import load_truth, make_broadcast_clip
-    out = tmp_path_factory.getbasetemp() / "video_fixture_clips"
-    path = out / f"{view}_720p_s0.truth.json"
-    if path.is_file():
-        return load_truth(path)
-    return make_broadcast_clip(out, view=view, seconds=3.0, seed=0, cut=True, show_progress=False)
+# The clip: conftest.broadcast_clip (one per view per session).
 
 
 @pytest.mark.parametrize("view,min_f1", [("side", F1_SIDE), ("end", F1_END)])
 def test_track_on_the_fixture(tmp_path_factory, view, min_f1):
     from pipeline.video_annotation.table_detect import calibrate_shot
     from pipeline.video_annotation.video_io import open_video
-    truth = fixture_clip(tmp_path_factory, view)
+    truth = broadcast_clip(tmp_path_factory, view)
     a = truth.arrays
     # the whole per-frame chain, streaming from the file: decode, table (every 5th frame), ball
     tracker = BallTracker(*truth.size, truth.fps)

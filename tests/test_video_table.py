@@ -5,6 +5,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+from conftest import broadcast_clip
 
 from pipeline.video_annotation.camera import TABLE_KEYPOINTS, Camera
 from pipeline.video_annotation.table_detect import (TableNotFound, calibrate_shot, check_image, detect_table)
@@ -169,21 +170,13 @@ def test_bad_input():
 
 # --------------------------------------------------------------------------
 # The MuJoCo broadcast fixture (rendered table, players, H.264): the main evidence.
-def fixture_clip(tmp_path_factory, view):
-    """A 3 s 720p clip with a cut, made once per test session (shared by the
-    video test files through the session's base temp folder)."""
-    from pipeline.fixtures.video import load_truth, make_broadcast_clip
-    out = tmp_path_factory.getbasetemp() / "video_fixture_clips"
-    path = out / f"{view}_720p_s0.truth.json"
-    if path.is_file():
-        return load_truth(path)
-    return make_broadcast_clip(out, view=view, seconds=3.0, seed=0, cut=True, show_progress=False)
+# The clip: conftest.broadcast_clip (one per view per session).
 
 
 @pytest.fixture(scope="module", params=["side", "end"])
 def clip(request, tmp_path_factory):
     from pipeline.video_annotation.video_io import open_video
-    truth = fixture_clip(tmp_path_factory, request.param)
+    truth = broadcast_clip(tmp_path_factory, request.param)
     return truth, list(open_video(truth.video))
 
 
