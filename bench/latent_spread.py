@@ -42,9 +42,9 @@ def main() -> int:
         env.reset()
         path = []
         for _ in range(steps):
-            s = env.observe()[0].s
-            acts.append(pi.action(s, z).abs().mean().item())
-            env.step(pi(s, z))
+            act = pi.action(env.observe()[0].s, z)         # normalised; PD targets below
+            acts.append(act.abs().mean().item())
+            env.step(pi.act_offset + pi.act_scale * act)
             path.append(env.state()[0]["paddle"].copy())
         paths.append(np.stack(path))
     paths = np.stack(paths)                               # (latent, step, world, 3)

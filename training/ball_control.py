@@ -39,7 +39,7 @@ import torch
 from torch import nn
 
 from data_schemas import checkpoint_meta
-from training import humanoid, imitation, scene
+from training import imitation
 from training.motions import PAIR_DIM, frame_features
 from training.networks import DiscEncoder, GaussianPolicy, ValueNet
 from training.ppo import PPO, PPOConfig, RunningNorm
@@ -49,7 +49,7 @@ from training.sim.env import EnvConfig, TableTennisEnv
 
 OBS_DIM = sim_obs.S_DIM + sim_obs.B_DIM + sim_obs.Y_DIM      # 238 = (s, b, y)
 LATENT_DIM = imitation.LATENT_DIM
-STYLE_CAP = -math.log(1e-4)                                 # imitation's clamp of -log(1 - D)
+STYLE_CAP = imitation.STYLE_CAP
 
 
 @dataclasses.dataclass
@@ -167,9 +167,8 @@ class RallyTracker:
 # ----------------------------------------------------------------------------- frozen levels
 def load_imitation(meta_path):
     """(FrozenImitationPolicy, its discriminator DiscEncoder, the checkpoint's resolved config)."""
-    pi = imitation.load_policy(meta_path)
-    art = checkpoint_meta.load(meta_path)
-    blob = torch.load(checkpoint_meta.weights_path(art), map_location="cpu", weights_only=False)
+    art, blob = imitation.load_checkpoint(meta_path)
+    pi = imitation.policy_from_checkpoint(art, blob)
     net = art.meta["config"]["imitation"].get("net", {})
     disc = DiscEncoder(PAIR_DIM, art.meta["latent_dim"], tuple(net.get("disc_hidden", (1024, 512))))
     disc.load_state_dict(blob["trainer"]["disc"])
@@ -238,7 +237,6 @@ class ControlTask:
         self.gen = torch.Generator().manual_seed(seed + 2)
         self.tracker = RallyTracker(n, self.env.ball.params, cfg.land_horizon)
         self.t = np.zeros(n, int)
-        self._low = np.array([i for i, b in enumerate(humanoid.BODY_NAMES) if b not in imitation._CAN_TOUCH])
         self.ended = []          # (hit, landed on the far half, landing error m, return) per finished episode
         self._ret = np.zeros(n)
         self._ob = None
@@ -335,8 +333,7 @@ class ControlTask:
                 parts[key] += np.where(live, v, 0.0) / cfg.decision_steps
             reward += np.where(live, r, 0.0) / cfg.decision_steps
             self.t += live
-            height = st["pos"][:, :, 2] - scene.FLOOR_Z
-            fell = (height[:, 0] < cfg.fall_height) | (height[:, self._low] < cfg.contact_height).any(1)
+            fell = imitation.fallen(st["pos"], cfg.fall_height, cfg.contact_height)
             end = live & (fell | env.stalled | res.done.numpy() | landed_now)
             term |= end
             trunc |= live & ~end & (self.t >= cfg.episode_steps)

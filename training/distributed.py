@@ -42,6 +42,8 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from training.ppo import merge_moments   # RunningNorm's merge, here across ranks
+
 log = logging.getLogger("training.distributed")
 
 
@@ -193,18 +195,6 @@ def grad_sync(params) -> None:
     for g in grads:
         g.copy_(flat[i:i + g.numel()].view_as(g))
         i += g.numel()
-
-
-def merge_moments(parts):
-    """Chan's merge of (count, mean, var) triples, in the given order (float64)."""
-    n, m, v = parts[0]
-    for n2, m2, v2 in parts[1:]:
-        tot = n + n2
-        delta = m2 - m
-        v = (v * n + v2 * n2 + delta ** 2 * n * n2 / tot) / tot
-        m = m + delta * n2 / tot
-        n = tot
-    return n, m, v
 
 
 @torch.no_grad()

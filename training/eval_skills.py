@@ -217,7 +217,7 @@ def run_rallies(ctrl, skills, launches: Launches, plan: Plan, hc: HarnessConfig,
     ref = env.referee
     ep, k = np.full(N, -1), np.zeros(N, int)           # episode per world (-1 idle), ball within it
     cmd, target = np.zeros(N, int), np.zeros((N, 2))
-    pairs, frames = [[] for _ in range(N)], [[] for _ in range(N)]
+    frames = [[] for _ in range(N)]                     # per world: the current stroke's frame features
     hits = np.zeros(E, int)
     errors, reasons, strokes = [], Counter(), []
     balls = steps = 0
@@ -232,12 +232,13 @@ def run_rallies(ctrl, skills, launches: Launches, plan: Plan, hc: HarnessConfig,
         cmd[ids] = plan.skill(skills, ep[ids], k[ids])
         target[ids] = plan.target[ep[ids], k[ids]]
         for i in ids:
-            pairs[i], frames[i] = [], [feat[i]]
+            frames[i] = [feat[i]]
         balls += len(ids)
 
     def end_ball(i):
-        if len(pairs[i]) >= hc.min_stroke_steps:
-            strokes.append(Stroke(int(cmd[i]), np.stack(pairs[i]), np.stack(frames[i])))
+        if len(frames[i]) - 1 >= hc.min_stroke_steps:   # transitions = consecutive frame pairs
+            f = np.stack(frames[i])
+            strokes.append(Stroke(int(cmd[i]), np.concatenate([f[:-1], f[1:]], -1), f))
 
     def serve(ids):   # env.reset / referee.start assume a ball already past its own-side bounce
         s = ids[launches.serve[launches.index(ep[ids], k[ids])]]
@@ -272,8 +273,7 @@ def run_rallies(ctrl, skills, launches: Launches, plan: Plan, hc: HarnessConfig,
         new_feat, height = features()
         live = ep >= 0
         for i in np.flatnonzero(live):
-            if len(pairs[i]) < hc.stroke_steps:
-                pairs[i].append(np.concatenate([feat[i], new_feat[i]]))
+            if len(frames[i]) - 1 < hc.stroke_steps:
                 frames[i].append(new_feat[i])
         feat = new_feat
         success = live & (ref.striker == AGENT) & (ref.phase == BOUNCED) & (ref.winner != OPP)

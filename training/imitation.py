@@ -39,7 +39,9 @@ from training.sim import obs as sim_obs
 from training.sim.env import EnvConfig, TableTennisEnv
 
 LATENT_DIM = 64
+STYLE_CAP = -math.log(1e-4)     # ASE's clamp of the style reward -log(1 - D)
 _CAN_TOUCH = {"right_foot", "left_foot", "right_shin", "left_shin"}
+_LOW = np.array([i for i, b in enumerate(humanoid.BODY_NAMES) if b not in _CAN_TOUCH])   # may not touch the floor
 
 
 @dataclasses.dataclass
@@ -72,7 +74,7 @@ def ase_reward(logit: torch.Tensor, mu: torch.Tensor, z: torch.Tensor, beta: flo
     """-log(1 - D) + beta log q(z | s, s'), D = sigmoid(logit), log q = kappa z . mu (+ const).
 
     -log(1 - sigmoid(l)) = softplus(l); clamped as ASE does at -log(1e-4)."""
-    style = nn.functional.softplus(logit).clamp(max=-math.log(1e-4))
+    style = nn.functional.softplus(logit).clamp(max=STYLE_CAP)
     return style + beta * kappa * (z * mu).sum(-1)
 
 
@@ -113,6 +115,14 @@ def diversity_loss(policy: GaussianPolicy, obs: torch.Tensor, latent_dim: int, w
 
 
 # ----------------------------------------------------------------------------- task
+def fallen(body_pos: np.ndarray, fall_height: float, contact_height: float) -> np.ndarray:
+    """(N,) the early-termination test on world body positions (N, bodies, 3): the
+    pelvis below ``fall_height`` or a body other than the feet and shins below
+    ``contact_height`` above the floor."""
+    height = body_pos[:, :, 2] - scene.FLOOR_Z
+    return (height[:, 0] < fall_height) | (height[:, _LOW] < contact_height).any(1)
+
+
 class ImitationTask:
     """TableTennisEnv as a PPO Task for one skill's (or all skills') imitation."""
 
@@ -128,7 +138,6 @@ class ImitationTask:
         lo, hi = humanoid.JOINT_RANGES[:, 0], humanoid.JOINT_RANGES[:, 1]
         self.act_offset = torch.tensor(humanoid.DEFAULT_POSE, dtype=torch.float32)
         self.act_scale = torch.tensor((hi - lo) / 2, dtype=torch.float32)
-        self._low = np.array([i for i, b in enumerate(humanoid.BODY_NAMES) if b not in _CAN_TOUCH])
         self.z = torch.zeros(n, cfg.latent_dim)
         self.z_left = np.zeros(n, int)
         self.t = np.zeros(n, int)
@@ -175,9 +184,7 @@ class ImitationTask:
         feat = frame_features(st["pos"], st["mat"])
         pair = torch.from_numpy(np.concatenate([self.feat, feat], -1)).float()
         self.t += 1
-        height = st["pos"][:, :, 2] - scene.FLOOR_Z
-        fell = (height[:, 0] < self.cfg.fall_height) | (height[:, self._low] < self.cfg.contact_height).any(1)
-        fell |= self.env.stalled
+        fell = fallen(st["pos"], self.cfg.fall_height, self.cfg.contact_height) | self.env.stalled
         trunc = (self.t >= self.cfg.episode_steps) & ~fell
         done = np.flatnonzero(fell | trunc)
         s = res.obs[0].s
@@ -331,11 +338,19 @@ class FrozenImitationPolicy(nn.Module):
         return self.act_offset + self.act_scale * self.action(s, z)
 
 
+def load_checkpoint(meta_path):
+    """(checkpoint_meta Artifact, .pt blob) of an imitation checkpoint (the .pt is verified)."""
+    art = checkpoint_meta.load(meta_path)
+    return art, torch.load(checkpoint_meta.verify_weights(art), map_location="cpu", weights_only=False)
+
+
 def load_policy(meta_path) -> FrozenImitationPolicy:
     """Load an imitation checkpoint (its checkpoint_meta JSON; the .pt is verified)."""
-    art = checkpoint_meta.load(meta_path)
-    pt = checkpoint_meta.verify_weights(art)
-    blob = torch.load(pt, map_location="cpu", weights_only=False)
+    return policy_from_checkpoint(*load_checkpoint(meta_path))
+
+
+def policy_from_checkpoint(art, blob) -> FrozenImitationPolicy:
+    """The FrozenImitationPolicy of a loaded checkpoint (load_checkpoint)."""
     m = art.meta
     net = m["config"]["imitation"].get("net", {})
     policy = GaussianPolicy(m["obs_dim"], m["action_dim"], tuple(m["network"]["hidden"]),

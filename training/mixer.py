@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from torch import nn
 
 from data_schemas.skills import SKILLS
 from training import ball_control as BC
@@ -103,16 +102,11 @@ class MixerTask(BC.ControlTask):
         return mix(self.pi_u, self.pis, ob.s, decision, self.delta()[:, self.cols])
 
 
-class FrozenMixer(nn.Module):
+class FrozenMixer(BC.FrozenBallControl):
     """A trained omega^m: raw (s, b, y, delta) in, mean raw action (95) out."""
 
-    def __init__(self, policy, norm):
-        super().__init__()
-        self.policy, self.norm = policy.eval(), norm.eval()
-        self.requires_grad_(False)
-
     def forward(self, s, b, y, delta) -> torch.Tensor:
-        return self.policy(self.norm(torch.cat([s, b, y, delta], -1)))
+        return self.raw(torch.cat([s, b, y, delta], -1))
 
 
 def load_mixer(meta_path):

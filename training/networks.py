@@ -74,9 +74,6 @@ class DiscEncoder(nn.Module):
     def logit(self, x: torch.Tensor) -> torch.Tensor:
         return self.disc_head(self.trunk(x)).squeeze(-1)
 
-    def encode(self, x: torch.Tensor) -> torch.Tensor:
-        return nn.functional.normalize(self.enc_head(self.trunk(x)), dim=-1)
-
     def forward(self, x: torch.Tensor):
         h = self.trunk(x)
         mu = nn.functional.normalize(self.enc_head(h), dim=-1) if self.enc_head is not None else None

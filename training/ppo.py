@@ -68,6 +68,18 @@ class PPOConfig:
     norm_clip: float = 5.0
 
 
+def merge_moments(parts):
+    """Chan's merge of (count, mean, var) triples, in the given order (float64)."""
+    n, m, v = parts[0]
+    for n2, m2, v2 in parts[1:]:
+        tot = n + n2
+        delta = m2 - m
+        v = (v * n + v2 * n2 + delta ** 2 * n * n2 / tot) / tot
+        m = m + delta * n2 / tot
+        n = tot
+    return n, m, v
+
+
 class RunningNorm(nn.Module):
     """Running mean/variance of the first ``dim`` features; the rest pass through
     (e.g. a unit latent appended to the state needs no normalising)."""
@@ -91,10 +103,9 @@ class RunningNorm(nn.Module):
         m, v = x.mean(0), x.var(0, unbiased=False)
         if self.batch_reduce is not None:
             n, m, v = self.batch_reduce(n, m, v)
-        tot = self.count + n
-        delta = m - self.mean
-        self.var.copy_((self.var * self.count + v * n + delta ** 2 * self.count * n / tot) / tot)
-        self.mean.add_(delta * n / tot)
+        tot, mean, var = merge_moments([(self.count, self.mean, self.var), (n, m, v)])
+        self.var.copy_(var)
+        self.mean.copy_(mean)
         self.count.copy_(tot)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -81,6 +81,7 @@ class SkillController:
         self.omegas = {k: v.to(self.device) for k, v in omegas.items()}
         self.mixer = mixer_policy.to(self.device) if mixer_policy is not None else None
         self.decision_steps = int(decision_steps)
+        self._names = torch.as_tensor([SKILLS.index(s) for s in self.skills], device=self.device)   # SKILLS index
         self.std = std or {}          # policy name -> action std, for deterministic=False
         self.gen = torch.Generator(device="cpu").manual_seed(seed)
         self.n = 0
@@ -116,13 +117,13 @@ class SkillController:
                 pis[s] = imitation.load_policy(imit(s))
                 omegas[s], std[s], steps = _load_bc(bc(s))
         else:
-            mixer_policy, skills = mixer.load_mixer(mix_path)
+            policy, norm, _, mix_blob = BC.load_frozen_ppo(mix_path, "mixer")   # read once: policy and rate
+            mixer_policy, skills = mixer.FrozenMixer(policy, norm), tuple(mix_blob["skills"])
             pis["universal"] = imitation.load_policy(_need(imit("universal"), "universal imitation policy"))
             for s in skills:
                 pis[s] = imitation.load_policy(_need(imit(s), f"{s} imitation policy"))
                 omegas[s], std[s], steps = _load_bc(_need(bc(s), f"{s} ball control"))
-            _, _, _, blob = BC.load_frozen_ppo(mix_path, "mixer")
-            std["mixer"], steps = float(blob["policy_variance"]) ** 0.5, int(blob["decision_steps"])
+            std["mixer"], steps = float(mix_blob["policy_variance"]) ** 0.5, int(mix_blob["decision_steps"])
         if not skills:
             raise FileNotFoundError(f"{folder}: no per-skill policies for mode {mode!r}")
         return cls(mode, skills, pis, omegas, steps, mixer_policy, device, seed, std)
@@ -166,8 +167,7 @@ class SkillController:
         return mean + self.std[name] * noise
 
     def _column(self, skill: torch.Tensor) -> torch.Tensor:
-        names = torch.as_tensor([SKILLS.index(s) for s in self.skills], device=skill.device)
-        match = skill[:, None] == names[None]
+        match = skill[:, None] == self._names[None]
         if not match.any(1).all():
             bad = sorted({SKILLS[i] if 0 <= i < len(SKILLS) else str(i) for i in skill[~match.any(1)].tolist()})
             raise ValueError(f"commanded skill(s) {bad} not available in mode {self.mode!r} "

@@ -81,11 +81,11 @@ def _dc(cls, d: dict):
     return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
-def _save_pt(path: Path, blob: dict, meta: dict) -> None:
+def _save_pt(path: Path, blob: dict, meta: dict, inputs=()) -> None:
     """.pt then its checkpoint_meta (the JSON is the commit point)."""
     base.atomic_write_with(path, lambda tmp: torch.save(blob, tmp))
     checkpoint_meta.save(path.with_suffix(".json"), {**meta, "weights_file": path.name,
-                                                     "weights_sha256": base.sha256_file(path)})
+                                                     "weights_sha256": base.sha256_file(path)}, inputs)
 
 
 def policy_names(cfg: dict, motions: MotionSet) -> list[str]:
@@ -110,13 +110,17 @@ def build_trainer(cfg: dict, motions: MotionSet, name: str, seed: int):
     return imitation.ImitationTrainer(task, ms, ase, net, ppo_cfg, seed=seed), net
 
 
+def _training_meta(trainer, wall, seed) -> dict:
+    """checkpoint_meta's ``training``: samples over every rank (world_size beside it)."""
+    return {"samples": int(trainer.ppo.samples) * distributed.world_size(), "updates": int(trainer.ppo.updates),
+            "wall_time_s": float(wall), "seed": int(seed), "world_size": distributed.world_size()}
+
+
 def _meta(cfg, trainer, net, name, wall, seed) -> dict:
     return {"policy": "imitation", "skill": name, "obs_dim": trainer.task.obs_dim,
             "action_dim": trainer.task.act_dim, "latent_dim": trainer.cfg.latent_dim,
             "network": {"hidden": list(net.policy_hidden), "activation": "relu"}, "config": cfg,
-            "training": {"samples": int(trainer.ppo.samples) * distributed.world_size(),
-                         "updates": int(trainer.ppo.updates), "wall_time_s": float(wall), "seed": int(seed),
-                         "world_size": distributed.world_size()}}
+            "training": _training_meta(trainer, wall, seed)}
 
 
 def _blob(trainer, wall, before=None) -> dict:
@@ -126,7 +130,7 @@ def _blob(trainer, wall, before=None) -> dict:
             "act_offset": t.act_offset, "act_scale": t.act_scale}
 
 
-def _resume(trainer, latest: Path, tag: str, seed: int, rank: int) -> dict:
+def _resume(trainer, latest: Path, tag: str) -> dict:
     """Load ``latest.pt`` into the trainer and the global generators; returns the blob.
 
     The .pt is renamed into place whole; a kill between it and its JSON leaves
@@ -174,7 +178,7 @@ def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bo
     wall0, before = 0.0, None
     latest = folder / "latest.pt"
     if resume and latest.is_file():
-        blob = _resume(trainer, latest, name, seed, rank)
+        blob = _resume(trainer, latest, name)
         trainer.task.rng.bit_generator.state = blob["task_rng"]
         trainer.task.gen.set_state(blob["task_gen"])
         if rank:   # the checkpoint holds rank 0's generators
@@ -199,7 +203,7 @@ def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bo
     if not distributed.is_main():
         distributed.barrier()   # rank 0 writes final.pt, which the next phase loads
         return {}
-    _save_pt(folder / "final.pt", _blob(trainer, wall, before), _meta(cfg, trainer, net, name, wall, seed))
+    save(folder / "final.pt", wall)
     if first and last:
         log.info("%s: %d updates; reward %.3f -> %.3f, episode length %s -> %s", name, trainer.ppo.updates,
                  first["reward"], last["reward"], first.get("episode_length"), last.get("episode_length"))
@@ -312,9 +316,7 @@ def _control_meta(cfg, kind, name, trainer, net, wall, seed) -> dict:
             "obs_dim": trainer.task.obs_dim, "action_dim": trainer.task.act_dim,
             "latent_dim": ball_control.LATENT_DIM,
             "network": {"hidden": list(net.policy_hidden), "activation": "relu"}, "config": cfg,
-            "training": {"samples": int(trainer.ppo.samples) * distributed.world_size(),
-                         "updates": int(trainer.ppo.updates), "wall_time_s": float(wall), "seed": int(seed),
-                         "world_size": distributed.world_size()}}
+            "training": _training_meta(trainer, wall, seed)}
 
 
 def _control_eval(cfg, out, kind, name, seed):
@@ -354,7 +356,7 @@ def train_control(cfg: dict, kind: str, name: str, out: Path, resume: bool, seed
     wall0, before = 0.0, None
     latest = folder / "latest.pt"
     if resume and latest.is_file():
-        blob = _resume(trainer, latest, tag, seed, rank)
+        blob = _resume(trainer, latest, tag)
         if rank:   # the checkpoint holds rank 0's generators
             distributed.reseed(trainer, distributed.resume_seed(seed, rank, trainer.ppo.updates))
         trainer.obs = task.reset()   # fresh episodes, as imitation's resume
@@ -368,10 +370,7 @@ def train_control(cfg: dict, kind: str, name: str, out: Path, resume: bool, seed
     def save(path, wall):
         blob = {"trainer": trainer.state_dict(), "rng": ppo.rng_state(), "wall_time_s": wall,
                 "eval_before": before, **extra}
-        base.atomic_write_with(path, lambda tmp: torch.save(blob, tmp))
-        meta = {**_control_meta(cfg, kind, name, trainer, net, wall, seed), "weights_file": path.name,
-                "weights_sha256": base.sha256_file(path)}
-        checkpoint_meta.save(path.with_suffix(".json"), meta, inputs)
+        _save_pt(path, blob, _control_meta(cfg, kind, name, trainer, net, wall, seed), inputs)
 
     distributed.attach(trainer)
     writer = distributed.summary_writer(out / "tb" / tag, purge_step=trainer.ppo.updates)
