@@ -2,12 +2,10 @@
 table scene with a moving player and a scoreboard) and the MuJoCo broadcast
 fixture.
 
-Scoring (as in ball2d's docstring): a detection is a true positive if the
-ball is visible in that frame and the detection lies within 5 px of its true
-centre; a detection on a frame without a visible ball that is not within 5 px
-of the (hidden) ball, or one more than 5 px away, is a false positive; a
-correct detection of an occluded or dropped ball counts neither way; a
-visible ball without a true positive is a false negative."""
+Scoring: ball2d.track_counts at 5 px (a point within 5 px of a visible ball
+is a true positive, one within 5 px of an occluded or dropped ball counts
+neither way, any other is a false positive; a visible ball without a true
+positive is a false negative)."""
 import functools
 import time
 
@@ -16,7 +14,8 @@ import numpy as np
 import pytest
 from conftest import broadcast_clip
 
-from pipeline.video_annotation.ball2d import BallTrack, BallTracker, track_ball, write_track_csv
+from pipeline.video_annotation.ball2d import (BallTrack, BallTracker, f1_of, track_ball, track_counts,
+                                              write_track_csv)
 from pipeline.video_annotation.ball3d import read_track
 
 W, H, FPS = 640, 360, 50
@@ -31,18 +30,8 @@ MAX_FAR_SHARE = 0.01  # measured 0 on both fixture clips (and on 8 clips, side a
 
 
 def f1_score(track: BallTrack, truth_px, vis, tol=TOL):
-    """F1, precision, recall of a track against per-frame truth (see the module doc)."""
-    tp, fp, hit = 0, 0, set()
-    for f, u, v in zip(track.frame, track.u, track.v):
-        d = np.hypot(u - truth_px[f, 0], v - truth_px[f, 1]) if np.isfinite(truth_px[f]).all() else np.inf
-        if vis[f] == "visible" and d <= tol:
-            tp += 1
-            hit.add(int(f))
-        elif not (vis[f] in ("occluded", "dropped") and d <= tol):
-            fp += 1
-    fn = sum(1 for f in np.flatnonzero(vis == "visible") if int(f) not in hit)
-    p, r = tp / max(tp + fp, 1), tp / max(tp + fn, 1)
-    return 2 * p * r / max(p + r, 1e-9), p, r
+    """F1, precision, recall of a track against per-frame truth (ball2d.track_counts)."""
+    return f1_of(*track_counts(track, truth_px, vis, tol))
 
 
 def background(i, rng, player=True, board_text="0 0"):

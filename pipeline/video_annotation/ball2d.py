@@ -74,12 +74,8 @@ track that never does reports no guesses. Confidence: detected points
 0.5..1 from the candidate's colour score and its distance to the
 prediction; bridged points 0.4 * 0.7^k at the k-th missed frame.
 
-Evaluation (tests): a detection is a true positive if the ball is visible in
-that frame and the detection is within 5 px of its true centre; a detection
-on a frame where the ball is not in the image or more than 5 px away is a
-false positive; a detection on a frame where the ball is occluded or
-dropped but within 5 px of its true centre counts neither way; a visible
-ball without a true positive is a false negative.
+Evaluation against fixture truth: ``track_counts`` and ``f1_of`` (used by the
+tests and bench/bench_ball2d.py).
 """
 from __future__ import annotations
 
@@ -285,10 +281,10 @@ class BallTracker:
         self.retracted: list[int] = []
 
     # ---------------------------------------------------------------- candidates
-    def _candidates(self, frame, grey, small) -> list[_Candidate] | None:
-        """Ball candidates of this frame; None at a shot cut. The motion and
-        colour masks are computed at 1 / self.ds of the size (speed), the
-        centre and the colour score at full size."""
+    def _candidates(self, frame, small) -> tuple[list[_Candidate], np.ndarray] | None:
+        """(Ball candidates of this frame, its reduced-size grey image); None at
+        a shot cut. The motion and colour masks are computed at 1 / self.ds of
+        the size (speed), the centre and the colour score at full size."""
         g1, g2 = (self._grey[-lag] for lag in LAGS)
         sgrey = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
         if np.count_nonzero(cv2.absdiff(sgrey[::2, ::2], g1[::2, ::2]) > 40) > CUT_FRACTION * sgrey[::2, ::2].size:
@@ -511,14 +507,13 @@ class BallTracker:
         if not math.isfinite(t):
             raise ValueError(f"frame time must be finite, got {t!r}")
         self.recovered, self.retracted = [], []
-        grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
         small = frame if self.ds == 1 else cv2.resize(frame, (self.width // self.ds, self.height // self.ds),
                                                       interpolation=cv2.INTER_AREA)
         if len(self._grey) < LAGS[-1]:
             self._grey.append(cv2.cvtColor(small, cv2.COLOR_BGR2GRAY))
             self._small.append(small)
             return None
-        found = self._candidates(frame, grey, small)
+        found = self._candidates(frame, small)
         if found is None:                           # a cut: start afresh from this frame
             self.reset()
             self._grey = [cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)]
@@ -681,6 +676,31 @@ def track_ball(frames: Iterable, fps: float, width: int | None = None, height: i
     return BallTrack(np.array([d.index for d in ds], int), np.array([d.t for d in ds], float),
                      np.array([d.u for d in ds], float), np.array([d.v for d in ds], float),
                      np.array([d.conf for d in ds], float), np.array([d.kind for d in ds], dtype="<U8"))
+
+
+def track_counts(track: BallTrack, truth_px: np.ndarray, vis: np.ndarray, tol: float = 5.0) -> tuple[int, int, int]:
+    """(true positives, false positives, false negatives) of a track against
+    per-frame truth (pixel centres, visibility "visible"/"occluded"/"dropped"/
+    "outside"): a point within ``tol`` px of a visible ball is a true positive;
+    a point within ``tol`` of an occluded or dropped ball counts neither way;
+    any other point is a false positive; a visible ball without a true
+    positive is a false negative."""
+    tp, fp, hit = 0, 0, set()
+    for f, u, v in zip(track.frame, track.u, track.v):
+        d = np.hypot(u - truth_px[f, 0], v - truth_px[f, 1]) if np.isfinite(truth_px[f]).all() else np.inf
+        if vis[f] == "visible" and d <= tol:
+            tp += 1
+            hit.add(int(f))
+        elif not (vis[f] in ("occluded", "dropped") and d <= tol):
+            fp += 1
+    fn = sum(1 for f in np.flatnonzero(vis == "visible") if int(f) not in hit)
+    return tp, fp, fn
+
+
+def f1_of(tp: int, fp: int, fn: int) -> tuple[float, float, float]:
+    """(F1, precision, recall) of detection counts."""
+    p, r = tp / max(tp + fp, 1), tp / max(tp + fn, 1)
+    return 2 * p * r / max(p + r, 1e-9), p, r
 
 
 def track_csv(track: BallTrack) -> str:

@@ -201,6 +201,7 @@ def detect_shots(frames: Iterable, fps: float) -> list[Shot]:
         """Decide on the oldest pending frame: a cut before it, a flash, or more of the shot."""
         index, hist, hsv = pending.popleft()
         prev, acc = state["prev"], state["acc"]
+        flash = False
         if prev is None:
             state["acc"] = acc = _ShotAccumulator(0)
         else:
@@ -215,14 +216,13 @@ def detect_shots(frames: Iterable, fps: float) -> list[Shot]:
                     state["acc"] = acc = _ShotAccumulator(index)
                     window.clear()
                 else:          # a flash: neither a cut nor a reference for the next frame
-                    if acc.want(index):
-                        acc.add(*table_evidence(hsv))
-                    return
+                    flash = True
             else:
                 window.append(d)
         if acc.want(index):
             acc.add(*table_evidence(hsv))
-        state["prev"] = hist
+        if not flash:
+            state["prev"] = hist
 
     shape = None
     index = -1

@@ -128,7 +128,7 @@ def check_image(image) -> np.ndarray:
 
 # --------------------------------------------------------------------------
 # Table region and edges.
-def _table_region(image, hsv, image_area):
+def _table_region(hsv, image_area):
     """Binary mask (uint8 0/1) of the table top and its median HSV colour."""
     seed = cv2.inRange(hsv, (TABLE_HUE[0], MIN_SAT, 40), (TABLE_HUE[1], 255, 255))
     n, lab, stats, _ = cv2.connectedComponentsWithStats(seed, connectivity=8)
@@ -279,8 +279,8 @@ def _label_corners(corners, view):
 
 # --------------------------------------------------------------------------
 # Net.
-def _up(camera: Camera | None, X, uv):
-    """Unit image direction of the world vertical at table point X (pixel uv)."""
+def _up(camera: Camera | None, X):
+    """Unit image direction of the world vertical at table point X."""
     if camera is not None:
         # the direction only: the camera may be a few frames old
         d = camera.project(np.asarray(X) + (0, 0, NET_HEIGHT)) - camera.project(np.asarray(X, float))
@@ -326,7 +326,7 @@ def _post_along(image, p0, tang, up, line, max_width, reach=12.0, depth=3.0):
     return q - (line[:2] @ q + line[2]) * line[:2]                     # back onto the top line
 
 
-def _net_points(image, T, Hm, view, camera, shape, origin):
+def _net_points(image, T, Hm, view, camera, shape):
     """Net keypoints: label -> (u, v), and a note on what was not measured.
     T: the table top's mask (float32 0/1, no white lines)."""
     h, w = shape
@@ -334,9 +334,6 @@ def _net_points(image, T, Hm, view, camera, shape, origin):
     def H(x, y):
         p = Hm @ np.array([x, y, 1.0])
         return p[:2] / p[2]
-
-    def _up_vector(cam, X, uv):
-        return _up(cam, X, uv + origin)
 
     bases = {s: H(0.0, s * POST_Y) for s in (-1, 1)}
     mids = {s: H(0.0, s * HALF_W) for s in (-1, 1)}
@@ -356,7 +353,7 @@ def _net_points(image, T, Hm, view, camera, shape, origin):
         tops = []
         for s in np.linspace(0.1, 0.9, 40):
             b = mids[-1] + s * (mids[1] - mids[-1])
-            up = _up_vector(camera, (0.0, (2 * s - 1) * HALF_W, 0.0), b)
+            up = _up(camera, (0.0, (2 * s - 1) * HALF_W, 0.0))
             off = _falls(1.0 - _sample(T, b[None] + d[:, None] * up[None]), d, 1)
             if off is not None:
                 tops.append(b + off * up)
@@ -369,7 +366,7 @@ def _net_points(image, T, Hm, view, camera, shape, origin):
         for s in (-1, 1):
             for base, y, label in ((bases[s], POST_Y, f"net_post_top_{names[s]}"),
                                    (mids[s], HALF_W, f"net_top_{names[s]}")):
-                up = _up_vector(camera, (0.0, s * y, 0.0), base)
+                up = _up(camera, (0.0, s * y, 0.0))
                 # the vertical through the base, cut with the top line
                 p = _intersect(line, np.cross([*base, 1.0], [*(base + up), 1.0]))
                 if inside(p) and 0 < (p - base) @ up < hmax:
@@ -390,7 +387,7 @@ def _net_points(image, T, Hm, view, camera, shape, origin):
     # side view, net seen edge-on: the far post (and net) stand out from the
     # background beside them, above the far post's base
     b = bases[1]
-    up = _up_vector(camera, (0.0, POST_Y, 0.0), b)
+    up = _up(camera, (0.0, POST_Y, 0.0))
     side = np.array([-up[1], up[0]])
     img = image.astype(np.float32)
     dd = np.arange(-2.0, hmax, 0.5)
@@ -469,7 +466,7 @@ def _detect(image, box, camera, view, prev_quad=None) -> TableDetection:
     crop = image[y0:y1, x0:x1]
     off = np.array([x0, y0], float)
     hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
-    top, med = _table_region(crop, hsv, h * w)
+    top, med = _table_region(hsv, h * w)
     quad = _quad_from_mask(top) if prev_quad is None else prev_quad - off
     ch, cw = crop.shape[:2]
     if (quad <= 1).any() or (quad[:, 0] >= cw - 2).any() or (quad[:, 1] >= ch - 2).any():
@@ -486,9 +483,8 @@ def _detect(image, box, camera, view, prev_quad=None) -> TableDetection:
     points, view = _label_corners(corners, view)
     src = np.array([TABLE_KEYPOINTS[k][:2] for k in points], np.float32)
     Hm = cv2.getPerspectiveTransform(src, np.array(list(points.values()), np.float32))
-    net, note = _net_points(crop, top.astype(np.float32), Hm, view, camera, (ch, cw), off)
+    net, note = _net_points(crop, top.astype(np.float32), Hm, view, camera, (ch, cw))
     points.update(net)
-    lines = lines.copy()
     lines[:, 2] -= lines[:, :2] @ off                  # back to full-image pixels
     return TableDetection({k: (float(p[0] + x0), float(p[1] + y0)) for k, p in points.items()},
                           score, note, view, lines)

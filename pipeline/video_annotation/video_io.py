@@ -47,6 +47,8 @@ from pathlib import Path
 import av
 import numpy as np
 
+from data_schemas.base import _publish   # the umask-respecting rename of the atomic writers
+
 log = logging.getLogger("pipeline.video_annotation.video_io")
 
 
@@ -239,19 +241,12 @@ class VideoWriter:
                 self._container.mux(packet)
             self._container.close()
             self._container = None
-            os.chmod(self._tmp, 0o666 & ~_umask())
-            os.replace(self._tmp, self.path)
+            _publish(str(self._tmp), self.path)
             self._tmp = None
         except BaseException:
             self._abort()
             raise
         return False
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def main(argv=None) -> int:
