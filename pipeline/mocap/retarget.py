@@ -65,7 +65,7 @@ from data_schemas import base, mocap_clip, motion_library, reference_motion, seg
 from training import humanoid as H
 
 from . import retarget_maps as maps
-from .retarget_maps import KEY_BODIES, ROT_BODIES, MapError
+from .retarget_maps import KEY_BODIES, ROT_BODIES, MapError, _unit
 
 log = logging.getLogger(__name__)
 
@@ -150,10 +150,6 @@ def _perp(a):
     if np.linalg.norm(p) < 1e-6:
         p = np.cross(a, [0.0, 1.0, 0.0])
     return p / np.linalg.norm(p)
-
-
-def _unit(v):
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
 
 
 # ----------------------------------------------------------------------------- the sim side

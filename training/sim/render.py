@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import shutil
 import tempfile
+from collections import deque
 from pathlib import Path
 
 import mujoco
@@ -109,14 +110,14 @@ class WorldCamera:
         model = env.model
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-        self.env, self.index, self.trail = env, index, trail
+        self.env, self.index = env, index
         self.cam = camera or side_camera(distance=5.0, azimuth=-70.0, elevation=-15.0)
         self.renderer = mujoco.Renderer(model, height, width)
-        self.history = []
+        self.history = deque(maxlen=trail)
 
     def capture(self) -> np.ndarray:
         """The current frame (RGB); call once per control step."""
-        self.history = (self.history + [self.env.ball.pos[self.index].copy()])[-self.trail:]
+        self.history.append(self.env.ball.pos[self.index].copy())
         self.renderer.update_scene(self.env.get_data(self.index), camera=self.cam)
         _add_trail(self.renderer.scene, np.array(self.history))
         return self.renderer.render()

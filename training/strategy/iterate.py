@@ -43,8 +43,8 @@ def keep_mask(records: dict, winner: np.ndarray, mode: str) -> np.ndarray:
         return mine & (winner[rally] == AGENT)
     if mode == "cooperation":
         # the opponent's next stroke in the same rally was a success
-        returned = set(zip(rally[(player == OPP) & (records["outcome"] == S.SUCCESS)].tolist(),
-                           stroke[(player == OPP) & (records["outcome"] == S.SUCCESS)].tolist()))
+        ok = (player == OPP) & (records["outcome"] == S.SUCCESS)
+        returned = set(zip(rally[ok].tolist(), stroke[ok].tolist()))
         nxt = np.array([(r, s + 1) in returned for r, s in zip(rally.tolist(), stroke.tolist())], bool)
         return mine & nxt
     raise ValueError(f"mode must be one of {MODES}, not {mode!r}")

@@ -121,7 +121,6 @@ class PhysicsMatch:
 
     def _play_batch(self, strategies, server, rng, on_step):
         env, m, N = self.env, len(server), self.env.n
-        live = np.arange(m)
         srv = np.full(N, OPP)
         srv[:m] = server
         pos, vel, spin = _launches(rng, N, srv, env.ball.params)
@@ -133,7 +132,7 @@ class PhysicsMatch:
             c.reset(np.arange(N))
         ref = env.referee
         active = np.zeros(N, bool)
-        active[live] = True
+        active[:m] = True                     # worlds past m only fill the batch
         skill = self.skill = np.zeros((N, 2), int)   # the commanded skill per world and player, now
         target = np.zeros((N, 2, 2))          # per player, in its own (o) frame: what the controller takes
         receiver_seen = np.full(N, -1)        # the receiver the last decision was made for
@@ -204,7 +203,7 @@ class PhysicsMatch:
         for p in (AGENT, OPP):   # rallies still open at the step cap
             close(np.flatnonzero(active), p, _failure(hit[:, p], net))
         winner = np.where(ref.done, ref.winner, -1)[:m].copy()
-        keep = np.isin(np.asarray(rec["rally"], int), live) & (np.asarray(rec["outcome"], int) != VOID)
+        keep = (np.asarray(rec["rally"], int) < m) & (np.asarray(rec["outcome"], int) != VOID)
         records = {k: np.asarray(v)[keep] if v else np.zeros((0,)) for k, v in rec.items()}
         return winner, returns[:m].copy(), records
 

@@ -73,17 +73,19 @@ PELVIS_Z = 0.17                 # kinematic pelvis height above the table surfac
 
 
 # ----------------------------------------------------------------------------- features
+def _topspin_axis(vel):
+    """Unit axis z x v_h of topspin for velocities (N, 3)."""
+    h = vel * [1, 1, 0]
+    return np.cross([0, 0, 1.0], h) / np.maximum(np.linalg.norm(h, axis=1), 1e-9)[:, None]
+
+
 def topspin_of(vel, spin):
     """Signed spin (rad/s) about z x v_h: positive topspin, negative backspin."""
-    h = vel * [1, 1, 0]
-    axis = np.cross([0, 0, 1.0], h) / np.maximum(np.linalg.norm(h, axis=1), 1e-9)[:, None]
-    return np.einsum("ij,ij->i", axis, spin)
+    return np.einsum("ij,ij->i", _topspin_axis(vel), spin)
 
 
 def spin_vector(vel, topspin):
-    h = vel * [1, 1, 0]
-    axis = np.cross([0, 0, 1.0], h) / np.maximum(np.linalg.norm(h, axis=1), 1e-9)[:, None]
-    return axis * np.asarray(topspin)[:, None]
+    return _topspin_axis(vel) * np.asarray(topspin)[:, None]
 
 
 def target_margin(target):

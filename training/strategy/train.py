@@ -46,8 +46,9 @@ def save_checkpoint(folder: Path, stem: str, net: torch.nn.Module, policy: str, 
 
 def load_policy(meta_path: Path, cfg: dict):
     """A saved strategy (CVAE) or PPO policy from its checkpoint_meta JSON."""
-    pt = checkpoint_meta.verify_weights(meta_path)
-    meta = checkpoint_meta.load(meta_path).meta
+    art = checkpoint_meta.load(meta_path)
+    pt = checkpoint_meta.verify_weights(art)
+    meta = art.meta
     state = torch.load(pt, weights_only=True)
     if meta["policy"] == "ppo_strategy":
         pol = iterate.PPOPolicy(meta["network"]["hidden"])
