@@ -69,7 +69,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        _publish(tmp, path)
+        publish_file(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -83,14 +83,16 @@ def atomic_write_with(path: str | os.PathLike, write: Callable[[Path], None]) ->
     os.close(fd)
     try:
         write(Path(tmp))
-        _publish(tmp, path)
+        publish_file(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
-def _publish(tmp: str, path: Path) -> None:
-    # mkstemp makes 0600 files; give the result the permissions a plain open() would.
+def publish_file(tmp: str, path: Path) -> None:
+    """Rename a finished temp file into place (the commit point of every atomic
+    writer, streaming ones included). mkstemp makes 0600 files; the result gets
+    the permissions a plain open() would."""
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)

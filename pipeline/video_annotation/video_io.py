@@ -47,7 +47,7 @@ from pathlib import Path
 import av
 import numpy as np
 
-from data_schemas.base import _publish   # the umask-respecting rename of the atomic writers
+from data_schemas.base import publish_file
 
 log = logging.getLogger("pipeline.video_annotation.video_io")
 
@@ -241,7 +241,7 @@ class VideoWriter:
                 self._container.mux(packet)
             self._container.close()
             self._container = None
-            _publish(str(self._tmp), self.path)
+            publish_file(str(self._tmp), self.path)
             self._tmp = None
         except BaseException:
             self._abort()
