@@ -37,6 +37,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -71,18 +72,13 @@ def _one(kind: str, video: str, out: str) -> dict:
         for shot in [s for s in truth.shots if s["kind"] == "main"]:
             tracker = BallTracker(reader.width, reader.height, reader.fps)
 
-            def shot_frames(shot=shot, tracker=tracker):
+            def on_frame(f, tracker=tracker):
                 nonlocal frames
-                for f in it:
-                    if f.index < shot["start"]:
-                        continue
-                    tracker.update(f.image, f.time, f.index)
-                    frames += 1
-                    yield f
-                    if f.index >= shot["end"]:
-                        return
+                tracker.update(f.image, f.time, f.index)
+                frames += 1
 
-            calibrate_shot(shot_frames(), reader.fps, every=AN.CALIBRATE_EVERY)
+            span = SimpleNamespace(start=shot["start"], end=shot["end"])
+            calibrate_shot(AN._shot_frames(it, span, on_frame), reader.fps, every=AN.CALIBRATE_EVERY)
     else:
         AN.run([Path(video)], Path(out))
         frames = truth.n_frames

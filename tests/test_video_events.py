@@ -55,7 +55,7 @@ def side_rally():
 
 def match_hits(found, truth, tol):
     """Count of true hits (after the first: it starts the track) with a found hit within tol s."""
-    inner = [h for h in truth[1:]]
+    inner = truth[1:]
     return sum(any(abs(f.t - h["t"]) <= tol for f in found) for h in inner), len(inner)
 
 

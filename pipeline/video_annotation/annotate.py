@@ -326,8 +326,8 @@ def _csv_text(columns, rows) -> str:
 def _draw_tile(img, s, sr: ShotResult, video_name: str) -> np.ndarray:
     """One review tile: the hit frame with the table outline, ball track, players, label."""
     img = img.copy()
-    scale = img.shape[1] / sr.cameras[s.frame].width if s.frame in sr.cameras else 1.0
     cam = sr.cameras.get(s.frame)
+    scale = img.shape[1] / cam.width if cam is not None else 1.0
     if cam is not None:
         K = TABLE_KEYPOINTS
         lines = [("corner_xneg_yneg", "corner_xpos_yneg"), ("corner_xpos_yneg", "corner_xpos_ypos"),

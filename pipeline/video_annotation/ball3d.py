@@ -153,7 +153,7 @@ def _rays(camera: Camera, uv: np.ndarray) -> np.ndarray:
     return pts.reshape(-1, 2)
 
 
-def _table_point(camera, xn):
+def table_point(camera, xn):
     """Where the ray of normalised image point xn meets the plane z = r (the
     ball on the table), or None."""
     d = camera.R.T @ np.array([xn[0], xn[1], 1.0])
@@ -194,7 +194,7 @@ def _guess_pinned(camera, tau, xn, free_acc=True):
     """State at tau = 0 of a flight through the table plane (z = r) at the last
     ray: X = Pb + v s + a s^2 / 2 with s = tau - tau[-1]. The pinned point fixes
     the scale, so a may be free (drag and Magnus, noisier) or gravity."""
-    Pb = _table_point(camera, xn[-1])
+    Pb = table_point(camera, xn[-1])
     if Pb is None:
         return None
     s = tau - tau[-1]
@@ -362,17 +362,23 @@ def outliers(t: np.ndarray, uv: np.ndarray, limit_px: float, w: int = 5) -> np.n
     return out
 
 
+def table_axes(camera, P) -> tuple[np.ndarray, np.ndarray]:
+    """Unit image directions of the table's +x and +z at the table-frame point
+    P (NaN where the camera does not see them)."""
+    q = camera.project(np.array([P, P + (0.1, 0.0, 0.0), P + (0.0, 0.0, 0.1)]))
+    ax, up = q[1] - q[0], q[2] - q[0]
+    return ax / np.linalg.norm(ax), up / np.linalg.norm(up)
+
+
 def _may_be_bounce(camera, uv_at, v_before, v_after) -> bool:
     """A kink may be a table bounce when its ray meets the table top (with a
     margin), unless the view shows the table's long axis apart from the
     vertical (side views) and the motion along it reverses (a hit). Loose on
     purpose: the fit decides (see reconstruct_ball_3d)."""
-    P = _table_point(camera, _rays(camera, np.asarray(uv_at, float).reshape(1, 2))[0])
+    P = table_point(camera, _rays(camera, np.asarray(uv_at, float).reshape(1, 2))[0])
     if P is None or abs(P[0]) > HALF_L + 0.3 or abs(P[1]) > HALF_W + 0.3:
         return False
-    ax = camera.project(P + (0.1, 0.0, 0.0)) - camera.project(P)
-    up = camera.project(P + (0.0, 0.0, 0.1)) - camera.project(P)
-    ax, up = ax / np.linalg.norm(ax), up / np.linalg.norm(up)
+    ax, up = table_axes(camera, P)
     if abs(ax @ up) > 0.5:        # end-on: x is mostly depth, its image motion says little
         return True
     before, after = float(np.asarray(v_before) @ ax), float(np.asarray(v_after) @ ax)

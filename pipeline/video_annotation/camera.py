@@ -287,9 +287,13 @@ def _keypoints(image_points, labels) -> tuple[np.ndarray, np.ndarray, list[str]]
     return X, uv, labels
 
 
+def _camera_of(p, width, height, cx, cy, fit_k1) -> Camera:
+    """The camera of parameters p = (f, rvec, t[, k1])."""
+    return Camera.from_params(width, height, p[0], p[1:4], p[4:7], (p[7],) if fit_k1 else (), cx, cy)
+
+
 def _project_params(p, X, width, height, cx, cy, fit_k1):
-    cam = Camera.from_params(width, height, p[0], p[1:4], p[4:7], (p[7],) if fit_k1 else (), cx, cy)
-    return cam.project(X)
+    return _camera_of(p, width, height, cx, cy, fit_k1).project(X)
 
 
 def _refine(p0, X, uv, size, cx, cy, fit_k1, fixed_centre=None):
@@ -313,8 +317,8 @@ def _refine(p0, X, uv, size, cx, cy, fit_k1, fixed_centre=None):
     return unpack(sol.x), sol
 
 
-def _result(p, X, uv, size, cx, cy, fit_k1, labels) -> Calibration:
-    cam = Camera.from_params(size[0], size[1], p[0], p[1:4], p[4:7], (p[7],) if fit_k1 else (), cx, cy)
+def _calibration(cam: Camera, X, uv, labels) -> Calibration:
+    """cam with its reprojection errors on the keypoints X seen at uv."""
     err = np.linalg.norm(cam.project(X) - uv, axis=1)
     err = np.where(np.isfinite(err), err, np.inf)
     return Calibration(cam, float(np.sqrt(np.mean(err ** 2))), float(err.max()), err, labels)
@@ -361,7 +365,7 @@ def calibrate_from_table(image_points, labels: Sequence[str] | None = None, imag
         p1, _ = _refine(p0, X, uv, (w, h), cx, cy, fit_k1)
         if p1[0] <= 0:
             continue
-        res = _result(p1, X, uv, (w, h), cx, cy, fit_k1, labels)
+        res = _calibration(_camera_of(p1, w, h, cx, cy, fit_k1), X, uv, labels)
         if best is None or res.rms_px < best.rms_px:
             best = res
     if best is None:
@@ -409,7 +413,4 @@ def track_camera(prev_camera: Camera, image_points, labels: Sequence[str] | None
     q0 = np.concatenate([[c.fx] if fit_focal else [], c.rvec, [] if fixed_centre else c.t])
     method = "lm" if 2 * len(X) >= len(q0) else "trf"
     sol = least_squares(res, q0, method=method, x_scale="jac", max_nfev=200)
-    cam = cam_of(unpack(sol.x))
-    err = np.linalg.norm(cam.project(X) - uv, axis=1)
-    err = np.where(np.isfinite(err), err, np.inf)
-    return Calibration(cam, float(np.sqrt(np.mean(err ** 2))), float(err.max()), err, labels)
+    return _calibration(cam_of(unpack(sol.x)), X, uv, labels)

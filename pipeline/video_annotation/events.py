@@ -49,7 +49,7 @@ import math
 
 import numpy as np
 
-from pipeline.video_annotation.ball3d import KINK_WINDOW, Trajectory, kinks
+from pipeline.video_annotation.ball3d import KINK_WINDOW, Trajectory, kinks, table_axes, table_point
 from training.scene import BALL_RADIUS, NET_HEIGHT, NET_OVERHANG, TABLE_LENGTH, TABLE_WIDTH
 from training.sim.ball import BallParams, rk4_step
 
@@ -165,17 +165,11 @@ def _image_axes(camera, uv):
     """The table-plane point seen at uv (None if the ray does not come down to
     it) and the unit image directions of the table's +x and +z there (at the
     table centre when there is no such point)."""
-    d = camera.R.T @ np.array([(uv[0] - camera.cx) / camera.fx, (uv[1] - camera.cy) / camera.fy, 1.0])
-    c = camera.centre
-    P = None
-    if abs(d[2]) > 1e-9 and (BALL_RADIUS - c[2]) / d[2] > 0:
-        P = c + (BALL_RADIUS - c[2]) / d[2] * d
-    Q = np.zeros(3) if P is None else P
-    q = camera.project(np.array([Q, Q + (0.1, 0.0, 0.0), Q + (0.0, 0.0, 0.1)]))
-    if not np.isfinite(q).all():
+    P = table_point(camera, ((uv[0] - camera.cx) / camera.fx, (uv[1] - camera.cy) / camera.fy))
+    ax, up = table_axes(camera, np.zeros(3) if P is None else P)
+    if not (np.isfinite(ax).all() and np.isfinite(up).all()):
         return P, None, None
-    ax, up = q[1] - q[0], q[2] - q[0]
-    return P, ax / np.linalg.norm(ax), up / np.linalg.norm(up)
+    return P, ax, up
 
 
 def extend(pos, vel, spin, t0, times, params: BallParams) -> np.ndarray:

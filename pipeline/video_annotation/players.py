@@ -56,8 +56,12 @@ import logging
 import cv2
 import numpy as np
 
+from pipeline.video_annotation.table_detect import MIN_SAT as TABLE_MIN_SAT
+from pipeline.video_annotation.table_detect import TABLE_HUE
 from training.humanoid import PELVIS_HEIGHT
 from training.scene import FLOOR_Z, NET_HEIGHT, NET_OVERHANG, TABLE_LENGTH, TABLE_THICKNESS, TABLE_WIDTH
+from training.sim.launch import mirror
+from training.strategy.match import PADDLE_OFFSET as READY_OFFSET
 
 log = logging.getLogger("pipeline.video_annotation.players")
 
@@ -76,8 +80,6 @@ MAX_STEP_M = 0.6          # m: a player moves less than this between tracked fra
 MAX_GAP_S = 0.5           # s: longest gap filled by interpolation
 AREA_X = (HALF_L - 0.6, HALF_L + 4.0)   # |x| of a player's floor point, m
 AREA_Y = 3.5
-TABLE_HUE, TABLE_MIN_SAT = (95, 135), 90       # as table_detect: a blue table top
-READY_OFFSET = np.array([0.45, -0.25, 0.0])    # training.strategy.match.PADDLE_OFFSET
 
 
 def _table_boxes():
@@ -297,8 +299,7 @@ def paddle_at(side: int, t: float, hits, root_at) -> tuple[np.ndarray, str]:
         if np.isfinite(r).all():
             offsets.append((h.t, np.asarray(h.position, float) - r))
     if not offsets:
-        ready = READY_OFFSET * (np.array([1.0, 1.0, 1.0]) if side < 0 else np.array([-1.0, -1.0, 1.0]))
-        return root + ready, "ready offset"
+        return root + (READY_OFFSET if side < 0 else mirror(READY_OFFSET)), "ready offset"
     ts = np.array([o[0] for o in offsets])
     off = np.array([o[1] for o in offsets])
     return root + np.array([np.interp(t, ts, off[:, d]) for d in range(3)]), "interpolated"
