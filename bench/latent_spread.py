@@ -3,10 +3,11 @@
     python bench/latent_spread.py CHECKPOINT.json [--worlds 16] [--latents 8] [--seconds 1]
 
 The same worlds (default pose) are rolled for ``seconds`` under each of
-``latents`` random unit z; printed: the mean |normalised action|, how far the
-paddle travels, and the spread of the paddle position across z (std, m). A
-policy whose spread is tiny next to its travel ignores z, and no ball-control
-policy on top of it can steer the paddle.
+``latents`` random unit z (for a policy trained with latent_mode clip: its clips'
+anchors in turn); printed: the mean |normalised action|, how far the paddle
+travels (path length, and the farthest it gets from its start), and the spread
+of the paddle position across z (std, m). A policy whose spread is tiny next to
+its travel ignores z, and no ball-control policy on top of it can steer the paddle.
 """
 from __future__ import annotations
 
@@ -32,13 +33,16 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
     torch.set_num_threads(1)
-    pi = I.load_policy(a.checkpoint)
+    art, blob = I.load_checkpoint(a.checkpoint)
+    pi = I.policy_from_checkpoint(art, blob)
+    anchors = I.checkpoint_anchors(art)
     env = TableTennisEnv(EnvConfig(num_envs=a.worlds, nthread=1, launch_pool=16, opponent=False, max_time=1e9))
     gen = torch.Generator().manual_seed(a.seed)
     steps = max(1, int(round(a.seconds / env.control_dt)))
     paths, acts = [], []
-    for _ in range(a.latents):
-        z = I.sample_latent(a.worlds, pi.latent_dim, gen)
+    for k in range(a.latents):
+        z = (anchors[k % len(anchors)].expand(a.worlds, -1) if anchors is not None
+             else I.sample_latent(a.worlds, pi.latent_dim, gen))
         env.reset()
         path = []
         for _ in range(steps):
@@ -48,11 +52,14 @@ def main() -> int:
             path.append(env.state()[0]["paddle"].copy())
         paths.append(np.stack(path))
     paths = np.stack(paths)                               # (latent, step, world, 3)
-    travel = np.linalg.norm(paths[:, -1] - paths[:, 0], axis=-1).mean()
+    length = np.linalg.norm(np.diff(paths, axis=1), axis=-1).sum(1).mean()
+    reach = np.linalg.norm(paths - paths[:, :1], axis=-1).max(1).mean()
     spread = np.linalg.norm(paths.std(0), axis=-1).mean(1)   # per step, mean over worlds
-    print(f"# {a.checkpoint}: {a.worlds} worlds x {a.latents} latents, {steps} control steps")
+    kind = f"clip anchors ({len(anchors)})" if anchors is not None else "random latents"
+    print(f"# {a.checkpoint}: {a.worlds} worlds x {a.latents} {kind}, {steps} control steps")
     print(f"mean |normalised action|        {np.mean(acts):.4f}")
-    print(f"paddle travel over the rollout  {travel:.4f} m (mean over worlds and z)")
+    print(f"paddle path length              {length:.4f} m, farthest from its start {reach:.4f} m "
+          "(mean over worlds and z)")
     print(f"paddle spread across z, at end  {spread[-1]:.4f} m (max over the rollout {spread.max():.4f} m)")
     return 0
 

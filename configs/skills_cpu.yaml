@@ -16,17 +16,17 @@ held_out:
   lr: 0.001
 imitation:
   policies: all
-  # ~2,200 samples/s measured on 2 shared cores (bench/bench_train.py, 64 worlds)
-  # with tiny nets; 2,000 updates x 4,096 = 8.2e6 samples per policy, about 1 h
-  # each: about 6 h for the 6 policies. Fewer policies: set `policies`.
-  updates: 2000
+  # ~1,000-2,000 samples/s on 2 shared cores (bench/bench_train.py, 64 worlds);
+  # 1,000 updates x 2,048 = 2e6 samples per policy, 20-40 min each: 2-4 h for the
+  # 6 policies. Fewer policies: set `policies`.
+  updates: 1000
   checkpoint_every: 50
   eval_steps: 150         # deterministic evaluation before and after (fixed starts)
   ppo:
-    horizon: 64               # 64 x 64 = 4,096 samples per update
-    lr: 0.0003
+    horizon: 32               # 64 x 32 = 2,048 samples per update
+    lr: 0.0001                # DIFFERS: SPEC 1e-5 barely moves; 3e-4 undid the warm start (clip fraction 0.4)
     epochs: 4
-    minibatch_size: 1024
+    minibatch_size: 512
   net:
     policy_hidden: [256, 256, 128]
     value_hidden: [256, 256, 128]
@@ -36,7 +36,28 @@ imitation:
     disc_lr: 0.0001
     disc_batch: 1024
     episode_steps: 300        # 10 s at 30 Hz (SPEC 500): most strokes are 1-2 s
-    latent_steps: [10, 150]
+    latent_steps: [10, 150]   # (latent_mode random only)
+    # DIFFERS (ours; training.imitation.ImitationConfig): with the adversarial reward
+    # alone, a CPU's few million samples learn to stand and ignore z (paddle spread
+    # across z 5.9 mm, bench/latent_spread.py), so no ball control can steer it. Here
+    # every clip has a fixed latent (z = "play this stroke now", clips back to back),
+    # a joint-tracking term on the trunk and racket arm joins the ASE reward, the
+    # episode ends when those joints are 0.5 rad off on average, and a behaviour-
+    # cloning warm start makes the first policy play the strokes. Discriminator,
+    # encoder, gradient penalty and diversity stay as the SPEC.
+    latent_mode: clip
+    anchor_noise: 0.3         # z = anchor + noise: the policy sees a neighbourhood of each anchor
+    anchor_spread: 1.0        # anchors 45 deg about one direction (60 deg apart): a ball control's
+                              # exploration about the hold reaches the strokes
+    track_weight: 5.0
+    track_scale: 10.0
+    track_termination: 0.5    # rad, mean over track_joints
+    track_joints: [abdomen_x, abdomen_y, abdomen_z, right_shoulder_x, right_shoulder_y, right_shoulder_z,
+                   right_elbow, right_wrist_x, right_wrist_y, right_wrist_z]
+    bc_steps: 2000
+    bc_lr: 0.001
+    hold_prob: 0.5            # half the clips wait first (the ball control's "not yet")
+    hold_steps: [5, 30]
 ball_control:             # omega^i on each frozen pi^i (training.ball_control)
   policies: all           # every imitation policy above; "universal" is the ASE row's ball control
   # SPEC budget 4e9 samples per policy; here 1,000 updates x 2,048 decisions

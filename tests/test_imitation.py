@@ -11,7 +11,7 @@ import yaml
 from data_schemas import checkpoint_meta
 from training import imitation as I
 from training import motions as M
-from training import scene, train_skills
+from training import humanoid, scene, train_skills
 from training.networks import DiscEncoder, GaussianPolicy
 from training.ppo import PPOConfig
 from training.sim.env import EnvConfig
@@ -184,3 +184,66 @@ def test_latent_init_gain_makes_the_first_layer_depend_more_on_z(library):
     # the same init up to the z columns, which are exactly 8x
     assert spread[8.0][1] == pytest.approx(spread[1.0][1], rel=1e-6)
     assert spread[8.0][0] == pytest.approx(8 * spread[1.0][0], rel=1e-6)
+
+
+def test_track_reward_hand_computed():
+    q = np.zeros((2, 31))
+    ref = np.zeros((2, 31))
+    ref[1, humanoid.JOINT_NAMES.index("right_elbow")] = 0.5
+    r, err = I.track_reward(q, ref, scale=10.0, joints=("right_elbow", "abdomen_x"))
+    # world 0 on the reference; world 1 off by 0.5 rad on one of two joints:
+    # exp(-10 * (0.25 + 0) / 2), mean |error| 0.25.
+    assert np.allclose(r, [1.0, math.exp(-1.25)]) and np.allclose(err, [0.0, 0.25])
+    r_all, _ = I.track_reward(q, ref, scale=10.0)
+    assert math.isclose(r_all[1], math.exp(-10 * 0.25 / 31))
+    with pytest.raises(ValueError, match="not joints"):
+        I.ImitationConfig(latent_mode="clip", track_joints=("right_elbw",))
+    with pytest.raises(ValueError, match="latent_mode 'clip'"):
+        I.ImitationConfig(track_weight=1.0)
+
+
+def test_clip_latents_follow_the_clip_being_played(library):
+    motions = M.MotionSet.load(library)          # 2 motions of 30 frames
+    cfg = I.ImitationConfig(latent_dim=8, latent_mode="clip", track_weight=1.0, episode_steps=1000)
+    task = I.ImitationTask(motions, EnvConfig(num_envs=4, nthread=1), cfg, seed=0)
+    task.reset()
+    assert torch.allclose(task.z, task.anchors[task.clip])       # z is the anchor of the RSI clip
+    last = motions._last[task.clip].copy()
+    steps = int((last - task.frame).max()) + 1
+    switched = np.zeros(4, bool)
+    for _ in range(steps):
+        before = task.clip.copy(), task.frame.copy()
+        _, _, term, _, info = task.step(torch.zeros(4, 31))
+        ended = ~term.numpy() & (before[1] + 1 >= motions._last[before[0]])
+        assert (task.frame[ended] == 0).all()                  # the next clip starts at its first frame
+        switched |= ended
+        assert info["track"].shape == (4,) and ((info["track"] > 0) & (info["track"] <= 1)).all()
+        assert torch.allclose(task.z, task.anchors[task.clip])
+    assert switched.any()
+    # the same seed gives the same anchors
+    again = I.ImitationTask(motions, EnvConfig(num_envs=4, nthread=1), cfg, seed=0)
+    assert torch.equal(again.anchors, task.anchors)
+
+
+def test_behaviour_clone_warm_start_plays_the_reference(library):
+    motions = M.MotionSet.load(library)
+    cfg = I.ImitationConfig(latent_dim=8, latent_mode="clip", bc_steps=400, bc_lr=3e-3)
+    task = I.ImitationTask(motions, EnvConfig(num_envs=4, nthread=1), cfg, seed=0)
+    s, a, mi = I.reference_actions(task)
+    assert len(s) == sum(len(m.features) - 1 for m in motions.motions) and a.shape == (len(s), 31)
+    # the action whose PD targets are the next frame's joint angles
+    q1 = motions.motions[mi[0]].dof_pos[1]
+    assert np.allclose((task.act_offset + task.act_scale * a[0]).numpy(), q1, atol=1e-5)
+    net = I.NetConfig(policy_hidden=(64, 64), value_hidden=(32,), disc_hidden=(32,))
+    torch.manual_seed(0)
+    tr = I.ImitationTrainer(task, motions, cfg, net, PPOConfig(horizon=4, minibatch_size=8), seed=0)
+    stats = tr.warm_start()
+    assert stats["bc_samples"] == len(s)
+    assert stats["bc_loss_last"] < 0.05 * stats["bc_loss_first"]
+    with torch.no_grad():   # the clip's anchor selects the clip's next pose
+        pred = tr.ppo.policy(tr.ppo.norm(torch.cat([s, task.anchors[mi]], -1)))
+        swapped = tr.ppo.policy(tr.ppo.norm(torch.cat([s, task.anchors[1 - mi]], -1)))
+    assert (pred - a).abs().mean() < 0.03
+    assert (swapped - a).abs().mean() > 2 * (pred - a).abs().mean()
+    assert I.ImitationTrainer(task, motions, I.ImitationConfig(latent_dim=8), net,
+                              PPOConfig(horizon=4, minibatch_size=8)).warm_start() is None

@@ -84,6 +84,9 @@ class ControlNetConfig:
     policy_hidden: tuple = (1024, 512)   # SPEC
     value_hidden: tuple = (1024, 512)    # ours: the policy's shape
     policy_variance: float = 0.01        # SPEC
+    # ours: on an imitation policy with a hold latent (latent_mode clip), start the
+    # mean action at it, so the untrained controller waits and exploration begins there
+    start_at_hold: bool = True
 
 
 # ----------------------------------------------------------------------------- rewards
@@ -379,6 +382,10 @@ class ControlTrainer:
     def __init__(self, task: ControlTask, net: ControlNetConfig, ppo_cfg: PPOConfig):
         self.task, self.net = task, net
         policy = GaussianPolicy(task.obs_dim, task.act_dim, net.policy_hidden, net.policy_variance)
+        hold = getattr(getattr(task, "low", None), "hold_latent", None)
+        if net.start_at_hold and hold is not None:
+            with torch.no_grad():
+                policy.mean_net[-1].bias.copy_(hold)
         value = ValueNet(task.obs_dim, net.value_hidden)
         self.ppo = PPO(policy, value, ppo_cfg, norm_dim=task.norm_dim)
         self.obs = task.reset()

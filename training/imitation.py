@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import zlib
 
 import numpy as np
 import torch
@@ -39,6 +40,8 @@ from training.sim import obs as sim_obs
 from training.sim.env import EnvConfig, TableTennisEnv
 
 LATENT_DIM = 64
+HOLD = "__hold__"               # the name the hold latent is drawn from (latent_mode clip)
+_BASE = "__base__"              # the shared direction of spread anchors
 STYLE_CAP = -math.log(1e-4)     # ASE's clamp of the style reward -log(1 - D)
 _CAN_TOUCH = {"right_foot", "left_foot", "right_shin", "left_shin"}
 _LOW = np.array([i for i, b in enumerate(humanoid.BODY_NAMES) if b not in _CAN_TOUCH])   # may not touch the floor
@@ -62,10 +65,69 @@ class ImitationConfig:
     fall_height: float = 0.5        # m, pelvis above the floor
     contact_height: float = 0.15    # m, body origins (not feet/shins) above the floor
     rsi: bool = True
+    # Clip-anchored latents and a pose-tracking term (ours, off in the paper config):
+    # latent_mode "clip" gives every reference motion a fixed unit latent (its anchor,
+    # plus ``anchor_noise``) and plays clips back to back, z switching to the next
+    # clip's anchor when the reference runs out, so z means "play this stroke now";
+    # track_weight > 0 adds w * exp(-track_scale * mean (q - q_ref)^2) over the joint
+    # angles ``track_joints`` of the clip being played, and track_termination > 0 ends
+    # an episode whose mean joint error exceeds it (rad). Joints, not body positions:
+    # PD targets set joint angles directly, while balance (left to the discriminator
+    # and survival) moves every body. Why at all: on a CPU's budget the adversarial
+    # reward alone learns to stand, ignoring z (bench/latent_spread.py).
+    latent_mode: str = "random"
+    anchor_noise: float = 0.0
+    anchor_spread: float = 0.0      # > 0: anchors about a shared direction (clip_anchors)
+    track_weight: float = 0.0
+    track_scale: float = 10.0
+    track_termination: float = 0.0
+    track_joints: tuple = ()        # humanoid.JOINT_NAMES the term tracks; () = every joint
+    # Behaviour-cloning warm start (ours, latent_mode clip only; 0 = off): before PPO,
+    # ``bc_steps`` Adam steps regress the policy mean on (s of a reference frame, its
+    # clip's anchor) -> the next frame's joint angles as PD targets, so training starts
+    # from a policy that plays the strokes (and falls), not from one that stands.
+    bc_steps: int = 0
+    bc_lr: float = 1e-3
+    # Holds (latent_mode clip; ours): with chance ``hold_prob`` a clip is preceded by a
+    # hold of uniform ``hold_steps`` control steps under the hold latent, tracking the
+    # clip's first (ready) frame, and an episode starts in the default pose with a
+    # hold instead of at a reference frame. The hold is the "wait" that lets a ball
+    # control choose WHEN a stroke starts (a stroke started at once meets few balls).
+    hold_prob: float = 0.0
+    hold_steps: tuple = (5, 30)
+
+    def __post_init__(self):
+        if self.latent_mode not in ("random", "clip"):
+            raise ValueError(f"imitation: latent_mode {self.latent_mode!r} is not 'random' or 'clip'")
+        bad = set(self.track_joints) - set(humanoid.JOINT_NAMES)
+        if bad:
+            raise ValueError(f"imitation: track_joints {sorted(bad)} are not joints of the humanoid")
+        if (self.track_weight or self.bc_steps) and self.latent_mode != "clip":
+            raise ValueError("imitation: track_weight and bc_steps need latent_mode 'clip' (the clip is the latent's)")
 
 
 def sample_latent(n: int, dim: int, gen: torch.Generator | None = None) -> torch.Tensor:
     return nn.functional.normalize(torch.randn(n, dim, generator=gen), dim=-1)
+
+
+def clip_anchors(names, dim: int, spread: float = 0.0) -> torch.Tensor:
+    """(len(names), dim) the fixed unit latent of each reference motion (latent_mode
+    clip), drawn from its name: the same in every run and on every rank. spread > 0:
+    normalise(base + spread * u_name) about one shared base direction, so that the
+    anchors lie within reach of each other (spread 1: 45 deg from the base)."""
+    def draw(name):
+        return sample_latent(1, dim, torch.Generator().manual_seed(zlib.crc32(name.encode())))
+    u = torch.cat([draw(n) for n in names])
+    return nn.functional.normalize(draw(_BASE) + spread * u, dim=-1) if spread else u
+
+
+def track_reward(q: np.ndarray, q_ref: np.ndarray, scale: float, joints=()) -> tuple[np.ndarray, np.ndarray]:
+    """(reward, mean |error| rad) of joint angles (N, 31) against reference ones:
+    exp(-scale * mean over ``joints`` (names; () = all) of (q - q_ref)^2)."""
+    d = q - q_ref
+    if joints:
+        d = d[:, [humanoid.JOINT_NAMES.index(j) for j in joints]]
+    return np.exp(-scale * (d ** 2).mean(1)), np.abs(d).mean(1)
 
 
 # ----------------------------------------------------------------------------- losses
@@ -142,6 +204,11 @@ class ImitationTask:
         self.z_left = np.zeros(n, int)
         self.t = np.zeros(n, int)
         self.feat = np.zeros((n, FEAT_DIM))   # each world's last frame features
+        self.clip = np.zeros(n, int)          # latent_mode clip: the motion being played and its frame
+        self.frame = np.zeros(n, int)
+        self.hold_left = np.zeros(n, int)     # > 0: holding before self.clip, at its frame 0
+        self.anchors = clip_anchors([m.name for m in motions.motions], cfg.latent_dim, cfg.anchor_spread)
+        self.hold_anchor = clip_anchors([HOLD], cfg.latent_dim, cfg.anchor_spread)[0]
 
     # -- state
     def _reset(self, ids: np.ndarray) -> None:
@@ -149,17 +216,35 @@ class ImitationTask:
             return
         env = self.env
         env.reset(ids)
-        if self.cfg.rsi:   # reference state initialisation: a random frame of a random motion
-            mi, fi = self.motions.sample_frames(self.rng, ids.size)
-            frames = [(self.motions.motions[i], j) for i, j in zip(mi, fi)]
-            env.set_player_state(ids, 0, *(np.stack([getattr(m, key)[j] for m, j in frames]) for key in (
+        mi, fi = self.motions.sample_frames(self.rng, ids.size)
+        hold = self._draw_holds(ids.size)
+        fi[hold > 0] = 0
+        self.clip[ids], self.frame[ids], self.hold_left[ids] = mi, fi, hold
+        rsi = ids[hold == 0] if self.cfg.rsi else ids[:0]   # holds start in the default pose
+        if rsi.size:   # reference state initialisation: a random frame of a random motion
+            frames = [(self.motions.motions[i], j) for i, j in zip(mi[hold == 0], fi[hold == 0])]
+            env.set_player_state(rsi, 0, *(np.stack([getattr(m, key)[j] for m, j in frames]) for key in (
                 "root_pos", "root_quat", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")))
         self.t[ids] = 0
         self._new_latent(ids)
 
+    def _draw_holds(self, k: int) -> np.ndarray:
+        """(k,) hold lengths of clips about to start (0 = no hold)."""
+        if self.cfg.latent_mode != "clip" or not self.cfg.hold_prob:
+            return np.zeros(k, int)
+        lo, hi = self.cfg.hold_steps
+        return np.where(self.rng.random(k) < self.cfg.hold_prob, self.rng.integers(lo, hi + 1, k), 0)
+
     def _new_latent(self, ids) -> None:
         ids = np.asarray(ids)
         if ids.size == 0:
+            return
+        if self.cfg.latent_mode == "clip":
+            held = torch.from_numpy(self.hold_left[ids] > 0)[:, None]
+            z = torch.where(held, self.hold_anchor, self.anchors[self.clip[ids]])
+            if self.cfg.anchor_noise:
+                z = z + self.cfg.anchor_noise * torch.randn(z.shape, generator=self.gen) / math.sqrt(z.shape[1])
+            self.z[ids] = nn.functional.normalize(z, dim=-1)
             return
         self.z[ids] = sample_latent(ids.size, self.cfg.latent_dim, self.gen)
         lo, hi = self.cfg.latent_steps
@@ -184,12 +269,31 @@ class ImitationTask:
         feat = frame_features(st["pos"], st["mat"])
         pair = torch.from_numpy(np.concatenate([self.feat, feat], -1)).float()
         self.t += 1
+        holding = self.hold_left > 0
+        self.frame += ~holding
+        self.hold_left -= holding
+        fi = np.minimum(self.frame, self.motions._last[self.clip])
+        q_ref = np.stack([self.motions.motions[m].dof_pos[f] for m, f in zip(self.clip, fi)])
+        r_track, track_err = track_reward(self.env.joint_pos(0), q_ref, self.cfg.track_scale, self.cfg.track_joints)
         fell = fallen(st["pos"], self.cfg.fall_height, self.cfg.contact_height) | self.env.stalled
-        trunc = (self.t >= self.cfg.episode_steps) & ~fell
-        done = np.flatnonzero(fell | trunc)
+        off = np.zeros_like(fell)
+        if self.cfg.track_termination:   # not while holding: a hold may start far from its ready frame
+            off = (track_err > self.cfg.track_termination) & ~fell & ~holding
+        term = fell | off
+        trunc = (self.t >= self.cfg.episode_steps) & ~term
+        done = np.flatnonzero(term | trunc)
         s = res.obs[0].s
-        self.z_left -= 1
-        self._new_latent(np.flatnonzero((self.z_left <= 0) & ~(fell | trunc)))
+        if self.cfg.latent_mode == "clip":
+            go = holding & (self.hold_left == 0) & ~(term | trunc)    # a hold over: its clip starts
+            nxt = np.flatnonzero(~holding & (self.frame >= self.motions._last[self.clip]) & ~(term | trunc))
+            if nxt.size:   # a clip played to its end: the next one (maybe after a hold), from its first frame
+                self.clip[nxt] = self.motions.sample_frames(self.rng, nxt.size)[0]
+                self.frame[nxt] = 0
+                self.hold_left[nxt] = self._draw_holds(nxt.size)
+            self._new_latent(np.flatnonzero(go | np.isin(np.arange(self.num_envs), nxt)))
+        else:
+            self.z_left -= 1
+            self._new_latent(np.flatnonzero((self.z_left <= 0) & ~(term | trunc)))
         if done.size:
             self._reset(done)
             s2, st2 = self._observe()
@@ -197,8 +301,70 @@ class ImitationTask:
             feat[done] = frame_features(st2["pos"][done], st2["mat"][done])
         self.feat = feat
         obs = torch.cat([s, self.z], -1)
-        info = {"disc_obs": pair, "z": z_used}
-        return obs, None, torch.from_numpy(fell), torch.from_numpy(trunc), info
+        info = {"disc_obs": pair, "z": z_used, "track": torch.from_numpy(r_track).float(),
+                "track_err": torch.from_numpy(track_err).float(), "off_track": torch.from_numpy(off)}
+        return obs, None, torch.from_numpy(term), torch.from_numpy(trunc), info
+
+
+def reference_actions(task: ImitationTask) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+    """Every reference frame t but the last as (s_t, a_t, motion index): s_t as the
+    sim observes that state (the player put into it), a_t the normalised action whose
+    PD targets are frame t+1's joint angles (clipped to the action box). With holds,
+    also every first frame, and the default pose, with a first frame's pose as a_t
+    and motion index -1 (the hold)."""
+    env, n = task.env, task.num_envs
+    ms = task.motions
+    keys = ("root_pos", "root_quat", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")
+    pairs = [(m, f) for m, mo in enumerate(ms.motions) for f in range(len(mo.features) - 1)]
+    states, actions = [], []
+    for i in range(0, len(pairs), n):
+        chunk = pairs[i:i + n]
+        ids = np.arange(len(chunk))
+        env.set_player_state(ids, 0, *(np.stack([getattr(ms.motions[m], k)[f] for m, f in chunk]) for k in keys))
+        states.append(env.observe()[0].s[:len(chunk)])
+        q_next = torch.tensor(np.stack([ms.motions[m].dof_pos[f + 1] for m, f in chunk]), dtype=torch.float32)
+        actions.append(((q_next - task.act_offset) / task.act_scale).clamp(-1, 1))
+    s, a, mi = torch.cat(states), torch.cat(actions), np.array([m for m, _ in pairs])
+    if task.cfg.hold_prob:   # holds: at a ready (first) frame, under the hold latent, stay there
+        # (and from the default pose, where holds start an episode, go to a ready frame)
+        first = np.flatnonzero(np.array([f for _, f in pairs]) == 0)
+        q0 = torch.tensor(np.stack([ms.motions[m].dof_pos[0] for m in mi[first]]), dtype=torch.float32)
+        k = min(n, first.size)
+        env.reset(np.arange(k))
+        s_default = env.observe()[0].s[np.arange(first.size) % k]
+        s = torch.cat([s, s[first], s_default])
+        a0 = ((q0 - task.act_offset) / task.act_scale).clamp(-1, 1)
+        a = torch.cat([a, a0, a0])
+        mi = np.concatenate([mi, np.full(2 * first.size, -1)])
+    return s, a, mi   # mi -1: a hold sample; the caller resets the worlds
+
+
+def behaviour_clone(ppo: PPO, task: ImitationTask, steps: int, lr: float, seed: int = 0) -> dict:
+    """The bc_steps warm start: the running normaliser takes the reference states,
+    then Adam on the MSE of the policy mean against reference_actions, each batch
+    with fresh anchor noise on z. Returns the loss before and after."""
+    s, a, mi = reference_actions(task)
+    ppo.norm.update(s)
+    gen = torch.Generator().manual_seed(seed)
+    cfg = task.cfg
+    opt = torch.optim.Adam(ppo.policy.parameters(), lr=lr)
+
+    anchors = torch.cat([task.anchors, task.hold_anchor[None]])   # index -1: the hold
+
+    def batch():
+        z = anchors[mi]
+        if cfg.anchor_noise:
+            z = z + cfg.anchor_noise * torch.randn(z.shape, generator=gen) / math.sqrt(z.shape[1])
+        return ppo.norm(torch.cat([s, nn.functional.normalize(z, dim=-1)], -1))
+
+    losses = []
+    for _ in range(steps):
+        loss = (ppo.policy(batch()) - a).pow(2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    return {"bc_loss_first": losses[0], "bc_loss_last": losses[-1], "bc_samples": len(a)}
 
 
 @torch.no_grad()
@@ -206,17 +372,21 @@ def evaluate(agent: PPO, task: ImitationTask, steps: int, scorer=None) -> dict:
     """Deterministic rollout (mean actions, RSI starts): a yardstick that does not
     move with training, unlike the policy's own discriminator reward.
 
-    falls_per_s: early terminations per world-second; d_test_score: the mean of
-    ``scorer(transitions)`` (a held-out discriminator's probability) over
-    every transition."""
+    falls_per_s: falls (imitation's test, not off-track ends) per world-second;
+    track_error_rad: the mean joint angle error (imitation's track_joints)
+    against the reference frame the world is on (its RSI motion, then in latent_mode clip the
+    clips that follow); d_test_score: the mean of ``scorer(transitions)`` (a
+    held-out discriminator's probability) over every transition."""
     obs = task.reset()
-    falls, scores = 0.0, []
+    falls, scores, errs = 0.0, [], []
     for _ in range(steps):
         obs, _, term, _, info = task.step(agent.act(obs, deterministic=True))
-        falls += term.float().sum().item()
+        falls += (term & ~info["off_track"]).float().sum().item()
+        errs.append(info["track_err"].mean().item())
         if scorer is not None:
             scores.append(scorer(info["disc_obs"]))
-    out = {"falls_per_s": falls / (task.num_envs * steps * task.env.control_dt)}
+    out = {"falls_per_s": falls / (task.num_envs * steps * task.env.control_dt),
+           "track_error_rad": float(np.mean(errs))}
     if scores:
         out["d_test_score"] = torch.cat(scores).mean().item()
     return out
@@ -250,14 +420,23 @@ class ImitationTrainer:
         self.disc = DiscEncoder(PAIR_DIM, cfg.latent_dim, net.disc_hidden)
         self.disc_optim = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc_lr)
         self.grad_sync = None   # like PPO.grad_sync, for the discriminator step (training.distributed)
+        self.seed = seed
         self.obs = task.reset()
+
+    def warm_start(self) -> dict | None:
+        """The bc_steps behaviour-cloning warm start (once, before the first update); its losses."""
+        if not self.cfg.bc_steps:
+            return None
+        stats = behaviour_clone(self.ppo, self.task, self.cfg.bc_steps, self.cfg.bc_lr, self.seed + 4)
+        self.obs = self.task.reset()
+        return stats
 
     @torch.no_grad()
     def reward(self, st) -> torch.Tensor:
         x, z = st.extras["disc_obs"], st.extras["z"]
         logit, mu = self.disc(x.reshape(-1, x.shape[-1]))
         r = ase_reward(logit, mu, z.reshape(-1, z.shape[-1]), self.cfg.beta, self.cfg.kappa)
-        return r.reshape(x.shape[:2])
+        return r.reshape(x.shape[:2]) + self.cfg.track_weight * st.extras["track"]
 
     def train_disc(self, st) -> dict:
         x_agent = st.extras["disc_obs"].reshape(-1, PAIR_DIM)
@@ -291,6 +470,8 @@ class ImitationTrainer:
             logit, mu = self.disc(st.extras["disc_obs"].reshape(-1, PAIR_DIM))
             stats["disc_reward"] = nn.functional.softplus(logit).mean().item()
             stats["enc_reward"] = (mu * st.extras["z"].reshape(-1, self.cfg.latent_dim)).sum(-1).mean().item()
+        stats["track_reward"] = st.extras["track"].mean().item()
+        stats["track_error_rad"] = st.extras["track_err"].mean().item()
         stats.update(self.train_disc(st))
         w, ld = self.cfg.diversity_weight, self.cfg.latent_dim
         aux = (lambda o, pol: diversity_loss(pol, o, ld, w)) if w else None
@@ -323,9 +504,11 @@ class FrozenImitationPolicy(nn.Module):
     """A trained pi(a | s, z) for the levels above (ball control, mixer): raw s and
     a unit z in, PD targets out (mean action, no noise), no gradients."""
 
-    def __init__(self, policy: GaussianPolicy, norm, act_offset, act_scale, latent_dim: int):
+    def __init__(self, policy: GaussianPolicy, norm, act_offset, act_scale, latent_dim: int,
+                 hold_latent: torch.Tensor | None = None):
         super().__init__()
         self.policy, self.norm, self.latent_dim = policy.eval(), norm.eval(), latent_dim
+        self.hold_latent = hold_latent   # latent_mode clip with holds: the "wait" latent; else None
         self.register_buffer("act_offset", torch.as_tensor(act_offset, dtype=torch.float32))
         self.register_buffer("act_scale", torch.as_tensor(act_scale, dtype=torch.float32))
         self.requires_grad_(False)
@@ -359,4 +542,21 @@ def policy_from_checkpoint(art, blob) -> FrozenImitationPolicy:
     policy.load_state_dict(sd["policy"])
     norm = RunningNorm(sd["norm"]["mean"].numel())
     norm.load_state_dict(sd["norm"])
-    return FrozenImitationPolicy(policy, norm, blob["act_offset"], blob["act_scale"], m["latent_dim"])
+    ase = m["config"]["imitation"].get("ase", {})
+    hold = None
+    if ase.get("latent_mode") == "clip" and ase.get("hold_prob"):
+        hold = clip_anchors([HOLD], m["latent_dim"], ase.get("anchor_spread", 0.0))[0]
+    return FrozenImitationPolicy(policy, norm, blob["act_offset"], blob["act_scale"], m["latent_dim"], hold)
+
+
+def checkpoint_anchors(art) -> torch.Tensor | None:
+    """The clip anchors (one per motion of the policy's skill, library order) of an
+    imitation checkpoint trained with latent_mode clip; None otherwise."""
+    m = art.meta
+    ase = m["config"]["imitation"].get("ase", {})
+    if ase.get("latent_mode") != "clip":
+        return None
+    ms = MotionSet.load(m["config"]["motions"])
+    if m["skill"] != "universal":
+        ms = ms.subset([m["skill"]])
+    return clip_anchors([x.name for x in ms.motions], m["latent_dim"], ase.get("anchor_spread", 0.0))

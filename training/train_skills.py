@@ -187,11 +187,15 @@ def train_policy(cfg: dict, motions: MotionSet, name: str, out: Path, resume: bo
     if trainer.ppo.updates >= total and (folder / "final.json").is_file():
         log.info("%s: already trained (%d updates)", name, trainer.ppo.updates)
         return {}
-    distributed.attach(trainer)
     writer = distributed.summary_writer(out / "tb" / name, purge_step=trainer.ppo.updates)
     judge = _eval_setup(cfg, motions, name, out, seed) if distributed.is_main() else None
     if before is None:   # the untrained policy's figures; a resume keeps the first run's
         before = _evaluate(judge, trainer, writer)
+        bc = trainer.warm_start()
+        if bc is not None:   # the warm-started policy's figures beside the untrained ones
+            before = {**(before or {}), "warm_start": {**bc, **(_evaluate(judge, trainer, writer) or {})}}
+            log.info("%s: behaviour-cloning warm start %s", name, before["warm_start"])
+    distributed.attach(trainer)   # after the warm start: rank 0's networks go to every rank
 
     def save(path, wall):
         _save_pt(path, _blob(trainer, wall, before), _meta(cfg, trainer, net, name, wall, seed))

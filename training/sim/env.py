@@ -263,6 +263,10 @@ class TableTennisEnv:
         return torch.from_numpy(np.ascontiguousarray(a)).to(self.cfg.torch_device, dtype)
 
     # ------------------------------------------------------------------
+    def joint_pos(self, player: int = 0) -> np.ndarray:
+        """(N, 31) joint angles of one player, JOINT_NAMES order."""
+        return self._qpos[:, self.players[player].qpos_adr].copy()
+
     def state(self):
         """Per player world data (numpy): body pos (N,15,3), mat (N,15,3,3),
         lin vel, ang vel (N,15,3), paddle pos (N,3)."""
