@@ -9,6 +9,7 @@ import torch
 from training import ball_control as BC
 from training import humanoid
 from training.networks import DiscEncoder
+from training.ppo import PPOConfig
 from training.motions import PAIR_DIM
 from training.sim import ball as B
 from training.sim.env import EnvConfig
@@ -199,3 +200,15 @@ def test_same_seed_same_episodes(env_cfg):
         runs.append((torch.stack(obs), task.env.targets[:, 0].copy()))
     assert torch.equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
     assert not np.array_equal(runs[0][1], runs[2][1])      # another seed: other targets (and launches)
+
+
+def test_untrained_controller_starts_at_the_hold_latent(env_cfg):
+    low = _Low()
+    low.hold_latent = torch.nn.functional.normalize(torch.arange(1.0, 65.0), dim=0)
+    task = BC.BallControlTask(env_cfg, BC.ControlConfig(), low, _disc(0.0), seed=0)
+    tr = BC.ControlTrainer(task, BC.ControlNetConfig(policy_hidden=(16,), value_hidden=(16,)), PPOConfig())
+    z = BC.unit(tr.ppo.act(tr.obs, deterministic=True))
+    assert torch.allclose(z @ low.hold_latent, torch.ones(3), atol=0.01)   # waits: the hold, up to the tiny last layer
+    off = BC.ControlTrainer(task, BC.ControlNetConfig(policy_hidden=(16,), value_hidden=(16,), start_at_hold=False),
+                            PPOConfig())
+    assert (BC.unit(off.ppo.act(off.obs, deterministic=True)) @ low.hold_latent).abs().max() < 0.9
