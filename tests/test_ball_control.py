@@ -173,6 +173,7 @@ def test_evaluate_is_deterministic_on_fixed_launches(env_cfg):
     act = lambda o: torch.ones(o.shape[0], BC.LATENT_DIM)  # noqa: E731
     a, b = BC.evaluate(act, task, launches), BC.evaluate(act, task, launches)
     assert a == b and a["episodes"] == 3.0 and a["hit_rate"] == 0.0
+    assert 0.05 < a["closest_m"] < 5.0     # no hit: the nearest the ball came, a positive distance
     # the first episode of each world started from its launch and target
     task.fixed = launches
     task.reset()
@@ -212,3 +213,12 @@ def test_untrained_controller_starts_at_the_hold_latent(env_cfg):
     off = BC.ControlTrainer(task, BC.ControlNetConfig(policy_hidden=(16,), value_hidden=(16,), start_at_hold=False),
                             PPOConfig())
     assert (BC.unit(off.ppo.act(off.obs, deterministic=True)) @ low.hold_latent).abs().max() < 0.9
+
+
+def test_episode_stats_constructed():
+    ended = [(True, True, 0.2, 3.0, 0.0), (True, False, math.nan, 1.0, 0.0), (False, False, math.nan, 0.5, 0.3)]
+    s = BC.episode_stats(ended)
+    assert s["episodes"] == 3 and s["hit_rate"] == pytest.approx(2 / 3) and s["land_rate"] == pytest.approx(1 / 3)
+    assert s["land_error_m"] == pytest.approx(0.2) and s["episode_return"] == pytest.approx(1.5)
+    assert s["closest_m"] == pytest.approx(0.1)
+    assert BC.episode_stats([]) == {}

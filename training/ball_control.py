@@ -240,8 +240,9 @@ class ControlTask:
         self.gen = torch.Generator().manual_seed(seed + 2)
         self.tracker = RallyTracker(n, self.env.ball.params, cfg.land_horizon)
         self.t = np.zeros(n, int)
-        self.ended = []          # (hit, landed on the far half, landing error m, return) per finished episode
+        self.ended = []          # (hit, landed on the far half, landing error m, return, closest m) per finished episode
         self._ret = np.zeros(n)
+        self._closest = np.full(n, np.inf)   # the nearest the ball came to the paddle this episode
         self._ob = None
         self._feat = None
         self.fixed = None        # optional (pos, vel, spin, targets) for the next full reset (evaluation)
@@ -281,6 +282,7 @@ class ControlTask:
         self.tracker.reset(ids)
         self.t[ids] = 0
         self._ret[ids] = 0
+        self._closest[ids] = np.inf
         self._reset_more(ids)
 
     def _obs(self) -> torch.Tensor:
@@ -323,6 +325,8 @@ class ControlTask:
             touched, window, landed_now = self.tracker.update(res.events, env.ball.pos, env.ball.vel,
                                                               env.ball.spin)
             r_p = paddle_reward(ob.b[:, 6:9], torch.from_numpy(touched)).numpy()
+            gap = np.where(self.tracker.hit, 0.0, ob.b[:, 6:9].norm(dim=-1).numpy())
+            self._closest = np.where(live, np.minimum(self._closest, gap), self._closest)
             land_xy = torch.from_numpy(self.tracker.land[:, :2]).float()
             r_b = landing_reward(land_xy, torch.from_numpy(env.targets[:, 0]).float(),
                                  torch.from_numpy(window)).numpy()
@@ -348,7 +352,7 @@ class ControlTask:
             self._ob, self._feat = ob, feat
         self._ret += reward
         done = np.flatnonzero(term | trunc)
-        self.ended += [(*outcome[i], float(self._ret[i])) for i in done]
+        self.ended += [(*outcome[i], float(self._ret[i]), float(self._closest[i])) for i in done]
         if done.size:
             self._reset(done)
         self._new_decision(~(term | trunc))
@@ -419,12 +423,14 @@ class ControlTrainer:
 
 
 def episode_stats(ended) -> dict:
-    """hit_rate, land_rate (struck balls landing on the far half) and landing error (m) of episodes."""
+    """hit_rate, land_rate (struck balls landing on the far half), landing error (m)
+    and closest_m (mean over episodes of the nearest the ball came to the paddle,
+    0 once hit: a graded yardstick where hits are rare) of episodes."""
     if not ended:
         return {}
-    hit, landed, err, ret = (np.array(c, float) for c in zip(*ended))
+    hit, landed, err, ret, closest = (np.array(c, float) for c in zip(*ended))
     out = {"episodes": float(len(ended)), "hit_rate": float(hit.mean()), "land_rate": float(landed.mean()),
-           "episode_return": float(ret.mean())}
+           "episode_return": float(ret.mean()), "closest_m": float(closest.mean())}
     if landed.any():
         out["land_error_m"] = float(np.nanmean(err[landed > 0]))
     return out
