@@ -1,6 +1,6 @@
 """Benchmark of the video annotate stage: frames per second at 720p and peak memory.
 
-    python bench/bench_video.py [--seconds 6 12] [--rounds 2] [--keep DIR]
+    python bench/bench_video.py [--seconds 6 12] [--rounds 2] [--keep DIR] [--clips DIR]
 
 Input, generated first with pipeline.fixtures.video (not timed): a synthetic
 broadcast clip per ``--seconds`` value (side view, 1280 x 720, 50 fps, a cut
@@ -18,13 +18,21 @@ down).
   frames/s = main-view frames / wall time;
 * annotate: the whole stage (annotate.run: shot splitting, the chain, ball3d,
   events, players, demonstrations, review sheet, summary) on the clip;
-  frames/s = all frames of the clip / wall time.
+  frames/s = all frames of the clip / wall time; its stages are timed
+  too: shots (detect_shots, a decode of every frame), table+ball
+  (calibrate_shot with the decode and the ball tracker it drives), ball3d
+  (reconstruct_ball_3d), events (hits_2d, find_events), players (another
+  decode of the main shots, player blobs, tracking), other (the rest:
+  review sheet, demonstrations, CSVs, summary).
+Each time is wall and CPU (process time, all threads): on a shared machine
+the wall time also holds the other jobs, the CPU time mostly does not (it
+still grows some when the cores are contended).
 Peak memory: the process's peak resident set (VmHWM; not getrusage's
 ru_maxrss, which a child inherits from its parent across exec) and its
 resident set before the work (interpreter and imports); with two
 clip lengths the peak shows whether memory grows with the video (it should
 not: frames are streamed).
-Target (issue #6): the chain at >= 30 frames/s at 720p on 2 cores.
+Target (issue #6): >= 30 frames/s at 720p on 2 cores, the whole annotate stage.
 """
 from __future__ import annotations
 
@@ -54,6 +62,27 @@ def _status_mb(key: str) -> float:
     return float("nan")
 
 
+ANNOTATE_STAGES = {"shots": ["detect_shots"], "table+ball": ["calibrate_shot"], "ball3d": ["reconstruct_ball_3d"],
+                   "events": ["hits_2d", "find_events"], "players": ["_players_pass"]}
+
+
+def _time_stages(module) -> dict:
+    """Wrap the stage functions of annotate (looked up as module globals at
+    call time) so each adds its wall and CPU seconds to the returned dict."""
+    spent = {name: [0.0, 0.0] for name in ANNOTATE_STAGES}
+    for name, attrs in ANNOTATE_STAGES.items():
+        for attr in attrs:
+            def timed(*args, _fn=getattr(module, attr), _name=name, **kwargs):
+                w, c = time.perf_counter(), time.process_time()
+                try:
+                    return _fn(*args, **kwargs)
+                finally:
+                    spent[_name][0] += time.perf_counter() - w
+                    spent[_name][1] += time.process_time() - c
+            setattr(module, attr, timed)
+    return spent
+
+
 def _one(kind: str, video: str, out: str) -> dict:
     """One measurement in this process."""
     from pipeline.fixtures.video import load_truth
@@ -64,7 +93,8 @@ def _one(kind: str, video: str, out: str) -> dict:
 
     truth = load_truth(Path(video).with_suffix(".truth.json"))
     base = _status_mb("VmRSS")
-    t0 = time.perf_counter()
+    stages = _time_stages(AN) if kind == "annotate" else {}
+    t0, c0 = time.perf_counter(), time.process_time()
     if kind == "chain":
         reader = open_video(video)
         it = iter(reader)
@@ -82,9 +112,12 @@ def _one(kind: str, video: str, out: str) -> dict:
     else:
         AN.run([Path(video)], Path(out))
         frames = truth.n_frames
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     peak = _status_mb("VmHWM")
-    return {"frames": frames, "seconds": seconds, "fps": frames / seconds, "peak_rss_mb": peak, "base_rss_mb": base}
+    if stages:
+        stages["other"] = [seconds - sum(s[0] for s in stages.values()), cpu - sum(s[1] for s in stages.values())]
+    return {"frames": frames, "seconds": seconds, "cpu_seconds": cpu, "fps": frames / seconds, "peak_rss_mb": peak,
+            "base_rss_mb": base, "stages": stages}
 
 
 def main(argv=None) -> int:
@@ -92,6 +125,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, nargs="+", default=[6.0], help="clip lengths to generate (s)")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--keep", type=Path, default=None, help="keep the clips and outputs here")
+    ap.add_argument("--clips", type=Path, default=None,
+                    help="take the clips from this folder (a --keep folder's clips/) where it has them, "
+                    "so runs before and after a change measure the same clips")
     ap.add_argument("--one", nargs=3, metavar=("KIND", "VIDEO", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.one:
@@ -99,7 +135,7 @@ def main(argv=None) -> int:
         return 0
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("TT_PROGRESS", "0")
-    from pipeline.fixtures.video import make_broadcast_clip
+    from pipeline.fixtures.video import TruthError, load_truth, make_broadcast_clip
 
     tmp = tempfile.TemporaryDirectory()
     work = args.keep or Path(tmp.name)
@@ -107,10 +143,19 @@ def main(argv=None) -> int:
           f"{platform.python_version()}")
     print(__doc__.split("How it is measured.")[1].split("Target")[0].strip())
     print()
-    print(f"{'clip':<22}{'stage':<10}{'frames':>7}{'best s':>9}{'frames/s':>10}{'peak MB':>9}{'base MB':>9}")
+    print(f"{'clip':<22}{'stage':<10}{'frames':>7}{'best s':>9}{'cpu s':>8}{'frames/s':>10}{'peak MB':>9}"
+          f"{'base MB':>9}")
     for sec in args.seconds:
-        truth = make_broadcast_clip(work / "clips", name=f"side_720p_{sec:g}s", view="side", size=(1280, 720),
-                                    seconds=sec, seed=0, cut=True)
+        name = f"side_720p_{sec:g}s"
+        truth = None
+        if args.clips and (args.clips / f"{name}.truth.json").is_file():
+            try:
+                truth = load_truth(args.clips / f"{name}.truth.json")
+            except TruthError as exc:
+                print(f"{exc}: generating the clip instead")
+        if truth is None:
+            truth = make_broadcast_clip(work / "clips", name=name, view="side", size=(1280, 720),
+                                        seconds=sec, seed=0, cut=True)
         for kind in ("chain", "annotate"):
             best = None
             for r in range(args.rounds):
@@ -120,9 +165,13 @@ def main(argv=None) -> int:
                 m = json.loads(res.stdout.strip().splitlines()[-1])
                 if best is None or m["seconds"] < best["seconds"]:
                     best = m
-            print(f"{truth.video.name:<22}{kind:<10}{best['frames']:>7}{best['seconds']:>9.2f}{best['fps']:>10.1f}"
-                  f"{best['peak_rss_mb']:>9.0f}{best['base_rss_mb']:>9.0f}")
-    print("\ntarget: chain >= 30 frames/s at 720p on 2 cores")
+            print(f"{truth.video.name:<22}{kind:<10}{best['frames']:>7}{best['seconds']:>9.2f}"
+                  f"{best['cpu_seconds']:>8.2f}{best['fps']:>10.1f}{best['peak_rss_mb']:>9.0f}"
+                  f"{best['base_rss_mb']:>9.0f}")
+            if best["stages"]:
+                print(f"{'':<22}  stages, wall/cpu s: " + ", ".join(
+                    f"{name} {w:.2f}/{c:.2f}" for name, (w, c) in best["stages"].items()))
+    print("\ntarget (issue #6): the whole annotate stage >= 30 frames/s at 720p on 2 cores")
     tmp.cleanup()
     return 0
 

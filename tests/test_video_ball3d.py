@@ -1,13 +1,14 @@
 """3D ball reconstruction from a 2D track: synthetic rallies flown with the
-project's ball model, projected through broadcast-like cameras."""
+project's ball model, projected through broadcast-like cameras; ball3d's
+flight integrator against the sim at a fine step."""
 import json
 
 import numpy as np
 import pytest
 
-from pipeline.video_annotation.ball3d import TrackError, main, read_track, reconstruct_ball_3d
+from pipeline.video_annotation.ball3d import TrackError, fly, main, read_track, reconstruct_ball_3d
 from pipeline.video_annotation.camera import Camera, save_camera
-from training.sim.ball import BallParams, rollout
+from training.sim.ball import BallParams, BallSim, rollout
 
 FPS = 60
 SIDE = Camera.look_at((0.4, -7.0, 3.5), (0, 0, 0), 1800.0)       # high side view
@@ -72,6 +73,60 @@ def test_end_on_view_with_given_hits():
     uv, _ = observe(END_ON, pos, np.random.default_rng(1))
     traj = reconstruct_ball_3d(END_ON, t, uv, events=hits)
     check(traj, pos, bounces, 2)
+
+
+def test_long_ball_is_anchored_at_the_hit():
+    # a third shot hit long (no bounce): one view leaves its depth to gravity
+    # against spin; the incoming flight's position at the hit fixes it
+    long = ([None, None, None, 9.0, 0.5, 1.6, 0, -150, 0], 0.45)
+    t, pos, bounces, hits = rally(SHOTS + [long])
+    uv, _ = observe(SIDE, pos, np.random.default_rng(0))
+    traj = reconstruct_ball_3d(SIDE, t, uv, events=hits)
+    check(traj, pos, bounces, 3)
+    last = traj.segments[-1]
+    assert not any(b.segment == 2 for b in traj.bounces)
+    err = np.linalg.norm(traj.pos - pos, axis=1)[last.start:last.stop]
+    assert np.median(err) <= 0.06                  # unanchored: metres off
+    sigma = np.linalg.norm(traj.sigma, axis=1)[last.start:last.stop]
+    assert np.mean(err < 3 * sigma) > 0.9
+
+
+def _sim_path(state, tau, substeps=40):
+    """The sim's flight at a fine step (substeps per sample interval): positions,
+    velocities and bounces."""
+    sim = BallSim(1, BallParams())
+    sim.set(state[None, :3], state[None, 3:6], state[None, 6:9])
+    pos, vel, bounces = [sim.pos[0].copy()], [sim.vel[0].copy()], []
+    for dt in np.diff(tau):
+        for _ in range(substeps):
+            ev = sim.step(dt / substeps)
+            if ev.table[0]:
+                bounces.append((ev.table_time[0], ev.table_pos[0].copy()))
+        pos.append(sim.pos[0].copy())
+        vel.append(sim.vel[0].copy())
+    return np.array(pos), np.array(vel), bounces
+
+
+@pytest.mark.parametrize("state", [
+    [-1.6, 0.2, 0.25, 6.5, 0.6, 1.2, 0, -250, 0],        # topspin drive, one bounce
+    [0.3, 0.3, 0.35, 2.5, 0.1, 1.0, 30, 200, 60],         # a bounce, off the end, onto the floor
+    [0.5, 0.0, 0.1, 0.5, 0.0, 0.0, 0, 0, 0]])             # seven ever lower bounces
+def test_fly_is_the_sim_at_a_fine_step(state):
+    state = np.array(state, float)
+    tau = np.concatenate([np.arange(0, 1.3, 1 / 50), [1.313]])     # frames, and an odd last sample
+    ref, ref_vel, ref_bounces = _sim_path(state, tau)
+    # a batch of three: the ball, and two others that must not disturb it
+    batch = np.stack([state, state + [0, 0, 0.2, 1, 0, 0, 0, 0, 0], state * [1, 1, 1, 1, 1, 1, 0, 0, 0]])
+    p, v, bounces = fly(batch, tau, BallParams())
+    assert p.shape == v.shape == (3, len(tau), 3)
+    assert np.abs(p[0] - ref).max() < 1e-4                         # 0.1 mm, bounces included
+    assert np.abs(v[0] - ref_vel).max() < 5e-3                     # m/s
+    assert len(bounces) == len(ref_bounces) >= 1
+    for (tb, pb), (tr, pr) in zip(bounces, ref_bounces):
+        assert abs(tb - tr) < 1e-4 and np.linalg.norm(pb - pr) < 1e-4
+    # the other balls of the batch fly on their own: the first one's path alone is the same
+    alone = fly(state, tau, BallParams())[0][0]
+    assert np.abs(alone - p[0]).max() < 1e-12
 
 
 def test_track_errors():

@@ -21,10 +21,13 @@ the downscaled frames at the hits for the review sheet.
           each frame's point maps into it by the rotation homography
           K_ref R_ref R_k^T K_k^-1), cut at the hits the 2D track shows
           (``events.hits_2d``; ball3d's own segmentation does the rest: it
-          misses fast hits and is slow on them), then ``events.find_events``;
-  pass 3  per main shot: ``players.PlayerFinder`` blobs with each frame's
-          camera, the frames at the hits; ``players.track_players``, then
-          ``demonstrations``: strokes, automatic skill, the corrections.
+          misses fast hits), then ``events.find_events``;
+  pass 3  per main shot: ``players.PlayerFinder`` blobs with the frame's
+          camera every PLAYER_EVERY frames (players move slowly; a blob
+          search costs about what a frame's decode and ball tracking do)
+          and at the hits, whose frames are kept downscaled for the review
+          sheet; ``players.track_players``, then ``demonstrations``:
+          strokes, automatic skill, the corrections.
 A bad video (unreadable, no main shot) or shot (too short, no table, no ball
 track) gets a one-line message in the log and in summary.json; the others
 still come through. Exit code 0 when at least one demonstration was
@@ -76,7 +79,7 @@ log = logging.getLogger("pipeline.video_annotation.annotate")
 
 MIN_SHOT_S = 1.0          # s: a shorter main shot cannot hold a rally worth fitting
 CALIBRATE_EVERY = 5       # frames between camera key frames (table_detect.calibrate_shot)
-PLAYER_EVERY = 2          # frames between player blob searches (players move slowly)
+PLAYER_EVERY = 4          # frames between player blob searches (players move slowly; the hit frames too)
 TILE_WIDTH = 480          # px: review sheet tile
 SHEET_TILES = 16          # tiles per review page (4 x 4)
 TRACK_WINDOW_S = 0.4      # s: ball track drawn either side of a hit

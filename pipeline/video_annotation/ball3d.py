@@ -29,12 +29,12 @@ recursively.
 
 Fit: robust least squares (scipy's trust-region reflective, Huber loss at
 gate_px / 2, finite-difference Jacobian flown in the same batch of balls as
-the residuals). Initial guesses are tried in order until a flight explains
-90 % of the segment, is plausible (never under the table top) and bounces if
-a kink may be a bounce; else the lowest cost wins. Being under the table top
-is also penalised (W_UNDER), so the fit turns back from the mirror solution
-that flies through the table instead of bouncing on it (a real ambiguity of
-the end-on view). Guesses that may bounce are first fitted up to a few
+the residuals, so one flight per iteration gives both). Initial guesses are
+tried in order until a flight explains 90 % of the segment, is plausible
+(never under the table top) and bounces if a kink may be a bounce; else the
+lowest cost wins. Being under the table top is also penalised (W_UNDER), so
+the fit turns back from the mirror solution that flies through the table
+instead of bouncing on it (a real ambiguity of the end-on view). Guesses that may bounce are first fitted up to a few
 points past the bounce (continuation: short, nearly linear), then on all.
 The guesses are linear: x (r3 X + t3) = r1 X + t1 is linear in X, so a
 constant-acceleration flight through the rays is a linear least-squares
@@ -43,11 +43,26 @@ the point fixes the scale, so the acceleration may be free, drag and Magnus
 included, or gravity only), unpinned with gravity only (gravity fixes the
 scale), and a straight line at the table's depth.
 
+Joining: a flight that no bounce pins (a ball hit long) is poorly fixed in
+depth (spin can stand in for the scale gravity gives: metres off in a side
+view). Where it meets a good pinned flight across a gap of at most
+MEET_GAP_S (a hit), the ball is continuous: at the time the two sides of the
+2D track meet (their quadratics' closest approach in the image), the pinned
+flight's position anchors it (W_MEET px per metre off), and the refit
+(from the free fit and from the gravity flight through the anchor) stands
+when it still explains the track (``_anchor``).
+
 Uncertainty: the fit's Gauss-Newton covariance (pixel noise estimated from the
-residuals, the spin prior included) propagated to each position through the
-finite-difference Jacobian of the flight, one sigma per axis in metres.
-Flights are integrated at steps of at most MAX_STEP = 1/60 s (RK4 error far
-below 0.1 mm; a contact found on a step's chord is off the arc by < 0.4 mm).
+residuals, the spin prior and an anchor included) propagated to each position
+through the finite-difference Jacobian of the flight, one sigma per axis in
+metres.
+
+Flights (``fly``): RK4 steps of at most MAX_STEP = 0.05 s, interpolated at
+the samples, contacts found on the arc: within 0.1 mm of the sim at a fine
+step over a second, bounces included (tests/test_video_ball3d.py; 0.02 mm
+measured against a 0.1 ms step). Few steps is what makes the fit fast: a
+flight of a batch of balls costs a few numpy calls per step, whatever the
+batch size.
 """
 from __future__ import annotations
 
@@ -65,19 +80,22 @@ from scipy.optimize import least_squares
 from pipeline.video_annotation.camera import Camera, CameraFileError, load_camera
 from training.scene import BALL_RADIUS as RADIUS
 from training.scene import TABLE_LENGTH, TABLE_WIDTH
-from training.sim.ball import GRAVITY, BallParams, BallSim
+from training.sim.ball import FLOOR_Z, GRAVITY, V_REST, BallParams, impact, rk4_step
 
 log = logging.getLogger("pipeline.video_annotation.ball3d")
 
 HALF_L, HALF_W = TABLE_LENGTH / 2, TABLE_WIDTH / 2
 
-MAX_STEP = 1 / 60        # s: longest integration step of a flight
+MAX_STEP = 0.05          # s: longest integration step of a flight (see fly)
 MIN_OBS = 6              # observations a segment needs (9 unknowns, 2 equations each)
 KINK_WINDOW = 6          # observations on each side of a gap for the kink test
 SPIN_PRIOR = 600.0       # rad/s: one sigma of the spin prior (~100 rps, a hard loop)
 X_SCALE = np.array([0.1] * 3 + [1.0] * 3 + [100.0] * 3)  # typical sizes of the unknowns (trust region scale)
 W_UNDER = 1000.0         # px per metre under the table top (see _Problem)
 FD_EPS = np.array([1e-4] * 3 + [1e-4] * 3 + [1e-2] * 3)   # m, m/s, rad/s
+W_MEET = 25.0            # px per metre off the neighbour's flight at a meeting (see _anchor)
+MEET_GAP_S = 0.1         # s: longest gap between two flights joined at a meeting
+MEET_MAX_M = 0.15        # m: an anchored flight passes at most this far from its anchor
 
 
 class TrackError(ValueError):
@@ -125,23 +143,114 @@ def fly(states: np.ndarray, tau: np.ndarray, params: BallParams):
     """Fly balls from (N, 9) states at tau[0] = 0 through the times tau (T,).
 
     Returns positions and velocities (N, T, 3) and the first ball's table
-    bounces as a list of (time, position)."""
-    states = np.atleast_2d(states)
-    sim = BallSim(len(states), params)
-    sim.set(states[:, :3], states[:, 3:6], states[:, 6:9])
-    pos = np.empty((len(states), len(tau), 3))
-    vel = np.empty_like(pos)
-    pos[:, 0], vel[:, 0] = sim.pos, sim.vel
+    bounces as a list of (time, position).
+
+    The project's flight (``training.sim.ball.rk4_step``) on an even grid of
+    steps of at most MAX_STEP, whatever the sampling (the flight is smooth:
+    few steps, so few numpy calls); the samples are the cubic Hermite
+    interpolant of the grid's positions and velocities. A step that ends
+    under the table top (z = r) or the floor is flown again to the contact,
+    found on the step's Hermite cubic (on the arc, not on a chord), the
+    bounce is ``training.sim.ball.impact`` with the surface's restitution and
+    friction (a table contact slower than V_REST rests, as in the sim), and
+    the rest of the step is flown from there; a sample in such a step is
+    interpolated on its side of the contact. The net is not a contact (a
+    flight between two hits clears it)."""
+    states = np.atleast_2d(np.asarray(states, float))
+    tau = np.asarray(tau, float)
+    N = len(states)
+    n = max(1, math.ceil(float(tau[-1]) / MAX_STEP - 1e-9))
+    h = float(tau[-1]) / n
+    p, v, w = states[:, :3].copy(), states[:, 3:6].copy(), states[:, 6:9].copy()
+    # per step: the ball at its start (node), and at the contact before and
+    # after the bounce (tc = the step's end, both sides the end state, when none)
+    node_p, node_v = [p], [v]
+    tc, cp, cv_in, cv_out = np.empty((n, N)), [], [], []
     bounces = []
-    for i in range(1, len(tau)):
-        dt = tau[i] - tau[i - 1]
-        n = max(1, math.ceil(dt / MAX_STEP - 1e-9))
-        for _ in range(n):
-            ev = sim.step(dt / n)
-            if ev.table[0]:
-                bounces.append((float(ev.table_time[0]), ev.table_pos[0].copy()))
-        pos[:, i], vel[:, i] = sim.pos, sim.vel
+    for k in range(n):
+        p1, v1 = rk4_step(p, v, w, h, params)
+        tc[k] = (k + 1) * h
+        pc, v_in, v_out = p1, v1, v1
+        if (p1[:, 2] < RADIUS).any():        # a contact is possible: under the table plane
+            for level, table in ((RADIUS, True), (FLOOR_Z + RADIUS, False)):
+                hit = np.flatnonzero((p[:, 2] >= level) & (p1[:, 2] < level))
+                if not len(hit):
+                    continue
+                s = _contact_fraction(p[hit, 2], v[hit, 2], p1[hit, 2], v1[hit, 2], h, level)
+                qc, uc = rk4_step(p[hit], v[hit], w[hit], (s * h)[:, None], params)
+                if table:                        # over the top, else it passes beside the table
+                    top = (np.abs(qc[:, 0]) <= HALF_L) & (np.abs(qc[:, 1]) <= HALF_W)
+                    hit, s, qc, uc = hit[top], s[top], qc[top], uc[top]
+                    if not len(hit):
+                        continue
+                    e, mu = params.table_e, params.table_friction
+                else:
+                    e, mu = params.floor_restitution, params.floor_friction
+                qc[:, 2] = level
+                ub, wb = impact(uc, w[hit], 0.0, (0.0, 0.0, 1.0), e, mu)
+                rest = table & (-uc[:, 2] < V_REST)      # as the sim: too slow to bounce, it rests, no event
+                ub[rest, 2] = 0.0
+                w[hit] = wb
+                qr, ur = rk4_step(qc, ub, wb, ((1.0 - s) * h)[:, None], params)
+                qr[rest, 2], ur[rest, 2] = level, 0.0
+                if pc is p1:
+                    pc, v_in, v_out, p1, v1 = p1.copy(), v1.copy(), v1.copy(), p1.copy(), v1.copy()
+                pc[hit], v_in[hit], v_out[hit], p1[hit], v1[hit] = qc, uc, ub, qr, ur
+                tc[k, hit] = (k + s) * h
+                if table and hit[0] == 0 and not rest[0]:
+                    bounces.append((float(tc[k, 0]), qc[0].copy()))
+        cp.append(pc)
+        cv_in.append(v_in)
+        cv_out.append(v_out)
+        p, v = p1, v1
+        node_p.append(p)
+        node_v.append(v)
+    # samples: the Hermite cubic of their piece (before or after the contact)
+    node_p, node_v = np.stack(node_p, 1), np.stack(node_v, 1)              # (N, n + 1, 3)
+    cp, cv_in, cv_out = np.stack(cp, 1), np.stack(cv_in, 1), np.stack(cv_out, 1)   # (N, n, 3)
+    k = np.minimum((tau / h).astype(int), n - 1) if h > 0 else np.zeros(len(tau), int)   # step of each sample
+    t_c = tc.T[:, k]                                                          # (N, T)
+    before = tau <= t_c
+    b3 = before[..., None]
+    ta = np.where(before, k * h, t_c)
+    tb = np.where(before, t_c, (k + 1) * h)
+    pa = np.where(b3, node_p[:, k], cp[:, k])
+    va = np.where(b3, node_v[:, k], cv_out[:, k])
+    pb = np.where(b3, cp[:, k], node_p[:, k + 1])
+    vb = np.where(b3, cv_in[:, k], node_v[:, k + 1])
+    L = tb - ta
+    ok = L > 1e-12
+    Ls = np.where(ok, L, 1.0)
+    u = np.where(ok, (tau - ta) / Ls, 0.0)[..., None]
+    L3 = Ls[..., None]
+    u2, u3 = u * u, u * u * u
+    pos = (2 * u3 - 3 * u2 + 1) * pa + (u3 - 2 * u2 + u) * L3 * va + (3 * u2 - 2 * u3) * pb + (u3 - u2) * L3 * vb
+    vel = (6 * (u2 - u) * (pa - pb) / L3 + (3 * u2 - 4 * u + 1) * va + (3 * u2 - 2 * u) * vb)
+    vel = np.where(ok[..., None], vel, va)
     return pos, vel, bounces
+
+
+def _contact_fraction(z0, vz0, z1, vz1, h, level):
+    """Fraction s in [0, 1] of a step at which the Hermite cubic of z (ends z0, z1,
+    slopes vz0, vz1) falls through the level: Newton from the chord's crossing."""
+    s = np.clip((z0 - level) / np.maximum(z0 - z1, 1e-12), 0.0, 1.0)
+    for _ in range(4):
+        s2, s3 = s * s, s * s * s
+        f = ((2 * s3 - 3 * s2 + 1) * z0 + (s3 - 2 * s2 + s) * h * vz0 + (3 * s2 - 2 * s3) * z1
+             + (s3 - s2) * h * vz1 - level)
+        df = 6 * (s2 - s) * (z0 - z1) + (3 * s2 - 4 * s + 1) * h * vz0 + (3 * s2 - 2 * s) * h * vz1
+        s = np.clip(s - f / np.where(np.abs(df) > 1e-12, df, -1e-12), 0.0, 1.0)
+    return s
+
+
+def _extend(states, dt, params):
+    """Positions (N, 3) of balls flown freely (no contact) from (N, 9) states by
+    dt seconds, forwards or backwards, RK4 steps of at most MAX_STEP."""
+    n = max(1, math.ceil(abs(dt) / MAX_STEP - 1e-9))
+    p, v = states[:, :3], states[:, 3:6]
+    for _ in range(n):
+        p, v = rk4_step(p, v, states[:, 6:9], dt / n, params)
+    return p
 
 
 # --------------------------------------------------------------------------
@@ -190,14 +299,15 @@ def _guess_free(camera, tau, xn):
     return np.concatenate([th, np.zeros(3)])
 
 
-def _guess_pinned(camera, tau, xn, free_acc=True):
-    """State at tau = 0 of a flight through the table plane (z = r) at the last
-    ray: X = Pb + v s + a s^2 / 2 with s = tau - tau[-1]. The pinned point fixes
-    the scale, so a may be free (drag and Magnus, noisier) or gravity."""
-    Pb = table_point(camera, xn[-1])
+def _guess_pinned(camera, tau, xn, free_acc=True, pin=None):
+    """State at tau[0] of a flight through the table plane (z = r) at the last
+    ray, or through ``pin`` = (time, point): X = Pb + v s + a s^2 / 2 with s =
+    tau - its time. The pinned point fixes the scale, so a may be free (drag
+    and Magnus, noisier) or gravity."""
+    tp, Pb = (tau[-1], table_point(camera, xn[-1])) if pin is None else pin
     if Pb is None:
         return None
-    s = tau - tau[-1]
+    s = tau - tp
     M = len(tau)
     gvec = np.array([0.0, 0.0, -GRAVITY])
     if free_acc:
@@ -253,21 +363,36 @@ class _Fit:
 
 
 class _Problem:
-    """Weighted pixel residuals (plus the under-table penalty and the spin
-    prior) of K candidate states and their Jacobians, from one batched flight."""
+    """Weighted pixel residuals (plus the under-table penalty, the spin prior
+    and the optional anchor) of K candidate states and their Jacobians, from
+    one batched flight. anchor: (dt, point): the ball flown freely dt seconds
+    from the segment's start should be at point (W_MEET px per metre off)."""
 
-    def __init__(self, camera, tau, obs, uv, weight, params, fit_spin):
+    def __init__(self, camera, tau, obs, uv, weight, params, fit_spin, anchor=None):
         self.camera, self.tau, self.obs, self.uv = camera, tau, obs, uv
         self.w = np.sqrt(weight)[:, None]
         self.params, self.k = params, (9 if fit_spin else 6)
+        self.anchor = anchor
+        self._last = (None, None)
+
+    def at(self, x):
+        """Residuals, Jacobian, flown path and table bounces of one state x (k,);
+        the last one is kept (the solver asks for the residuals, then the
+        Jacobian, of the same x: one flight gives both)."""
+        if self._last[0] is None or not np.array_equal(self._last[0], x):
+            r, J, path, bounces = self.evaluate(x[None])
+            self._last = (x.copy(), (r[0], J[0], path[0], bounces))
+        return self._last[1]
 
     def evaluate(self, X):
-        """X (K, k) -> residuals (K, R), Jacobians (K, R, k), flown paths (K, T, 3)."""
+        """X (K, k) -> residuals (K, R), Jacobians (K, R, k), flown paths (K, T, 3)
+        and the table bounces of the first one."""
         K, k = X.shape
         S = np.zeros((K, k + 1, 9))
         S[:, :, :k] = X[:, None]
         S[:, 1:, :k] += np.diag(FD_EPS[:k])
-        pos = fly(S.reshape(-1, 9), self.tau, self.params)[0].reshape(K, k + 1, len(self.tau), 3)
+        pos, _, bounces = fly(S.reshape(-1, 9), self.tau, self.params)
+        pos = pos.reshape(K, k + 1, len(self.tau), 3)
         pred = self.camera.project(pos[:, :, self.obs])            # (K, k + 1, M, 2)
         bad = ~np.isfinite(pred[:, 0]).all(-1)                      # behind the camera
         r = np.where(bad[..., None], 1e3, (pred[:, 0] - self.uv) * self.w).reshape(K, -1)
@@ -278,12 +403,17 @@ class _Problem:
         under = _under_table(pos)                                  # (K, k + 1, T)
         r = np.concatenate([r, W_UNDER * under[:, 0]], 1)
         J = np.concatenate([J, (W_UNDER * (under[:, 1:] - under[:, :1]) / FD_EPS[:k, None]).transpose(0, 2, 1)], 1)
+        if self.anchor is not None:
+            dt, point = self.anchor
+            d = W_MEET * (_extend(S.reshape(-1, 9), dt, self.params).reshape(K, k + 1, 3) - point)
+            r = np.concatenate([r, d[:, 0]], 1)
+            J = np.concatenate([J, ((d[:, 1:] - d[:, :1]) / FD_EPS[:k, None]).transpose(0, 2, 1)], 1)
         if k == 9:    # weak spin prior, in the same (px) units
             r = np.concatenate([r, X[:, 6:9] / SPIN_PRIOR], 1)
             Jp = np.zeros((K, 3, k))
             Jp[:, :, 6:9] = np.eye(3) / SPIN_PRIOR
             J = np.concatenate([J, Jp], 1)
-        return r, J, pos[:, 0]
+        return r, J, pos[:, 0], bounces
 
 
 def _under_table(pos):
@@ -295,9 +425,9 @@ def _under_table(pos):
 
 def _fit(pr: _Problem, x0: np.ndarray, gate_px: float, max_nfev: int = 60) -> _Fit:
     """Robust (Huber) least squares from x0; the fit's covariance and checks."""
-    sol = least_squares(lambda x: pr.evaluate(x[None])[0][0], x0[:pr.k], jac=lambda x: pr.evaluate(x[None])[1][0],
+    sol = least_squares(lambda x: pr.at(x)[0], x0[:pr.k], jac=lambda x: pr.at(x)[1],
                         method="trf", loss="huber", f_scale=gate_px / 2, x_scale=X_SCALE[:pr.k], max_nfev=max_nfev)
-    r, J, path = (a[0] for a in pr.evaluate(sol.x[None]))
+    r, J, path, bounces = pr.at(sol.x)
     M, k = len(pr.obs), pr.k
     log.debug("fit of %d observations: %d evaluations, cost %.1f", M, sol.nfev, sol.cost)
     res2 = r[:2 * M].reshape(M, 2)
@@ -309,9 +439,8 @@ def _fit(pr: _Problem, x0: np.ndarray, gate_px: float, max_nfev: int = 60) -> _F
     Jn = J[rows].copy()
     Jn[:2 * inl.sum()] /= sigma_px
     state = np.concatenate([sol.x, np.zeros(9 - k)])
-    n_bounces = len(fly(state, pr.tau, pr.params)[2])
     return _Fit(state, np.linalg.pinv(Jn.T @ Jn), resid, float(np.mean(resid <= gate_px)),
-                not (_under_table(path) > RADIUS).any(), float(sol.cost), n_bounces)
+                not (_under_table(path) > RADIUS).any(), float(sol.cost), len(bounces))
 
 
 # --------------------------------------------------------------------------
@@ -505,7 +634,82 @@ def reconstruct_ball_3d(camera: Camera, times, uv, conf=None, params: BallParams
     segs = []
     for a, b in zip(starts, starts[1:] + [len(obs_idx)]):
         segs += solve(a, b)
+    _anchor(camera, times, uv, conf, obs_idx, segs, params, fit_spin, gate_px)
     return _assemble(camera, times, uv, obs_idx, segs, params)
+
+
+def _anchor(camera, times, uv, conf, obs_idx, segs, params, fit_spin, gate_px) -> None:
+    """Refit, in place, each flight that no bounce pins (its depth is poorly
+    fixed from one view: spin can stand in for the scale that gravity gives)
+    next to a good pinned flight across a gap of at most MEET_GAP_S: the ball
+    is continuous there (a hit), so at the time the two sides of the 2D track
+    meet, the pinned flight's position anchors it (W_MEET). The refit stands
+    when it still explains the track and passes within MEET_MAX_M of the
+    anchor."""
+    for n, (a, b, f) in enumerate(segs):
+        if f is None or f.bounces:
+            continue
+        for m in (n - 1, n + 1):
+            g = segs[m][2] if 0 <= m < len(segs) else None
+            if g is None or not (g.good and g.bounces):
+                continue
+            first, second = (segs[m], segs[n]) if m < n else (segs[n], segs[m])
+            before, after = obs_idx[first[0]:first[1]], obs_idx[second[0]:second[1]]
+            if times[after[0]] - times[before[-1]] > MEET_GAP_S:
+                continue
+            t_meet, dist = _meet_time(times, uv, before, after)
+            if dist > 3 * gate_px:            # the two sides do not meet: not one ball
+                continue
+            t_g = times[obs_idx[segs[m][0]]]
+            if t_meet >= t_g:                  # the pinned flight forwards (with its bounces)
+                point = fly(g.state, np.array([0.0, t_meet - t_g]), params)[0][0, -1]
+            else:                              # backwards from its start (no contact in the gap)
+                point = _extend(g.state[None], t_meet - t_g, params)[0]
+            fit = _anchored_fit(camera, times, uv, conf, obs_idx[a:b], f, t_meet, point, params, fit_spin, gate_px)
+            if fit is not None:
+                log.debug("samples %d-%d anchored at %.3f s to segment %d's flight", obs_idx[a], obs_idx[b - 1],
+                          t_meet, m)
+                segs[n][2] = fit
+                break
+
+
+def _anchored_fit(camera, times, uv, conf, i, free, t_meet, point, params, fit_spin, gate_px):
+    """The fit of observations i with the anchor (the ball at point at t_meet),
+    from the gravity flight through the anchor, else from the free fit; None
+    when neither explains the track within MEET_MAX_M of the anchor."""
+    dt = t_meet - times[i[0]]
+    pr = _Problem(camera, times[i[0]:i[-1] + 1] - times[i[0]], i - i[0], uv[i], conf[i], params, fit_spin,
+                  anchor=(dt, point))
+    tau = times[i] - times[i[0]]
+    for x0 in (_guess_pinned(camera, tau, _rays(camera, uv[i]), False, (dt, point)), free.state):
+        if not _plausible(camera, x0):
+            continue
+        fit = _fit(pr, x0, gate_px)
+        miss = float(np.linalg.norm(_extend(fit.state[None], dt, params)[0] - point))
+        log.debug("  anchored fit: %.0f %% within the gate, %d bounce(s), %.3f m off the anchor",
+                  100 * fit.ok_fraction, fit.bounces, miss)
+        if fit.good and miss <= MEET_MAX_M:
+            return fit
+    return None
+
+
+def _meet_time(t, uv, before, after, w=KINK_WINDOW):
+    """When the 2D track's two sides of a gap meet: the time (on a 1 ms grid
+    from a frame before the gap to a frame after it) at which the quadratics
+    through the last w observations before it and the first w after it are
+    closest in the image; and that distance (px)."""
+    before, after = before[-w:], after[:w]
+    frame = float(np.median(np.diff(t[np.concatenate([before, after])])))
+    t0 = 0.5 * (t[before[-1]] + t[after[0]])
+    grid = np.arange(t[before[-1]] - frame, t[after[0]] + frame + 5e-4, 1e-3)
+    s = (grid - t0) / frame
+    curves = []
+    for side in (before, after):
+        c = np.polyfit((t[side] - t0) / frame, uv[side], min(2, len(side) - 1))
+        curves.append(np.polynomial.polynomial.polyval(s, c[::-1]).T)
+    d = np.linalg.norm(curves[0] - curves[1], axis=1)
+    j = int(np.argmin(d))
+    return float(grid[j]), float(d[j])
 
 
 def _assemble(camera, times, uv, obs_idx, segs, params) -> Trajectory:
