@@ -1,7 +1,7 @@
 """2D ball tracking accuracy and speed on synthetic broadcast clips with exact truth.
 
     python bench/bench_ball2d.py [--views side end] [--seeds 0 1 2] [--seconds 3 6]
-                                 [--cache DIR]
+                                 [--cache DIR] [--min-f1 0.9]
 
 For every (view, seed, length) a 720p clip with a cut is made by
 pipeline.fixtures.video (cached in --cache, default a temp folder) and the
@@ -9,7 +9,9 @@ streaming BallTracker is run over its decoded frames, merging recovered and
 retracted points as the annotate stage does. Printed per clip and in total:
 precision, recall and F1 at 5 px over all frames and over main-view frames
 (ball2d.track_counts defines them), the share of "detected" points more than 20 px
-from the true ball, and frames/s of decoding + tracking.
+from the true ball, and frames/s of decoding + tracking. With --min-f1 the exit
+status is 1 when a clip's F1 (all frames) is under it or a detected point is far
+off (issue #6: F1 at least 0.9 at 5 px, no wrong objects).
 """
 from __future__ import annotations
 
@@ -48,6 +50,8 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--seconds", type=float, nargs="+", default=[4.0])
     ap.add_argument("--cache", type=Path, default=None, help="folder for the generated clips (kept)")
+    ap.add_argument("--min-f1", type=float, default=None,
+                    help="exit 1 if a clip's F1 is under this or a detection is over 20 px off")
     a = ap.parse_args()
     tmp = None
     if a.cache is None:
@@ -57,6 +61,7 @@ def main() -> int:
     print(f"# bench_ball2d: {os.cpu_count()} CPUs; 720p clips with a cut; F1 at 5 px; far = detected > {FAR_PX:g} px")
     print(f"{'clip':>16} {'F1':>6} {'P':>6} {'R':>6} {'F1 main':>8} {'far':>9} {'frames/s':>9}")
     tot = np.zeros(5)   # tp, fp, fn, far, detected
+    failed = []
     for view in a.views:
         for seed in a.seeds:
             for seconds in a.seconds:
@@ -75,6 +80,8 @@ def main() -> int:
                 err = np.hypot(track.u - px[track.frame, 0], track.v - px[track.frame, 1])
                 far = int((np.nan_to_num(err, nan=np.inf)[det] > FAR_PX).sum())
                 tot += [*counts, far, det.sum()]
+                if a.min_f1 is not None and (f1 < a.min_f1 or far):
+                    failed.append(f"{view} s{seed} {seconds:g}s (F1 {f1:.3f}, {far} far)")
                 print(f"{view + f' s{seed} {seconds:g}s':>16} {f1:>6.3f} {p:>6.3f} {r:>6.3f} {f1m:>8.3f} "
                       f"{far:>4d}/{int(det.sum()):<4d} {rate:>9.0f}", flush=True)
     tp, fp, fn, far, det = tot
@@ -82,6 +89,9 @@ def main() -> int:
     print(f"{'total':>16} {f1:>6.3f} {p:>6.3f} {r:>6.3f} {'':>8} {int(far):>4d}/{int(det):<4d}")
     if tmp:
         tmp.cleanup()
+    if failed:
+        print(f"under --min-f1 {a.min_f1:g} or with far-off detections: {', '.join(failed)}")
+        return 1
     return 0
 
 

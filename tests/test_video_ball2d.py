@@ -14,17 +14,19 @@ import numpy as np
 import pytest
 from conftest import broadcast_clip
 
-from pipeline.video_annotation.ball2d import (BallTrack, BallTracker, f1_of, track_ball, track_counts,
-                                              write_track_csv)
+from pipeline.video_annotation.ball2d import (DIFF_THRESH, BallTrack, BallTracker, _ballness, _streak_axis,
+                                              _white_change, f1_of, track_ball, track_counts, write_track_csv)
 from pipeline.video_annotation.ball3d import read_track
 
 W, H, FPS = 640, 360, 50
 TOL = 5.0
-# floors under the F1 measured on the fixture clip below, over all frames (side 0.925, end 0.855)
-# and over the main-view frames the pipeline tracks in (side 0.947, end 0.903): the end view is
-# harder (the near player hides the ball, the net's tape hides it as it crosses), close-ups
-# more so (the fast ball at a hit in the end view's close-up is missed: 7 of its 18 misses)
-F1_SIDE, F1_END = (0.91, 0.93), (0.83, 0.89)
+# floors (issue #6 target: F1 >= 0.9 at 5 px) under the F1 measured on the fixture clip below,
+# over all frames (side 0.942, end 0.908) and over the main-view frames the pipeline tracks in
+# (side 0.964, end 0.922): the end view is harder (the near player hides the ball, the net's tape
+# hides it as it crosses; its 10 misses: 4 as the ball comes out from behind the near player's
+# head, 2 just after the cut back to the main view, 1 in the close-up, 3 points 9-21 px off at the
+# close-up's hit and on the net's tape)
+F1_SIDE, F1_END = (0.93, 0.95), (0.90, 0.91)
 FAR_PX = 20.0         # a reported detection this far from the ball is a wrong object
 MAX_FAR_SHARE = 0.01  # measured 0 on both fixture clips (and on 8 clips, side and end, seeds 0-2)
 
@@ -263,6 +265,80 @@ def test_follows_a_paddle_hit_within_two_frames(k, v_in, v_out, seed):
     # no point off the ball (the paddle is not followed), the frames round the hit come back
     assert err.max() <= TOL, f"worst point {err.max():.1f} px at frame {track.frame[np.argmax(err)]}"
     assert set(range(k - 10, len(frames))) <= set(track.frame.tolist())
+
+
+# --------------------------------------------------------------------------
+# A fast white ball washed out into the grey floor right after a hit (a smash,
+# a drive): a pale streak, under the "white" colour class, found by its change.
+def washed_clip(n=30, k=20, v_in=(9.0, -1.5), v_out=(-42.0, -2.0), seed=7, radius=3.5):
+    """A small white ball flying right over the floor, hit back fast at frame
+    k (its streak then covers a pixel by about a third); frames, true path."""
+    rng = np.random.default_rng(seed)
+    g = np.array([0.0, 0.15])
+
+    def at(t):
+        s = np.asarray(v_out) if t > k else np.asarray(v_in)
+        return np.array([200.0, 150.0]) + np.asarray(v_in) * min(t, k) + s * max(t - k, 0) + 0.5 * g * t * t
+
+    frames = [draw_ball(background(i, rng, player=False), at(i - 0.25), at(i + 0.25), radius=radius)
+              for i in range(n)]
+    return frames, np.array([at(i) for i in range(n)])
+
+
+@pytest.mark.parametrize("k,v_out,seed", [(20, (-42.0, -2.0), 7), (18, (-38.0, -3.0), 4)])
+def test_follows_a_washed_out_streak_after_a_hit(k, v_out, seed):
+    frames, path = washed_clip(k=k, v_out=v_out, seed=seed)
+    after = k + 2
+    assert frames[after][int(round(path[after, 1])), int(round(path[after, 0]))].max() < 160    # pale, not white
+    track = track_ball(frames, FPS)
+    rows = {int(f): i for i, f in enumerate(track.frame)}
+    inside = [f for f in range(after, len(frames)) if path[f, 0] >= 20]        # the streak inside the image
+    assert len(inside) >= 6
+    for f in inside:
+        assert f in rows and track.kind[rows[f]] == "detected", f"frame {f}: not detected"
+        assert np.hypot(track.u[rows[f]] - path[f, 0], track.v[rows[f]] - path[f, 1]) <= TOL
+    err = np.hypot(track.u - path[track.frame, 0], track.v - path[track.frame, 1])
+    assert err.max() <= 8.0                  # the contact frame's centre is drawn off the bend, nothing else
+
+
+def test_ballness_follows_the_ball_colour_line():
+    """A pixel a ball covers by a share a moves that share of the way from the
+    background towards the ball's colour: a washed-out streak keeps a times
+    the full contrast; the red blade and skin, off that line, score low."""
+    floor = np.array([97, 85, 85], np.float32)
+
+    def centre(colour, share):
+        win = np.tile(floor, (15, 15, 1))
+        win[5:10, 5:10] = (1 - share) * floor + share * np.array(colour, np.float32)
+        b = _ballness(win.astype(np.uint8))
+        assert abs(float(np.median(b[0]))) < 1.0             # the border is the background
+        return float(b[7, 7])
+
+    orange, white = (30, 130, 250), (238, 238, 238)
+    full = centre(orange, 1.0)
+    assert abs(centre(orange, 0.3) - 0.3 * full) < 0.05 * full   # linear in the cover
+    # max(R - B, min(B, G, R)) gives a 30 % orange streak nothing over the floor: this does
+    assert centre(orange, 0.3) > 2 * DIFF_THRESH and centre(white, 0.3) > 3 * DIFF_THRESH
+    assert centre((25, 25, 204), 1.0) < 0.25 * full and centre((95, 140, 190), 1.0) < 0.3 * full
+
+
+def test_white_change_and_streak_axis():
+    before = np.zeros((4, 4, 3), np.uint8)
+    before[:] = (97, 85, 85)                                 # the floor
+    before[2:, :] = (95, 140, 190)                           # skin
+    now = before.astype(np.float32)
+    now[0, 0] = 0.7 * now[0, 0] + 0.3 * 240                  # white ball's cover over the floor
+    now[2, 0] = now[2, 0] + (0, 40, 40)                      # skin brightening (not alike in share)
+    now[0, 1] = now[0, 1] + (-10, 30, 60)                    # a colour change, not towards white
+    mask = _white_change(now.astype(np.uint8), before)
+    assert mask[0, 0] == 255 and mask[2, 0] == 0 and mask[0, 1] == 0 and mask.sum() == 255
+    streak = np.zeros((30, 40), bool)
+    cv2.line(streak.view(np.uint8), (5, 5), (34, 20), 1, 3)
+    axis, elong = _streak_axis(streak)
+    assert elong > 4 and abs(abs(axis @ np.array([29.0, 15.0]) / np.hypot(29, 15)) - 1) < 0.02
+    disc = np.zeros((30, 30), np.uint8)
+    cv2.circle(disc, (15, 15), 8, 1, -1)
+    assert _streak_axis(disc > 0)[1] < 1.2
 
 
 # --------------------------------------------------------------------------

@@ -156,3 +156,80 @@ def test_events_csv(side_rally):
     assert kinds.count("hit") == len(ev.hits) and kinds.count("bounce") == len(ev.bounces)
     t = [float(r.split(",")[1]) for r in rows[1:]]
     assert t == sorted(t)
+
+
+def test_hits_2d_time_where_the_flights_meet():
+    """The ball lost for 3 frames after every hit (a washed-out streak): the
+    time is where the image flights either side meet, not the gap's middle
+    (two frames late)."""
+    r = physics_rally(seed=3, shots=4)
+    uv = observe(SIDE, r["pos"], 2, miss=0.0)
+    true = [h["t"] for h in r["hits"][1:]]
+    for t in true:
+        uv[(r["times"] > t) & (r["times"] < t + 3.5 / FPS)] = np.nan
+    found = E.hits_2d(SIDE, r["times"], uv)
+    assert len(found) == len(true)
+    assert all(abs(f - t) <= 1.0 / FPS for f, t in zip(found, true))
+    seen = r["times"][np.isfinite(uv).all(1)]
+    middle = [0.5 * (seen[seen < t].max() + seen[seen > t].min()) for t in true]
+    assert all(m - t > 1.0 / FPS for m, t in zip(middle, true))      # what the gap's middle would give
+
+
+def test_find_events_falls_back_on_the_2d_hit(side_rally, monkeypatch):
+    """A boundary whose flights do not meet (one fitted off: here moved 0.6 m,
+    its reprojection poor) is a hit where the 2D track shows one in its gap,
+    at the 2D time, its point from the well-fitted flight."""
+    import dataclasses
+    r, traj, ev = side_rally
+    h = ev.hits[0]
+    seg = traj.segments[h.segment_out]
+    segments = list(traj.segments)
+    segments[h.segment_out] = dataclasses.replace(seg, rms_px=seg.rms_px + 10.0)     # and fitted poorly
+    moved = dataclasses.replace(traj, pos=traj.pos.copy(), segments=segments)
+    moved.pos[seg.start:seg.stop] += (0.0, 0.6, 0.3)
+    plain = E.find_events(moved, r["frames"], camera=SIDE)
+    assert not any(x.segment_in == h.segment_in for x in plain.hits)
+    assert any("do not meet" in x["reason"] for x in plain.rejected)
+    true = min(r["hits"], key=lambda x: abs(x["t"] - h.t))
+    t2d = true["t"] + 0.2 / FPS
+    back = E.find_events(moved, r["frames"], camera=SIDE, hits_2d_times=[0.0, t2d])
+    got = [x for x in back.hits if x.segment_in == h.segment_in]
+    assert len(got) == 1 and got[0].t == t2d and got[0].image_only
+    assert got[0].side == true["side"] and np.linalg.norm(got[0].position - true["pos"]) < 0.10
+    assert got[0].meet_m > E.MAX_MEET_M
+    assert len(back.rejected) == len(plain.rejected) - 1
+    # a 2D hit away from the boundary's gap changes nothing
+    far = E.find_events(moved, r["frames"], camera=SIDE, hits_2d_times=[h.t + 0.3])
+    assert len(far.hits) == len(plain.hits)
+    # nor one across a gap longer than MAX_2D_GAP frames (the image flights' meeting is a guess there)
+    monkeypatch.setattr(E, "MAX_2D_GAP", 0)
+    assert len(E.find_events(moved, r["frames"], camera=SIDE, hits_2d_times=[t2d]).hits) == len(plain.hits)
+
+
+@pytest.fixture(scope="session")
+def sample_annotated(tmp_path_factory):
+    """The make-annotate sample's rally (side view, 6 s, seed 0, a cut to a
+    close-up; at 960 x 540 for speed, where it scores as at 720p) through the
+    annotate chain, evaluated against its truth."""
+    from pipeline.fixtures.video import make_broadcast_clip
+    from pipeline.video_annotation import annotate as AN
+    d = tmp_path_factory.mktemp("events_sample")
+    truth = make_broadcast_clip(d, view="side", size=(960, 540), seconds=6.0, seed=0, cut=True,
+                                show_progress=False)
+    vr = AN.annotate_video(truth.video, d / "out")
+    return truth, vr, AN.evaluate(vr, truth)
+
+
+def test_hits_within_one_frame_on_the_sample(sample_annotated):
+    """Issue #6 target: hit events within one frame for at least 90 % (the
+    sample's six hits after the first of each shot; measured 6 of 6 here and
+    at 720p, where ``make annotate`` runs)."""
+    truth, vr, e = sample_annotated
+    assert e["hits_true"] == 6
+    assert e["hits_within_one_frame"] >= 0.9
+    found = [h for s in vr.shots if s.status == "ok" for h in s.events.hits]
+    assert len(found) <= e["hits_true"] + 2            # nothing spurious (the two shots' first hits aside)
+    for h in found:
+        true = min(truth.hits, key=lambda x: abs(x["time"] - h.t))
+        assert abs(h.t - true["time"]) <= 1.0 / truth.fps
+        assert h.side == (-1 if true["player_index"] == 0 else 1)

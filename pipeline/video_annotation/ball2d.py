@@ -19,7 +19,8 @@ Candidates, per frame. The ball is small, bright, ball coloured and moving:
 - motion, at half size from about 720p up (speed): where the image became
   brighter than both one and two frames before (the signed double
   difference > DIFF_THRESH grey levels), so the ball's old positions and
-  still things (the scoreboard, the table's lines) drop out;
+  still things (the scoreboard, the table's lines) drop out; on the first
+  frame after a cut, than the one frame before;
 - colour: a blob is kept if its brightest pixels are ball coloured (orange:
   hue 4-24, saturation >= 145; white: unsaturated and bright, or bluish
   over the blue table; skin and wood of the players are less saturated) or
@@ -29,15 +30,31 @@ Candidates, per frame. The ball is small, bright, ball coloured and moving:
   way, not its highlight); the score 0..1 is the fraction that do, under
   MIN_COLOUR the blob is dropped;
 - shape: in a window round the blob, the connected patch of ``_ballness``
-  (max(R - B, min(B, G, R))) round its peak, above half-way from the
-  window's border level to the peak, must not reach the border (lines, the net, a player's edge
-  do); its weighted centroid is the ball's centre: the whole ball, and a
+  (how far a pixel's colour went from the window's background towards a
+  ball colour, white or orange, less how far off that line: a washed-out
+  streak keeps its share of the contrast, the red blade and skin do not)
+  round its peak, above half-way from the window's border level to the
+  peak, must not reach the border (lines, the net, a player's edge do) and
+  holds at least MIN_PATCH px (not a speck); its weighted centroid is the
+  ball's centre: the whole ball, and a
   blur streak's middle (mid-exposure). If it does reach the border, the
   same test on the pixels that moved: a "weak" candidate (a ball over a
   table line or a white shirt; also a line's edge sliding in a pan), which
-  only feeds a believed track, near its prediction (WEAK_GATE of its gate),
-  at most MAX_WEAK_RUN frames in a row, and never starts one. Blobs up to
+  feeds a believed track only near its prediction (WEAK_GATE of its gate),
+  at most MAX_WEAK_RUN frames in a row, and starts one only as one of its
+  two earlier points (the ball coming out from behind a player's head).
+  Blobs up to
   ``max_area`` px;
+- faint: a fast white ball over the floor is a pale grey streak, under
+  the white colour class. Where a track may take it (one that lost the
+  ball, or follows a fast one: near it), the pixels that rose the way a
+  white ball's cover raises them (every channel by a like share of its
+  room to white, ``_white_change``) make candidates too, if their patch is
+  a streak (FAINT_LENGTH px long, FAINT_ELONG times longer than wide).
+  A highlight sliding over a player rises that way too, so a faint
+  candidate never starts a track and feeds a believed one (or a restart)
+  only when it lies along the motion (FAINT_ANGLE) of a fast ball
+  (FAINT_SPEED);
 - ``table_mask`` (bool (H, W), optional): where the ball may be;
   candidates outside it are dropped.
 A frame where over CUT_FRACTION of the pixels change is a shot cut: the
@@ -47,18 +64,21 @@ Tracker: up to MAX_TRACKS hypotheses, each a constant-acceleration Kalman
 filter per image axis (pixels, frames). A track starts from a candidate now
 and one in each of two of the last three frames (one frame may be missing)
 that move consistently (speed under ``max_speed`` px/frame, off a straight
-line by under START_ACCEL px/frame^2, mostly ball coloured). Each frame the
+line by under START_ACCEL plus START_ACCEL_SPEED times the speed
+px/frame^2, mostly ball coloured: at most one weakly coloured or weak). Each frame the
 tracks, best first, take the candidate nearest their prediction inside the
 gate (GATE_PX + GATE_SPEED * speed + GATE_MISS * missed frames: hits and
 bounces change the velocity at once) if it is at least TRACK_COLOUR ball
 coloured; a track that misses more than ``max_bridge`` frames ends.
 Restarts, before that: a hit or a bounce turns the ball at once, so the
 prediction runs the wrong way and the candidates the ball leaves are off
-the gate (or taken by the paddle's track). A believed track that missed
+the gate (or taken by the paddle's track). A track of RESTART_HITS
+detections (a fast ball in a close-up is seen in few frames) that missed
 the last frames is restarted from its last detection c0 through a
 candidate c1 since and one now, c2, when c0 -> c1 fits a corner path (on
-with the track's velocity, then with c1 -> c2's; within KINK_PX plus
-gravity's drift, c0 at most KINK_BACK frames back); c1 and c2 may be taken
+with the track's velocity, then with c1 -> c2's; within KINK_PX, or
+KINK_SIZE times the root of c1's blob area for a big ball, plus gravity's
+drift, c0 at most KINK_BACK frames back); c1 and c2 may be taken
 back from a track of less standing. The restart keeps the track's points
 and standing, so the turned ball is reported from the second frame after
 the hit. Reporting: the best track (score: hits times colour, plus speed:
@@ -88,12 +108,21 @@ import numpy as np
 
 DIFF_THRESH = 22          # grey levels: the ball is this much brighter than before
 LAGS = (1, 2)             # frames back it is compared with
+MIN_PATCH = 8             # px: the ball's bright patch at full size is at least this big
 MIN_AREA = 2              # px
+BALL_BGR = np.array([(255, 255, 255), (0, 128, 255)], np.float32)   # white, orange (nominal)
+OFF_WEIGHT = 1.0          # ballness: colour change off the ball-colour line counts against, this much
 MAX_EDGE_FRACTION = 0.0   # of a candidate window's border that may be bright (else not a compact object)
+WHITE_ALIKE = 0.6         # a white ball's cover raises a pixel's channels alike: least / most share of their room
+FAINT_LENGTH = 16         # px: a faint candidate is a streak at least this long ...
+FAINT_ELONG = 2.0         # ... this many times longer than wide ...
+FAINT_SPEED = 0.012       # ... of a ball faster than this share of the image diagonal per frame at 50 frames/s ...
+FAINT_ANGLE = 20.0        # ... moving along it (degrees)
 MIN_COLOUR = 0.25         # candidates less ball-coloured than this are dropped
 TRACK_COLOUR = 0.45       # and a live track takes only candidates at least this ball-coloured
 CUT_FRACTION = 0.08       # changed pixels of a shot cut
-START_ACCEL = 6.0         # px/frame^2: three starting points must be near a line
+START_ACCEL = 6.0         # px/frame^2: three starting points must be near a line ...
+START_ACCEL_SPEED = 0.1   # ... plus this per px/frame of speed (a fast ball slows, or is drawn off its centre)
 GATE_PX = 8.0             # px: gate around the prediction ...
 GATE_SPEED = 0.5          # ... plus this times the speed in px/frame
 GATE_MISS = 6.0           # ... plus this per missed frame
@@ -102,7 +131,9 @@ HISTORY = 8               # points each keeps (reported when it becomes the best
 MAX_WEAK_RUN = 2          # a track takes at most this many weak candidates in a row ...
 WEAK_GATE = 0.5           # ... each within this share of its gate
 MIN_HITS = 4              # detections before a track is believed (its earlier points come back then)
+RESTART_HITS = 3          # detections a track needs to be restarted at a turn (a close-up shows a fast ball briefly)
 KINK_PX = 4.0             # px: a restart's first point may miss the corner of its two straight flights by this
+KINK_SIZE = 0.4           # ... or this times the root of its blob area, if more (a close-up's big ball)
 KINK_BACK = 4             # frames: a restart's corner point lies at most this far back
 MEAS_SIGMA = 1.0          # px: candidate centre noise
 ACCEL_SIGMA = 1.5         # px/frame^2: process noise (jerk integrated over a frame)
@@ -138,16 +169,35 @@ class _Candidate:
     area: int
     colour: float             # 0..1 ball-colour score
     weak: bool = False        # found on its moved pixels only: may feed a believed track, never start one
+    faint: bool = False       # a pale streak found by its white change only: see BallTracker._along
+    axis: tuple = (1.0, 0.0)  # a faint one's patch: major axis (unit) and elongation
+    elong: float = 1.0
     owner: object = dataclasses.field(default=None, compare=False, repr=False)   # the track that took it
 
 
 def _ballness(patch: np.ndarray) -> np.ndarray:
-    """float32 image, high on a white or an orange ball: max(R - B, min(B, G, R)).
-    White ~ 240, orange ~ 220; a grey floor, the blue table and skin or wood
-    stay near or under 100 (grey brightness would not tell an orange ball
-    from a mid-grey floor)."""
-    p = patch.astype(np.int16)
-    return np.maximum(p[..., 2] - p[..., 0], p.min(axis=2)).astype(np.float32)
+    """float32 image of a window, high on the ball: how far each pixel's
+    colour went from the window's background (its border's median colour)
+    towards a ball colour (BALL_BGR, the better of the two), less how far
+    it went off that direction. A ball covering a share a of a pixel moves
+    it a of the way along that line, so a washed-out streak (a fast ball
+    over the floor) still stands out by a times the colour distance; the
+    red paddle, skin and wood, off the line, do not."""
+    p = patch.astype(np.float32)
+    border = np.concatenate([p[0], p[-1], p[1:-1, 0], p[1:-1, -1]])
+    level = np.partition(border, len(border) // 2, axis=0)[len(border) // 2]     # the median, fast
+    d = p - level
+    dd = np.einsum("...c,...c->...", d, d)
+    best = np.full(p.shape[:2], -255.0, np.float32)
+    for colour in BALL_BGR:
+        way = colour - level
+        norm = float(np.sqrt(way @ way))
+        if norm < 1.0:
+            continue
+        along = d @ (way / norm)
+        off = np.sqrt(np.maximum(dd - along * along, 0.0))      # the rest of the change, off that line
+        best = np.maximum(best, along - OFF_WEIGHT * off)
+    return best
 
 
 def _object(win: np.ndarray, moved=None):
@@ -181,11 +231,12 @@ def _object(win: np.ndarray, moved=None):
 
 
 def _patch(win, bright):
-    """The bright patch (bool mask) holding the window's peak, None if it reaches the border."""
+    """The bright patch (bool mask) holding the window's peak, None if it reaches
+    the border or is smaller than MIN_PATCH px (a speck: a paddle's marking, noise)."""
     _, lab = cv2.connectedComponents(bright, connectivity=8)
     bright = lab == lab.flat[int(np.argmax(win))]
     edge = np.concatenate([bright[0], bright[-1], bright[1:-1, 0], bright[1:-1, -1]])
-    if edge.mean() > MAX_EDGE_FRACTION or not bright.any():
+    if edge.mean() > MAX_EDGE_FRACTION or np.count_nonzero(bright) < MIN_PATCH:
         return None
     return bright
 
@@ -202,6 +253,36 @@ def _change_colour(now: np.ndarray, before: np.ndarray) -> np.ndarray:
     db, dg, dr = d[..., 0], d[..., 1], d[..., 2]
     orange = (dr > DIFF_THRESH) & (20 * db < -3 * dr) & (5 * dg > -dr)
     return orange.astype(np.uint8) * 255
+
+
+def _white_change(now: np.ndarray, before: np.ndarray) -> np.ndarray:
+    """uint8 mask of pixels that changed from ``before`` to ``now`` (BGR) the
+    way a white ball's cover changes them: every channel up by the same share
+    of its room to white (least share at least WHITE_ALIKE of the most), at
+    least DIFF_THRESH grey levels. A washed-out white streak over the floor
+    or the table does; so does a highlight sliding over a player, so these
+    only make faint candidates (see the module doc)."""
+    d = cv2.subtract(now, before)                    # the rise per channel, 0 where it fell
+    b, g, r = cv2.split(d)
+    cand = np.flatnonzero(cv2.min(cv2.min(b, g), r).reshape(-1) > DIFF_THRESH)   # few: the exact test on them only
+    out = np.zeros(now.shape[:2], np.uint8)
+    if len(cand):
+        rise = d.reshape(-1, 3)[cand].astype(np.float32)
+        share = rise / (256.0 - before.reshape(-1, 3)[cand].astype(np.float32))
+        out.reshape(-1)[cand[share.min(1) >= WHITE_ALIKE * share.max(1)]] = 255
+    return out
+
+
+def _streak_axis(mask: np.ndarray) -> tuple[np.ndarray, float]:
+    """(unit major axis (u, v), elongation: the root of the ratio of the
+    second moments along and across it) of a patch."""
+    m = cv2.moments(mask.astype(np.uint8), binaryImage=True)
+    if m["m00"] < 2:
+        return np.array([1.0, 0.0]), 1.0
+    a, b, c = m["mu20"] / m["m00"], m["mu11"] / m["m00"], m["mu02"] / m["m00"]
+    half, mid = math.hypot((a - c) / 2, b), (a + c) / 2
+    angle = 0.5 * math.atan2(2 * b, a - c)
+    return np.array([math.cos(angle), math.sin(angle)]), math.sqrt(max(mid + half, 0.0) / max(mid - half, 0.25))
 
 
 class _Kalman:
@@ -266,7 +347,8 @@ class BallTracker:
         # the largest blob: a blurred ball streak at 1080p is a few hundred px
         self.max_area = int(max_area if max_area is not None else 0.003 * width * height)
         # fastest image motion: a 30 m/s smash seen across the frame
-        self.max_speed = float(max_speed if max_speed is not None else 0.06 * diag * 50 / fps)
+        self.max_speed = float(max_speed if max_speed is not None else 0.1 * diag * 50 / fps)
+        self.faint_speed = FAINT_SPEED * diag * 50 / fps
         self.reset()
 
     def reset(self) -> None:
@@ -285,7 +367,8 @@ class BallTracker:
         """(Ball candidates of this frame, its reduced-size grey image); None at
         a shot cut. The motion and colour masks are computed at 1 / self.ds of
         the size (speed), the centre and the colour score at full size."""
-        g1, g2 = (self._grey[-lag] for lag in LAGS)
+        # one frame back only on the first frame after a cut (its ball is then seen a frame sooner)
+        g1, g2 = (self._grey[-min(lag, len(self._grey))] for lag in LAGS)
         sgrey = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
         if np.count_nonzero(cv2.absdiff(sgrey[::2, ::2], g1[::2, ::2]) > 40) > CUT_FRACTION * sgrey[::2, ::2].size:
             return None
@@ -296,7 +379,7 @@ class BallTracker:
         coloured = cv2.inRange(hsv, (4, 120, 110), (24, 255, 255))          # loose: refined below
         coloured |= cv2.inRange(hsv, (0, 0, 150), (180, 80, 255))
         coloured |= cv2.inRange(hsv, (95, 0, 140), (130, 140, 255))
-        changed = _change_colour(small, self._small[-LAGS[-1]])
+        changed = _change_colour(small, self._small[0])
         moving = mask
         mask = cv2.dilate(mask & (coloured | changed), np.ones((3, 3), np.uint8))
         n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
@@ -334,7 +417,60 @@ class BallTracker:
                                                                    min(int(round(u)), self.width - 1)]:
                 continue
             out.append(_Candidate(u, v, int(a), colour, weak))
+        # faint candidates only near a track that may take them (speed): round the
+        # prediction of one following a fast ball, within reach of the last point of one that lost it
+        near = []
+        for tr in self._tracks:
+            last = next((d for d in reversed(tr.history) if d.kind == "detected"), None)
+            if tr.hits >= RESTART_HITS and tr.missed and last is not None:
+                near.append((last.u, last.v, self.max_speed * (tr.missed + 1)))
+            elif tr.hits >= MIN_HITS and tr.kf.speed >= self.faint_speed:
+                pred = tr.kf.x[0] + tr.kf.x[1]
+                gate = GATE_PX + GATE_SPEED * tr.kf.speed
+                if not any(math.hypot(c.u - pred[0], c.v - pred[1]) <= gate for c in out):   # else it has one
+                    near.append((pred[0], pred[1], gate + tr.kf.speed))
+        if near:
+            out += [f for f in self._faint(frame, small, moving, near)
+                    if all(math.hypot(f.u - c.u, f.v - c.v) > GATE_PX for c in out)]     # not one found already
         return out, sgrey
+
+    def _faint(self, frame, small, moving, near) -> list[_Candidate]:
+        """Faint candidates: pale, elongated streaks where the pixels rose the
+        way a white ball's cover raises them (``_white_change``), inside one
+        of the circles ``near`` ((u, v, radius) px). A fast white ball washed
+        out into the floor (after a hit, a smash) is found only this way."""
+        white = _white_change(small, self._small[0]) & moving
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(white, np.ones((3, 3), np.uint8)),
+                                                            connectivity=8)
+        ds, out = self.ds, []
+        for k in range(1, n):
+            x, y, w, h, a = stats[k] * ds
+            if not (MIN_AREA <= a <= self.max_area) or max(w, h) < FAINT_LENGTH:
+                continue
+            if not any(math.hypot(x + w / 2 - u, y + h / 2 - v) <= r for u, v, r in near):
+                continue
+            sx, sy, sw, sh = stats[k, :4]                # cheap first: the blob itself must be a streak
+            if _streak_axis(lab[sy:sy + sh, sx:sx + sw] == k)[1] < FAINT_ELONG:
+                continue
+            found = self._centre(frame, x, y, w, h, moving)
+            if found is None or found[4]:
+                continue
+            u, v, sl, bright, _ = found
+            ys, xs = np.nonzero(bright)
+            colour = float(np.mean(white[(ys + sl[0].start) // ds, (xs + sl[1].start) // ds] > 0))
+            axis, elong = _streak_axis(bright)
+            if colour >= TRACK_COLOUR and elong >= FAINT_ELONG:
+                out.append(_Candidate(u, v, int(a), colour, False, True, tuple(axis), elong))
+        return out
+
+    def _along(self, c: _Candidate, vel) -> bool:
+        """A faint candidate may be the ball moving at ``vel`` (px/frame): a
+        fast ball (FAINT_SPEED of the image diagonal per frame at 50 frames/s)
+        whose streak lies along its motion (within FAINT_ANGLE degrees)."""
+        speed = float(np.hypot(*vel))
+        if speed < self.faint_speed:
+            return False
+        return abs(float(np.dot(c.axis, vel))) / speed >= math.cos(math.radians(FAINT_ANGLE))
 
     def _centre(self, frame, x, y, w, h, moving):
         """(u, v, window slices, object mask, weak) of the ball near a moving
@@ -342,8 +478,7 @@ class BallTracker:
         size), or None if nothing there is a compact object (see ``_object``;
         the window is the box grown by half its size). The
         weighted centroid is the whole ball's centre, not just the part that
-        moved, and a blur streak's middle. A streak washed out into a
-        mid-grey floor does not stand out this way and is missed."""
+        moved, and a blur streak's middle."""
         m = max(3, max(w, h) // 2 + 2)
         x0, y0 = max(0, x - m), max(0, y - m)
         x1, y1 = min(self.width, x + w + m), min(self.height, y + h + m)
@@ -386,8 +521,8 @@ class BallTracker:
         from (the last three frames, on the fitted motion), the points (the
         skipped frame bridged on the chord) and the candidates' colours."""
         found = []
-        cands_now = [c for c in cands_now if not c.weak]
-        frames = [(i, ti, [c for c in cs if not c.weak]) for i, ti, cs, _ in self._cands if i >= index - 3]
+        cands_now = [c for c in cands_now if not c.faint]
+        frames = [(i, ti, [c for c in cs if not c.faint]) for i, ti, cs, _ in self._cands if i >= index - 3]
         for a in range(len(frames)):
             for b in range(a + 1, len(frames)):
                 (ia, ta, ca), (ib, tb, cb) = frames[a], frames[b]
@@ -402,11 +537,11 @@ class BallTracker:
                             # c0 on the line back from c1 at that speed, within the start tolerance
                             back = np.array([c1.u, c1.v]) - v * (ib - ia)
                             acc = float(np.hypot(c0.u - back[0], c0.v - back[1])) / max(1, (ib - ia) * step)
-                            if acc > START_ACCEL:
+                            if acc > START_ACCEL + START_ACCEL_SPEED * speed:
                                 continue
                             score = c0.colour + c1.colour + c2.colour - 0.05 * acc - 0.3 * (index - ia - 2)
-                            weak = sum(c.colour < TRACK_COLOUR for c in (c0, c1, c2))
-                            if score >= 1.5 and weak <= 1:   # mostly ball-coloured
+                            weak = sum(c.colour < TRACK_COLOUR or c.weak for c in (c0, c1, c2))
+                            if score >= 1.5 and weak <= 1 and not c2.weak:   # mostly ball-coloured
                                 found.append((score, (ia, ta, c0), (ib, tb, c1), c2, v))
         found.sort(key=lambda f: -f[0])
         out, used = [], set()
@@ -445,7 +580,7 @@ class BallTracker:
         out, used = [], set()
         for tr in self._tracks:
             last = next((d for d in reversed(tr.history) if d.kind == "detected"), None)
-            if tr.hits < MIN_HITS or tr.missed == 0 or last is None or last.index < index - KINK_BACK:
+            if tr.hits < RESTART_HITS or tr.missed == 0 or last is None or last.index < index - KINK_BACK:
                 continue
             c0 = np.array([last.u, last.v])
             best = None
@@ -462,12 +597,14 @@ class BallTracker:
                         speed = float(np.hypot(*v))
                         if speed > self.max_speed or speed < 0.5:
                             continue
+                        if (c1.faint and not self._along(c1, v)) or (c2.faint and not self._along(c2, v)):
+                            continue
                         # c1 - c0 = s * gap * v_in + (1 - s) * gap * v, the turn at s in 0..1
                         r = np.array([c1.u, c1.v]) - c0 - gap * v
                         dv = tr.vel - v
                         frac = float(np.clip(r @ dv / (gap * float(dv @ dv) + 1e-9), 0.0, 1.0))
                         miss = float(np.hypot(*(r - frac * gap * dv)))
-                        if miss > KINK_PX + 0.5 * gap * gap:
+                        if miss > max(KINK_PX, KINK_SIZE * math.sqrt(c1.area)) + 0.5 * gap * gap:
                             continue
                         score = c1.colour + c2.colour - 0.05 * miss
                         if best is None or score > best[0]:
@@ -509,7 +646,7 @@ class BallTracker:
         self.recovered, self.retracted = [], []
         small = frame if self.ds == 1 else cv2.resize(frame, (self.width // self.ds, self.height // self.ds),
                                                       interpolation=cv2.INTER_AREA)
-        if len(self._grey) < LAGS[-1]:
+        if not self._grey:
             self._grey.append(cv2.cvtColor(small, cv2.COLOR_BGR2GRAY))
             self._small.append(small)
             return None
@@ -544,6 +681,8 @@ class BallTracker:
                     continue
                 if c.weak and (tr.hits < MIN_HITS or tr.weak_run >= MAX_WEAK_RUN or dist > WEAK_GATE * gate):
                     continue                         # (a line's edge sliding in a pan is found that way too)
+                if c.faint and (tr.hits < MIN_HITS or not self._along(c, tr.kf.x[1])):
+                    continue
                 if dist <= gate and (best is None or dist - 4.0 * c.colour < best[0]):
                     best = (dist - 4.0 * c.colour, c, dist)
             if best is not None:

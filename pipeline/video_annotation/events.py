@@ -1,7 +1,7 @@
 """Ball events of a reconstructed rally: paddle hits, table bounces, net crossings.
 
     hits_2d(camera, times, uv) -> [t]          # hit times from the 2D track (cut it for ball3d)
-    find_events(traj, frames=None, params=None, camera=None) -> Events
+    find_events(traj, frames=None, params=None, camera=None, hits_2d_times=None) -> Events
 
 ``hits_2d`` (rule in its docstring) finds hits in the 2D track before any
 3D fit, so the track can be cut there (``reconstruct_ball_3d(events=...)``).
@@ -27,7 +27,12 @@ frame each side, its point the midpoint of the two there. The boundary is
     a bounce    when the meeting point is at the table top (z < BOUNCE_Z, over
                 the table) with vz turning from down to up and no reversal;
     neither     otherwise (a cut of the fit, or two flights that do not meet,
-                e.g. across a long gap): logged, no event.
+                e.g. across a long gap): logged, no event; unless (given
+                ``hits_2d_times``, the 2D track's hits) the 2D track shows a
+                hit in the boundary's gap: a fast ball seen in few frames
+                leaves one flight fitted off, so the hit is the 2D one, at
+                its time (where the image flights meet), its point and the
+                striker from the better-fitted flight (``Hit.image_only``).
 The striker of a hit is the player at the end the ball leaves from: side -1
 (x < 0) when the outgoing vx > 0, else +1.
 
@@ -46,6 +51,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -66,6 +72,7 @@ GRID_S = 0.001           # s: closest-approach search step
 RK4_STEP = 1 / 240       # s: step of the short flight extensions
 REVERSE_SHARE = 0.2      # a 2D hit: motion along the table axis this share of the speed, both sides
 END_MARGIN = 0.1         # m: an end-on kink whose table point is this far beyond an end line is a hit
+MAX_2D_GAP = 5           # frames: the 2D fallback of a hit spans at most this gap
 NEAR_HIT_X = 1.1         # m: an end-on near hit's table point lies at |x| >= this
 
 
@@ -133,7 +140,8 @@ def hits_2d(camera, times, uv, kink_px: float = 8.0) -> list[float]:
         camera to going away (REVERSE_SHARE of its speed; a bounce keeps
         coming, except a serve's own bounce). A deep bounce taken for a hit
         only adds a cut: events.find_events still calls it a bounce.
-    The time is the middle of the gap."""
+    The time is where the two sides' local curves meet in the gap
+    (``_meet_time``), not the gap's middle."""
     times = np.asarray(times, float)
     uv = np.asarray(uv, float)
     seen = np.flatnonzero(np.isfinite(uv).all(1))
@@ -157,8 +165,28 @@ def hits_2d(camera, times, uv, kink_px: float = 8.0) -> list[float]:
             turn = float(vb @ away) < 0 < float(va @ away) and float(va @ away) > REVERSE_SHARE * np.linalg.norm(va)
             hit = beyond or (near and turn)
         if hit:
-            out.append(float(0.5 * (t[j] + t[j + 1])))
+            out.append(_meet_time(t, p, j))
     return out
+
+
+def _meet_time(t, p, j, w: int = KINK_WINDOW) -> float:
+    """Where the flights either side of gap j (between observations j and
+    j + 1) meet in the image: the time in the gap at which the quadratics
+    through the w observations on each side come closest. A hit turns the
+    ball at once, so this is the contact time even when the ball is lost for
+    a few frames after it (a washed-out streak), where the gap's middle
+    would be late."""
+    frame = float(np.median(np.diff(t)))
+    left, right = slice(max(0, j - w + 1), j + 1), slice(j + 1, min(len(t), j + 1 + w))
+    n = max(2, int(round((t[j + 1] - t[j]) / frame * 20)))
+    tau = t[j] + (t[j + 1] - t[j]) * np.arange(1, n) / n      # inside the gap: the cut stays between j and j + 1
+    curves = []
+    for side in (left, right):
+        deg = min(2, len(t[side]) - 1)
+        c = np.polyfit((t[side] - t[j]) / frame, p[side], deg)
+        curves.append(np.stack([np.polyval(c[:, k], (tau - t[j]) / frame) for k in range(2)], axis=1))
+    gap = np.linalg.norm(curves[0] - curves[1], axis=1)
+    return float(tau[int(np.argmin(gap))])
 
 
 def _image_axes(camera, uv):
@@ -242,6 +270,46 @@ def _meet(traj: Trajectory, k: int, params: BallParams, camera=None):
     return t, point, float(d[j]), va, vb, image_only
 
 
+class _Hit2D(NamedTuple):
+    t: float
+    position: np.ndarray
+    vel_in: np.ndarray
+    vel_out: np.ndarray
+    side: int
+    meet_m: float
+
+
+def _hit_from_2d(traj: Trajectory, k: int, hits_2d_times: np.ndarray, params: BallParams) -> _Hit2D | None:
+    """A hit at the boundary of segments k and k + 1 whose flights do not meet
+    (one fitted poorly: a fast ball seen in few frames), when the 2D track
+    shows a hit in its gap (within a frame of its last and first
+    observations, at most MAX_2D_GAP frames apart). Its time is the 2D one
+    (``_meet_time``: where the image flights meet); point and velocities
+    come from both flights extended to it, the point and the striker's side
+    from the better-fitted one (the incoming ball arrives at the striker,
+    the outgoing one leaves him)."""
+    if not len(hits_2d_times):
+        return None
+    ia, ib = _observed_range(traj, k)[1], _observed_range(traj, k + 1)[0]
+    frame = float(np.median(np.diff(traj.times))) if len(traj.times) > 1 else 0.02
+    if traj.times[ib] - traj.times[ia] > MAX_2D_GAP * frame:
+        return None                  # the image flights' meeting is a guess across a long gap
+    inside = hits_2d_times[(hits_2d_times >= traj.times[ia] - frame) & (hits_2d_times <= traj.times[ib] + frame)]
+    if not len(inside):
+        return None
+    t = float(inside[0])
+    grid = np.array([t - GRID_S, t, t + GRID_S])
+    sa, sb = traj.segments[k], traj.segments[k + 1]
+    pa = extend(traj.pos[ia], traj.vel[ia], sa.state[6:9], traj.times[ia], grid, params)
+    pb = extend(traj.pos[ib], traj.vel[ib], sb.state[6:9], traj.times[ib], grid, params)
+    va, vb = (pa[2] - pa[0]) / (2 * GRID_S), (pb[2] - pb[0]) / (2 * GRID_S)
+    if sa.rms_px <= sb.rms_px:
+        point, side = pa[1], (-1 if va[0] < 0 else 1)
+    else:
+        point, side = pb[1], (-1 if vb[0] > 0 else 1)
+    return _Hit2D(t, point, va, vb, side, float(np.linalg.norm(pa[1] - pb[1])))
+
+
 def classify_boundary(point, dist, vel_in, vel_out, image_only=False) -> tuple[str, str]:
     """("hit" | "bounce" | "none", reason) of a segment boundary (rule in the module docstring)."""
     reverse = vel_in[0] * vel_out[0] < 0 and min(abs(vel_in[0]), abs(vel_out[0])) >= MIN_VX
@@ -257,13 +325,17 @@ def classify_boundary(point, dist, vel_in, vel_out, image_only=False) -> tuple[s
     return "none", "no reversal along the table and not at the table top"
 
 
-def find_events(traj: Trajectory, frames=None, params: BallParams | None = None, camera=None) -> Events:
+def find_events(traj: Trajectory, frames=None, params: BallParams | None = None, camera=None,
+                hits_2d_times=None) -> Events:
     """Hits, table bounces and net crossings of a reconstructed trajectory
     (``camera``: the one the trajectory was reconstructed in, for the image
-    fallback of the hit meeting test)."""
+    fallback of the hit meeting test; ``hits_2d_times``: the hits the 2D
+    track shows, ``hits_2d``, for the 2D fallback of a boundary whose
+    flights do not meet)."""
     params = BallParams() if params is None else params
     times = traj.times
     frames = None if frames is None else np.asarray(frames)
+    seen_2d = np.asarray([] if hits_2d_times is None else hits_2d_times, float)
     hits, bounces, rejected = [], [], []
     for k in range(len(traj.segments) - 1):
         m = _meet(traj, k, params, camera)
@@ -281,6 +353,10 @@ def find_events(traj: Trajectory, frames=None, params: BallParams | None = None,
             p = point.copy()
             p[2] = BALL_RADIUS
             bounces.append(TableBounce(t, _frame_at(t, times, frames), p, -1 if p[0] < 0 else 1, k, "boundary"))
+        elif (h2 := _hit_from_2d(traj, k, seen_2d, params)) is not None:
+            hits.append(Hit(h2.t, _frame_at(h2.t, times, frames), *h2[1:4],
+                            traj.segments[k + 1].state[6:9].copy(), h2.side, k, k + 1, h2.meet_m, True))
+            log.debug("boundary %d/%d: %s; a hit in the 2D track at %.3f s", k, k + 1, reason, h2.t)
         else:
             rejected.append({"t": t, "reason": reason})
             log.debug("boundary %d/%d at %.3f s: %s", k, k + 1, t, reason)
