@@ -247,3 +247,21 @@ def test_behaviour_clone_warm_start_plays_the_reference(library):
     assert (swapped - a).abs().mean() > 2 * (pred - a).abs().mean()
     assert I.ImitationTrainer(task, motions, I.ImitationConfig(latent_dim=8), net,
                               PPOConfig(horizon=4, minibatch_size=8)).warm_start() is None
+
+
+def test_bc_weight_adds_the_reference_regression_to_ppo(library):
+    motions = M.MotionSet.load(library)
+    net = I.NetConfig(policy_hidden=(16,), value_hidden=(16,), disc_hidden=(16,))
+    ppo_cfg = PPOConfig(horizon=4, minibatch_size=8)
+    cfg = I.ImitationConfig(latent_dim=8, latent_mode="clip", diversity_weight=0.0, bc_weight=2.0)
+    task = I.ImitationTask(motions, EnvConfig(num_envs=2, nthread=1), cfg, seed=0)
+    tr = I.ImitationTrainer(task, motions, cfg, net, ppo_cfg, seed=0)
+    loss, stats = tr._aux_loss(tr.obs, tr.ppo.policy)
+    assert stats["bc_loss"] > 0 and loss.item() == pytest.approx(2.0 * stats["bc_loss"], rel=1e-5)
+    loss.backward()   # it reaches the policy
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in tr.ppo.policy.parameters())
+    plain = I.ImitationConfig(latent_dim=8, latent_mode="clip", diversity_weight=0.0)
+    tr0 = I.ImitationTrainer(I.ImitationTask(motions, EnvConfig(num_envs=2, nthread=1), plain, seed=0),
+                             motions, plain, net, ppo_cfg, seed=0)
+    loss0, stats0 = tr0._aux_loss(tr0.obs, tr0.ppo.policy)
+    assert loss0.item() == 0.0 and stats0 == {} and tr0.bc_data is None

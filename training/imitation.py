@@ -88,6 +88,7 @@ class ImitationConfig:
     # from a policy that plays the strokes (and falls), not from one that stands.
     bc_steps: int = 0
     bc_lr: float = 1e-3
+    bc_weight: float = 0.0          # > 0: the same regression, weighted, in every PPO minibatch (keeps the style)
     # Holds (latent_mode clip; ours): with chance ``hold_prob`` a clip is preceded by a
     # hold of uniform ``hold_steps`` control steps under the hold latent, tracking the
     # clip's first (ready) frame, and an episode starts in the default pose with a
@@ -102,8 +103,8 @@ class ImitationConfig:
         bad = set(self.track_joints) - set(humanoid.JOINT_NAMES)
         if bad:
             raise ValueError(f"imitation: track_joints {sorted(bad)} are not joints of the humanoid")
-        if (self.track_weight or self.bc_steps) and self.latent_mode != "clip":
-            raise ValueError("imitation: track_weight and bc_steps need latent_mode 'clip' (the clip is the latent's)")
+        if (self.track_weight or self.bc_steps or self.bc_weight) and self.latent_mode != "clip":
+            raise ValueError("imitation: track_weight and bc_* need latent_mode 'clip' (the clip is the latent's)")
 
 
 def sample_latent(n: int, dim: int, gen: torch.Generator | None = None) -> torch.Tensor:
@@ -339,32 +340,31 @@ def reference_actions(task: ImitationTask) -> tuple[torch.Tensor, torch.Tensor, 
     return s, a, mi   # mi -1: a hold sample; the caller resets the worlds
 
 
+def bc_loss(policy, norm, task: ImitationTask, data, gen: torch.Generator) -> torch.Tensor:
+    """MSE of the policy mean against reference_actions ``data`` = (s, a, motion
+    index), z the motion's anchor (the hold's for -1) with fresh anchor noise."""
+    s, a, mi = data
+    z = torch.cat([task.anchors, task.hold_anchor[None]])[mi]
+    if task.cfg.anchor_noise:
+        z = z + task.cfg.anchor_noise * torch.randn(z.shape, generator=gen) / math.sqrt(z.shape[1])
+    return (policy(norm(torch.cat([s, nn.functional.normalize(z, dim=-1)], -1))) - a).pow(2).mean()
+
+
 def behaviour_clone(ppo: PPO, task: ImitationTask, steps: int, lr: float, seed: int = 0) -> dict:
     """The bc_steps warm start: the running normaliser takes the reference states,
-    then Adam on the MSE of the policy mean against reference_actions, each batch
-    with fresh anchor noise on z. Returns the loss before and after."""
-    s, a, mi = reference_actions(task)
-    ppo.norm.update(s)
+    then Adam on bc_loss. Returns the loss before and after."""
+    data = reference_actions(task)
+    ppo.norm.update(data[0])
     gen = torch.Generator().manual_seed(seed)
-    cfg = task.cfg
     opt = torch.optim.Adam(ppo.policy.parameters(), lr=lr)
-
-    anchors = torch.cat([task.anchors, task.hold_anchor[None]])   # index -1: the hold
-
-    def batch():
-        z = anchors[mi]
-        if cfg.anchor_noise:
-            z = z + cfg.anchor_noise * torch.randn(z.shape, generator=gen) / math.sqrt(z.shape[1])
-        return ppo.norm(torch.cat([s, nn.functional.normalize(z, dim=-1)], -1))
-
     losses = []
     for _ in range(steps):
-        loss = (ppo.policy(batch()) - a).pow(2).mean()
+        loss = bc_loss(ppo.policy, ppo.norm, task, data, gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         losses.append(loss.item())
-    return {"bc_loss_first": losses[0], "bc_loss_last": losses[-1], "bc_samples": len(a)}
+    return {"bc_loss_first": losses[0], "bc_loss_last": losses[-1], "bc_samples": len(data[1])}
 
 
 @torch.no_grad()
@@ -421,6 +421,8 @@ class ImitationTrainer:
         self.disc_optim = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc_lr)
         self.grad_sync = None   # like PPO.grad_sync, for the discriminator step (training.distributed)
         self.seed = seed
+        self.bc_data = reference_actions(task) if cfg.bc_weight else None
+        self.bc_gen = torch.Generator().manual_seed(seed + 6)
         self.obs = task.reset()
 
     def warm_start(self) -> dict | None:
@@ -473,9 +475,7 @@ class ImitationTrainer:
         stats["track_reward"] = st.extras["track"].mean().item()
         stats["track_error_rad"] = st.extras["track_err"].mean().item()
         stats.update(self.train_disc(st))
-        w, ld = self.cfg.diversity_weight, self.cfg.latent_dim
-        aux = (lambda o, pol: diversity_loss(pol, o, ld, w)) if w else None
-        stats.update(self.ppo.update(st, aux))
+        stats.update(self.ppo.update(st, self._aux_loss))
         f = self.ppo.finished
         if f["length"]:
             stats["episode_length"] = float(np.mean(f["length"]))
@@ -487,6 +487,18 @@ class ImitationTrainer:
         stats["update_samples_per_s"] = n / (t2 - t1)
         stats["samples_per_s"] = n / (t2 - t0)
         return stats
+
+    def _aux_loss(self, obs, policy):
+        """PPO's extra terms: the diversity objective and (bc_weight) the reference regression."""
+        loss, stats = torch.zeros(()), {}
+        if self.cfg.diversity_weight:
+            dl, stats = diversity_loss(policy, obs, self.cfg.latent_dim, self.cfg.diversity_weight)
+            loss = loss + dl
+        if self.cfg.bc_weight:
+            bl = bc_loss(policy, self.ppo.norm, self.task, self.bc_data, self.bc_gen)
+            loss = loss + self.cfg.bc_weight * bl
+            stats = {**stats, "bc_loss": bl.item()}
+        return loss, stats
 
     def state_dict(self) -> dict:
         return {"ppo": self.ppo.state_dict(), "disc": self.disc.state_dict(),
