@@ -265,3 +265,19 @@ def test_bc_weight_adds_the_reference_regression_to_ppo(library):
                              motions, plain, net, ppo_cfg, seed=0)
     loss0, stats0 = tr0._aux_loss(tr0.obs, tr0.ppo.policy)
     assert loss0.item() == 0.0 and stats0 == {} and tr0.bc_data is None
+
+
+@pytest.mark.parametrize("name", ["skills_tiny", "skills_cpu", "skills_paper"])
+def test_every_skills_config_builds(name):
+    from training.ppo import PPOConfig as P
+    cfg = train_skills.load_config(REPO / "configs" / f"{name}.yaml")
+    train_skills._dc(EnvConfig, cfg.get("env", {}))
+    ic = cfg["imitation"]
+    ase = train_skills._dc(I.ImitationConfig, ic.get("ase", {}))
+    train_skills._dc(I.NetConfig, ic.get("net", {}))
+    train_skills._dc(P, ic.get("ppo", {}))
+    for kind in ("ball_control", "mixer"):
+        if cfg.get(kind):
+            train_skills._control_parts(cfg, kind)
+    if name == "skills_paper":   # the paper's ASE, none of the CPU departures
+        assert ase.latent_mode == "random" and not (ase.track_weight or ase.bc_steps or ase.bc_weight)
