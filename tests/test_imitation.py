@@ -269,13 +269,12 @@ def test_bc_weight_adds_the_reference_regression_to_ppo(library):
 
 @pytest.mark.parametrize("name", ["skills_tiny", "skills_cpu", "skills_paper"])
 def test_every_skills_config_builds(name):
-    from training.ppo import PPOConfig as P
     cfg = train_skills.load_config(REPO / "configs" / f"{name}.yaml")
     train_skills._dc(EnvConfig, cfg.get("env", {}))
     ic = cfg["imitation"]
     ase = train_skills._dc(I.ImitationConfig, ic.get("ase", {}))
     train_skills._dc(I.NetConfig, ic.get("net", {}))
-    train_skills._dc(P, ic.get("ppo", {}))
+    train_skills._dc(PPOConfig, ic.get("ppo", {}))
     for kind in ("ball_control", "mixer"):
         if cfg.get(kind):
             train_skills._control_parts(cfg, kind)
