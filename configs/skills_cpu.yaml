@@ -56,6 +56,8 @@ imitation:
                    right_elbow, right_wrist_x, right_wrist_y, right_wrist_z]
     bc_steps: 2000
     bc_lr: 0.001
+    bc_weight: 20.0           # the same regression in every PPO minibatch: without it PPO trades
+                              # the warm start's style for survival (held-out score 0.26 -> 0.002)
     hold_prob: 0.5            # half the clips wait first (the ball control's "not yet")
     hold_steps: [5, 30]
 ball_control:             # omega^i on each frozen pi^i (training.ball_control)
