@@ -208,13 +208,13 @@ def test_clip_latents_follow_the_clip_being_played(library):
     task = I.ImitationTask(motions, EnvConfig(num_envs=4, nthread=1), cfg, seed=0)
     task.reset()
     assert torch.allclose(task.z, task.anchors[task.clip])       # z is the anchor of the RSI clip
-    last = motions._last[task.clip].copy()
+    last = motions.last[task.clip].copy()
     steps = int((last - task.frame).max()) + 1
     switched = np.zeros(4, bool)
     for _ in range(steps):
         before = task.clip.copy(), task.frame.copy()
         _, _, term, _, info = task.step(torch.zeros(4, 31))
-        ended = ~term.numpy() & (before[1] + 1 >= motions._last[before[0]])
+        ended = ~term.numpy() & (before[1] + 1 >= motions.last[before[0]])
         assert (task.frame[ended] == 0).all()                  # the next clip starts at its first frame
         switched |= ended
         assert info["track"].shape == (4,) and ((info["track"] > 0) & (info["track"] <= 1)).all()

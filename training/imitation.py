@@ -273,8 +273,7 @@ class ImitationTask:
         holding = self.hold_left > 0
         self.frame += ~holding
         self.hold_left -= holding
-        fi = np.minimum(self.frame, self.motions._last[self.clip])
-        q_ref = np.stack([self.motions.motions[m].dof_pos[f] for m, f in zip(self.clip, fi)])
+        q_ref = self.motions.dof_pos_at(self.clip, np.minimum(self.frame, self.motions.last[self.clip]))
         r_track, track_err = track_reward(self.env.joint_pos(0), q_ref, self.cfg.track_scale, self.cfg.track_joints)
         fell = fallen(st["pos"], self.cfg.fall_height, self.cfg.contact_height) | self.env.stalled
         off = np.zeros_like(fell)
@@ -286,12 +285,13 @@ class ImitationTask:
         s = res.obs[0].s
         if self.cfg.latent_mode == "clip":
             go = holding & (self.hold_left == 0) & ~(term | trunc)    # a hold over: its clip starts
-            nxt = np.flatnonzero(~holding & (self.frame >= self.motions._last[self.clip]) & ~(term | trunc))
+            ended = ~holding & (self.frame >= self.motions.last[self.clip]) & ~(term | trunc)
+            nxt = np.flatnonzero(ended)
             if nxt.size:   # a clip played to its end: the next one (maybe after a hold), from its first frame
                 self.clip[nxt] = self.motions.sample_frames(self.rng, nxt.size)[0]
                 self.frame[nxt] = 0
                 self.hold_left[nxt] = self._draw_holds(nxt.size)
-            self._new_latent(np.flatnonzero(go | np.isin(np.arange(self.num_envs), nxt)))
+            self._new_latent(np.flatnonzero(go | ended))
         else:
             self.z_left -= 1
             self._new_latent(np.flatnonzero((self.z_left <= 0) & ~(term | trunc)))
@@ -350,10 +350,9 @@ def bc_loss(policy, norm, task: ImitationTask, data, gen: torch.Generator) -> to
     return (policy(norm(torch.cat([s, nn.functional.normalize(z, dim=-1)], -1))) - a).pow(2).mean()
 
 
-def behaviour_clone(ppo: PPO, task: ImitationTask, steps: int, lr: float, seed: int = 0) -> dict:
-    """The bc_steps warm start: the running normaliser takes the reference states,
-    then Adam on bc_loss. Returns the loss before and after."""
-    data = reference_actions(task)
+def behaviour_clone(ppo: PPO, task: ImitationTask, data, steps: int, lr: float, seed: int = 0) -> dict:
+    """The bc_steps warm start on reference_actions ``data``: the running normaliser
+    takes the reference states, then Adam on bc_loss. Returns the loss before and after."""
     ppo.norm.update(data[0])
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(ppo.policy.parameters(), lr=lr)
@@ -421,7 +420,7 @@ class ImitationTrainer:
         self.disc_optim = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc_lr)
         self.grad_sync = None   # like PPO.grad_sync, for the discriminator step (training.distributed)
         self.seed = seed
-        self.bc_data = reference_actions(task) if cfg.bc_weight else None
+        self.bc_data = reference_actions(task) if (cfg.bc_steps or cfg.bc_weight) else None
         self.bc_gen = torch.Generator().manual_seed(seed + 6)
         self.obs = task.reset()
 
@@ -429,7 +428,7 @@ class ImitationTrainer:
         """The bc_steps behaviour-cloning warm start (once, before the first update); its losses."""
         if not self.cfg.bc_steps:
             return None
-        stats = behaviour_clone(self.ppo, self.task, self.cfg.bc_steps, self.cfg.bc_lr, self.seed + 4)
+        stats = behaviour_clone(self.ppo, self.task, self.bc_data, self.cfg.bc_steps, self.cfg.bc_lr, self.seed + 4)
         self.obs = self.task.reset()
         return stats
 

@@ -68,7 +68,7 @@ class MotionSet:
         if not self.motions:
             raise ValueError("every reference motion is shorter than 2 frames")
         lengths = np.array([len(m.features) - 1 for m in self.motions], float)
-        self._last = lengths.astype(int)              # transitions per motion
+        self.last = lengths.astype(int)               # per motion: its last frame index (= its transitions)
         self.weights = lengths / lengths.sum()   # sample transitions uniformly
         self.skills = sorted({m.skill for m in self.motions}, key=SKILLS.index)
 
@@ -104,14 +104,24 @@ class MotionSet:
     def sample_frames(self, rng: np.random.Generator, n: int):
         """n (motion index, frame index) with frame < last, transitions uniform."""
         mi = rng.choice(len(self.motions), n, p=self.weights)
-        fi = (rng.random(n) * self._last[mi]).astype(int)
+        fi = (rng.random(n) * self.last[mi]).astype(int)
         return mi, fi
 
     def _frames(self, mi, fi) -> np.ndarray:
-        if not hasattr(self, "_flat"):   # every motion's features in one array, for fancy indexing
-            self._flat = np.concatenate([m.features for m in self.motions])
+        return self._flat("features")[self._start[mi] + fi]
+
+    def dof_pos_at(self, mi, fi) -> np.ndarray:
+        """(n, 31) joint angles of frames fi of motions mi."""
+        return self._flat("dof_pos")[self._start[mi] + fi]
+
+    def _flat(self, key: str) -> np.ndarray:
+        """Every motion's ``key`` array in one, for fancy indexing (built once)."""
+        if not hasattr(self, "_flats"):
+            self._flats = {}
             self._start = np.cumsum([0] + [len(m.features) for m in self.motions[:-1]])
-        return self._flat[self._start[mi] + fi]
+        if key not in self._flats:
+            self._flats[key] = np.concatenate([getattr(m, key) for m in self.motions])
+        return self._flats[key]
 
     def sample_pairs(self, rng: np.random.Generator, n: int) -> np.ndarray:
         mi, fi = self.sample_frames(rng, n)
