@@ -1,0 +1,84 @@
+"""Can any stroke of a clip-latent imitation policy meet the ball? (a diagnostic)
+
+    python bench/stroke_reach.py IMITATION.json [--launches 64] [--delays 0 3 6 9 12] [--start default|ready]
+
+The upper bound of a ball control on a policy trained with latent_mode clip and
+holds: for each of ``launches`` fixed launches (ball_control.eval_launches, seed
+12345) and every (clip anchor, delay), the policy holds for ``delay`` decisions
+(15 Hz) and then plays that clip's latent; printed: the hits per anchor and delay,
+and the launches that some (anchor, delay) hits. ``--start ready`` puts the player
+in the first frame of the skill's first clip instead of the default pose.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from training import ball_control as BC  # noqa: E402
+from training import imitation as I  # noqa: E402
+from training.motions import MotionSet  # noqa: E402
+from training.sim.env import EnvConfig  # noqa: E402
+
+STATE_KEYS = ("root_pos", "root_quat", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("checkpoint", type=Path, help="imitation/<skill>/final.json of a latent_mode clip run with holds")
+    ap.add_argument("--launches", type=int, default=64)
+    ap.add_argument("--delays", type=int, nargs="+", default=[0, 3, 6, 9, 12], help="decisions of hold first")
+    ap.add_argument("--start", choices=["default", "ready"], default="default")
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    art, _ = I.load_checkpoint(a.checkpoint)
+    pi, disc, cfg = BC.load_imitation(a.checkpoint)
+    anchors = I.checkpoint_anchors(art)
+    if anchors is None or pi.hold_latent is None:
+        print(f"{a.checkpoint}: not trained with latent_mode clip and holds", file=sys.stderr)
+        return 2
+    n = a.launches
+    task_cfg = BC.ControlConfig()
+    task = BC.BallControlTask(EnvConfig(num_envs=n, nthread=2, opponent=False), task_cfg, pi, disc, seed=0)
+    launches = BC.eval_launches(n, 12345, task_cfg, task.env.ball.params)
+    ready = None
+    if a.start == "ready":
+        ms = MotionSet.load(cfg["motions"])
+        first = (ms if art.meta["skill"] == "universal" else ms.subset([art.meta["skill"]])).motions[0]
+        ready = [np.repeat(getattr(first, k)[:1], n, 0) for k in STATE_KEYS]
+
+    def hits(k: int, delay: int) -> np.ndarray:
+        task.fixed = launches
+        task.reset()
+        if ready is not None:
+            task.env.set_player_state(np.arange(n), 0, *ready)
+            task._refresh()
+        task.ended, first = [], {}
+        for t in range(-(-task_cfg.episode_steps // task_cfg.decision_steps) + 1):
+            z = pi.hold_latent if t < delay else anchors[k]
+            before = len(task.ended)
+            _, _, term, trunc, _ = task.step(z.expand(n, -1))
+            for i, rec in zip(np.flatnonzero((term | trunc).numpy()), task.ended[before:]):
+                first.setdefault(int(i), rec[0])
+            if len(first) == n:
+                break
+        return np.array([first.get(i, False) for i in range(n)])
+
+    print(f"# {a.checkpoint}: {n} launches, {len(anchors)} anchors, start {a.start}")
+    print(f"hold throughout: {int(hits(0, 10 ** 6).sum())} hits")
+    every = []
+    for d in a.delays:
+        row = [hits(k, d) for k in range(len(anchors))]
+        every += row
+        print(f"delay {d:3d} decisions: hits per anchor {[int(h.sum()) for h in row]}", flush=True)
+    print(f"launches some (anchor, delay) hits: {int(np.any(every, 0).sum())} / {n}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
