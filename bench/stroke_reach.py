@@ -1,6 +1,6 @@
 """Can any stroke of a clip-latent imitation policy meet the ball? (a diagnostic)
 
-    python bench/stroke_reach.py IMITATION.json [--launches 64] [--delays 0 3 6 9 12] [--start default|ready]
+    python bench/stroke_reach.py IMITATION.json [--launches 64] [--delays 0 3 6 9 12] [--start default|ready] [--expert]
 
 The upper bound of a ball control on a policy trained with latent_mode clip and
 holds: for each of ``launches`` fixed launches (ball_control.eval_launches, seed
@@ -8,6 +8,9 @@ holds: for each of ``launches`` fixed launches (ball_control.eval_launches, seed
 (15 Hz) and then plays that clip's latent; printed: the hits per anchor and delay,
 and the launches that some (anchor, delay) hits. ``--start ready`` puts the player
 in the first frame of the skill's first clip instead of the default pose.
+``--expert`` replaces the policy by the reference clips replayed as PD targets (the
+hold: the clip's ready frame; then its frames in turn, one per control step): the
+ceiling of a perfect imitation of the same clips, the same launches and delays.
 """
 from __future__ import annotations
 
@@ -28,12 +31,32 @@ from training.sim.env import EnvConfig  # noqa: E402
 STATE_KEYS = ("root_pos", "root_quat", "root_lin_vel", "root_ang_vel", "dof_pos", "dof_vel")
 
 
+class Replay:
+    """A stand-in low level: PD targets from reference clip k (set by start), its ready
+    frame under the hold latent, then one frame per call (control step) once a
+    clip's anchor comes."""
+
+    def __init__(self, motions: MotionSet, hold: torch.Tensor, anchors: torch.Tensor):
+        self.motions, self.hold, self.anchors = motions, hold, anchors
+        self.hold_latent = hold
+
+    def start(self, k: int) -> None:
+        self.k, self.frame = k, 0
+
+    def __call__(self, s: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        if not torch.allclose(z[0], self.hold):
+            self.frame = min(self.frame + 1, int(self.motions.last[self.k]))
+        q = self.motions.motions[self.k].dof_pos[self.frame]
+        return torch.tensor(q, dtype=torch.float32).expand(len(s), -1)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("checkpoint", type=Path, help="imitation/<skill>/final.json of a latent_mode clip run with holds")
     ap.add_argument("--launches", type=int, default=64)
     ap.add_argument("--delays", type=int, nargs="+", default=[0, 3, 6, 9, 12], help="decisions of hold first")
     ap.add_argument("--start", choices=["default", "ready"], default="default")
+    ap.add_argument("--expert", action="store_true", help="replay the reference clips instead of the policy")
     a = ap.parse_args()
     torch.set_num_threads(1)
     art, _ = I.load_checkpoint(a.checkpoint)
@@ -44,7 +67,13 @@ def main() -> int:
         return 2
     n = a.launches
     task_cfg = BC.ControlConfig()
-    task = BC.BallControlTask(EnvConfig(num_envs=n, nthread=2, opponent=False), task_cfg, pi, disc, seed=0)
+    replay = None
+    if a.expert:
+        ms = MotionSet.load(cfg["motions"])
+        ms = ms if art.meta["skill"] == "universal" else ms.subset([art.meta["skill"]])
+        replay = Replay(ms, pi.hold_latent, anchors)
+    task = BC.BallControlTask(EnvConfig(num_envs=n, nthread=2, opponent=False), task_cfg,
+                              replay or pi, disc, seed=0)
     launches = BC.eval_launches(n, 12345, task_cfg, task.env.ball.params)
     ready = None
     if a.start == "ready":
@@ -59,6 +88,8 @@ def main() -> int:
             task.env.set_player_state(np.arange(n), 0, *ready)
             task._refresh()
         task.ended, first = [], {}
+        if replay is not None:
+            replay.start(k)
         for t in range(-(-task_cfg.episode_steps // task_cfg.decision_steps) + 1):
             z = pi.hold_latent if t < delay else anchors[k]
             before = len(task.ended)

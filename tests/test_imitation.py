@@ -256,15 +256,80 @@ def test_bc_weight_adds_the_reference_regression_to_ppo(library):
     cfg = I.ImitationConfig(latent_dim=8, latent_mode="clip", diversity_weight=0.0, bc_weight=2.0)
     task = I.ImitationTask(motions, EnvConfig(num_envs=2, nthread=1), cfg, seed=0)
     tr = I.ImitationTrainer(task, motions, cfg, net, ppo_cfg, seed=0)
-    loss, stats = tr._aux_loss(tr.obs, tr.ppo.policy)
+    loss, stats = tr._aux_loss(tr.obs, tr.ppo.policy, {})
     assert stats["bc_loss"] > 0 and loss.item() == pytest.approx(2.0 * stats["bc_loss"], rel=1e-5)
     loss.backward()   # it reaches the policy
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in tr.ppo.policy.parameters())
     plain = I.ImitationConfig(latent_dim=8, latent_mode="clip", diversity_weight=0.0)
     tr0 = I.ImitationTrainer(I.ImitationTask(motions, EnvConfig(num_envs=2, nthread=1), plain, seed=0),
                              motions, plain, net, ppo_cfg, seed=0)
-    loss0, stats0 = tr0._aux_loss(tr0.obs, tr0.ppo.policy)
+    loss0, stats0 = tr0._aux_loss(tr0.obs, tr0.ppo.policy, {})
     assert loss0.item() == 0.0 and stats0 == {} and tr0.bc_data is None
+
+
+def test_reference_action_labels_the_state_the_action_answers(library):
+    motions = M.MotionSet.load(library)
+    cfg = I.ImitationConfig(latent_dim=8, latent_mode="clip", hold_prob=0.5, hold_steps=(2, 4), episode_steps=1000)
+    task = I.ImitationTask(motions, EnvConfig(num_envs=6, nthread=1), cfg, seed=1)
+    task.reset()
+    seen_hold = seen_play = False
+    for _ in range(8):
+        clip, frame, holding = task.clip.copy(), task.frame.copy(), task.hold_left > 0
+        label = task.reference_action()
+        q = (task.act_offset + task.act_scale * label).numpy()
+        for i in range(6):   # PD targets: the ready frame while holding, else the next frame
+            f = 0 if holding[i] else min(frame[i] + 1, motions.last[clip[i]])
+            assert np.allclose(q[i], np.clip(motions.motions[clip[i]].dof_pos[f], *humanoid.JOINT_RANGES.T), atol=1e-5)
+        seen_hold |= holding.any()
+        seen_play |= (~holding).any()
+        _, _, _, _, info = task.step(label)
+        assert torch.equal(info["ref_action"], label)   # recorded with the observation it answered
+    assert seen_hold and seen_play
+    with pytest.raises(ValueError, match="bc_source"):
+        I.ImitationConfig(latent_mode="clip", bc_source="expert")
+    with pytest.raises(ValueError, match="dagger_rounds needs bc_source"):
+        I.ImitationConfig(latent_mode="clip", dagger_rounds=2)
+
+
+def test_the_reference_pd_targets_track_the_reference(library):
+    """The DAgger expert: replaying reference_action tracks the clip far closer than standing still."""
+    motions = M.MotionSet.load(library)
+    cfg = I.ImitationConfig(latent_dim=8, latent_mode="clip", episode_steps=1000)
+    err = {}
+    for name in ("expert", "stand"):
+        task = I.ImitationTask(motions, EnvConfig(num_envs=4, nthread=1), cfg, seed=0)
+        task.reset()
+        e = []
+        for _ in range(20):
+            a = task.reference_action() if name == "expert" else torch.zeros(4, 31)
+            e.append(task.step(a)[4]["track_err"].mean().item())
+        err[name] = np.mean(e)
+    assert err["expert"] < 0.5 * err["stand"], err
+
+
+def test_dagger_pools_rollouts_and_fits_their_labels(library):
+    motions = M.MotionSet.load(library)
+    cfg = I.ImitationConfig(latent_dim=8, latent_mode="clip", bc_steps=150, bc_lr=3e-3, bc_source="rollout",
+                            dagger_rounds=2, dagger_steps=5, bc_weight=3.0, diversity_weight=0.0)
+    task = I.ImitationTask(motions, EnvConfig(num_envs=4, nthread=1), cfg, seed=0)
+    net = I.NetConfig(policy_hidden=(64, 64), value_hidden=(32,), disc_hidden=(32,))
+    torch.manual_seed(0)
+    tr = I.ImitationTrainer(task, motions, cfg, net, PPOConfig(horizon=4, minibatch_size=8), seed=0)
+    # the regression's loss before any fitting, on a labelled rollout
+    st, _ = tr.ppo.collect(task, task.reset())
+    x, y = st.obs.reshape(-1, st.obs.shape[-1]), st.extras["ref_action"].reshape(-1, 31)
+    with torch.no_grad():
+        before = (tr.ppo.policy(x) - y).pow(2).mean().item()
+    # _aux_loss with bc_source rollout: bc_weight x the minibatch's MSE against its own labels
+    loss, stats = tr._aux_loss(x, tr.ppo.policy, {"ref_action": y})
+    assert stats["bc_loss"] == pytest.approx(before, rel=1e-5) and loss.item() == pytest.approx(3.0 * before, rel=1e-5)
+    stats = tr.warm_start()["dagger"]
+    assert stats["samples"] == 2 * 5 * 4 and len(stats["track_error_rad"]) == len(stats["falls_per_s"]) == 2
+    # on the states it now visits itself, the policy is far closer to their labels
+    st2, _ = tr.ppo.collect(task, task.reset())
+    with torch.no_grad():
+        after = (tr.ppo.policy(st2.obs) - st2.extras["ref_action"]).pow(2).mean().item()
+    assert after < 0.3 * before, (before, after)
 
 
 @pytest.mark.parametrize("name", ["skills_tiny", "skills_cpu", "skills_paper"])

@@ -89,6 +89,18 @@ class ImitationConfig:
     bc_steps: int = 0
     bc_lr: float = 1e-3
     bc_weight: float = 0.0          # > 0: the same regression, weighted, in every PPO minibatch (keeps the style)
+    # Where the regression's states come from: "reference" (the reference frames
+    # themselves) or "rollout" (DAgger: the states the policy visits, each labelled
+    # with the PD targets of the next reference frame of the clip that world plays,
+    # or its ready frame while holding). Reference states alone teach no recovery:
+    # off them the errors compound (0.27-0.30 rad) while those very PD targets,
+    # replayed, track the strokes to 0.10 rad. With "rollout", ``dagger_rounds``
+    # rounds follow the warm start: ``dagger_steps`` control steps of the noisy
+    # policy in every world, their labelled states pooled with the earlier ones,
+    # then bc_steps Adam steps (minibatches of 1,024) on the pool.
+    bc_source: str = "reference"
+    dagger_rounds: int = 0
+    dagger_steps: int = 64
     # Holds (latent_mode clip; ours): with chance ``hold_prob`` a clip is preceded by a
     # hold of uniform ``hold_steps`` control steps under the hold latent, tracking the
     # clip's first (ready) frame, and an episode starts in the default pose with a
@@ -103,8 +115,12 @@ class ImitationConfig:
         bad = set(self.track_joints) - set(humanoid.JOINT_NAMES)
         if bad:
             raise ValueError(f"imitation: track_joints {sorted(bad)} are not joints of the humanoid")
-        if (self.track_weight or self.bc_steps or self.bc_weight) and self.latent_mode != "clip":
-            raise ValueError("imitation: track_weight and bc_* need latent_mode 'clip' (the clip is the latent's)")
+        if (self.track_weight or self.bc_steps or self.bc_weight or self.dagger_rounds) and self.latent_mode != "clip":
+            raise ValueError("imitation: track_weight, bc_* and dagger_* need latent_mode 'clip' (the clip is the latent's)")
+        if self.bc_source not in ("reference", "rollout"):
+            raise ValueError(f"imitation: bc_source {self.bc_source!r} is not 'reference' or 'rollout'")
+        if self.dagger_rounds and self.bc_source != "rollout":
+            raise ValueError("imitation: dagger_rounds needs bc_source 'rollout'")
 
 
 def sample_latent(n: int, dim: int, gen: torch.Generator | None = None) -> torch.Tensor:
@@ -262,7 +278,16 @@ class ImitationTask:
         self.feat = frame_features(st["pos"], st["mat"])
         return torch.cat([s, self.z], -1)
 
+    def reference_action(self) -> torch.Tensor:
+        """(N, 31) the normalised action whose PD targets are the next reference frame
+        of the clip each world plays (its first, ready frame while holding): the
+        expert's label for the current state (latent_mode clip; bc_source rollout)."""
+        nxt = np.where(self.hold_left > 0, 0, np.minimum(self.frame + 1, self.motions.last[self.clip]))
+        q = torch.from_numpy(self.motions.dof_pos_at(self.clip, nxt)).float()
+        return ((q - self.act_offset) / self.act_scale).clamp(-1, 1)
+
     def step(self, action: torch.Tensor):
+        ref_action = self.reference_action() if self.cfg.latent_mode == "clip" else None
         targets = self.act_offset + self.act_scale * action.detach().cpu()
         z_used = self.z.clone()
         res = self.env.step(targets)
@@ -304,6 +329,8 @@ class ImitationTask:
         obs = torch.cat([s, self.z], -1)
         info = {"disc_obs": pair, "z": z_used, "track": torch.from_numpy(r_track).float(),
                 "track_err": torch.from_numpy(track_err).float(), "off_track": torch.from_numpy(off)}
+        if ref_action is not None:   # the label of the observation this action answered
+            info["ref_action"] = ref_action
         return obs, None, torch.from_numpy(term), torch.from_numpy(trunc), info
 
 
@@ -366,6 +393,39 @@ def behaviour_clone(ppo: PPO, task: ImitationTask, data, steps: int, lr: float, 
     return {"bc_loss_first": losses[0], "bc_loss_last": losses[-1], "bc_samples": len(data[1])}
 
 
+def dagger(ppo: PPO, task: ImitationTask, cfg: ImitationConfig, seed: int = 0) -> dict:
+    """The dagger_rounds after the warm start (bc_source rollout): each round runs the
+    policy (sampled actions, as PPO will) for dagger_steps control steps in every
+    world, pools the observations with their reference_action labels, and fits the
+    policy mean to the pool with bc_steps Adam steps. Returns per round the rollout's
+    mean joint error and falls per world-second, and the pool size."""
+    gen = torch.Generator().manual_seed(seed)
+    opt = torch.optim.Adam(ppo.policy.parameters(), lr=cfg.bc_lr)
+    pool_obs, pool_act, errs, falls = [], [], [], []
+    obs = task.reset()
+    for _ in range(cfg.dagger_rounds):
+        err, fell = [], 0.0
+        with torch.no_grad():
+            for _ in range(cfg.dagger_steps):
+                ppo.norm.update(obs)
+                nxt, _, term, _, info = task.step(ppo.policy.dist(ppo.norm(obs)).sample())
+                pool_obs.append(obs)
+                pool_act.append(info["ref_action"])
+                err.append(info["track_err"].mean().item())
+                fell += (term & ~info["off_track"]).float().sum().item()
+                obs = nxt
+        errs.append(float(np.mean(err)))
+        falls.append(fell / (task.num_envs * cfg.dagger_steps * task.env.control_dt))
+        x, y = torch.cat(pool_obs), torch.cat(pool_act)
+        for _ in range(cfg.bc_steps):
+            idx = torch.randint(0, len(x), (min(1024, len(x)),), generator=gen)
+            loss = (ppo.policy(ppo.norm(x[idx])) - y[idx]).pow(2).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+    return {"track_error_rad": errs, "falls_per_s": falls, "samples": sum(len(o) for o in pool_obs)}
+
+
 @torch.no_grad()
 def evaluate(agent: PPO, task: ImitationTask, steps: int, scorer=None) -> dict:
     """Deterministic rollout (mean actions, RSI starts): a yardstick that does not
@@ -420,7 +480,8 @@ class ImitationTrainer:
         self.disc_optim = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc_lr)
         self.grad_sync = None   # like PPO.grad_sync, for the discriminator step (training.distributed)
         self.seed = seed
-        self.bc_data = reference_actions(task) if (cfg.bc_steps or cfg.bc_weight) else None
+        needs_reference = cfg.bc_steps or (cfg.bc_weight and cfg.bc_source == "reference")
+        self.bc_data = reference_actions(task) if needs_reference else None
         self.bc_gen = torch.Generator().manual_seed(seed + 6)
         self.obs = task.reset()
 
@@ -429,6 +490,8 @@ class ImitationTrainer:
         if not self.cfg.bc_steps:
             return None
         stats = behaviour_clone(self.ppo, self.task, self.bc_data, self.cfg.bc_steps, self.cfg.bc_lr, self.seed + 4)
+        if self.cfg.dagger_rounds:
+            stats["dagger"] = dagger(self.ppo, self.task, self.cfg, self.seed + 7)
         self.obs = self.task.reset()
         return stats
 
@@ -487,14 +550,19 @@ class ImitationTrainer:
         stats["samples_per_s"] = n / (t2 - t0)
         return stats
 
-    def _aux_loss(self, obs, policy):
-        """PPO's extra terms: the diversity objective and (bc_weight) the reference regression."""
+    def _aux_loss(self, obs, policy, extras):
+        """PPO's extra terms: the diversity objective and (bc_weight) the reference
+        regression, on the reference states or (bc_source rollout) on the minibatch's
+        own states against their ``ref_action`` labels."""
         loss, stats = torch.zeros(()), {}
         if self.cfg.diversity_weight:
             dl, stats = diversity_loss(policy, obs, self.cfg.latent_dim, self.cfg.diversity_weight)
             loss = loss + dl
         if self.cfg.bc_weight:
-            bl = bc_loss(policy, self.ppo.norm, self.task, self.bc_data, self.bc_gen)
+            if self.cfg.bc_source == "rollout":
+                bl = (policy(obs) - extras["ref_action"]).pow(2).mean()
+            else:
+                bl = bc_loss(policy, self.ppo.norm, self.task, self.bc_data, self.bc_gen)
             loss = loss + self.cfg.bc_weight * bl
             stats = {**stats, "bc_loss": bl.item()}
         return loss, stats

@@ -233,13 +233,15 @@ class PPO:
         return gae(rewards, st.values, done, st.last_values, self.cfg.gamma, self.cfg.lam)
 
     def update(self, st: RolloutStorage, aux_loss: Callable | None = None) -> dict:
-        """Minibatch epochs of PPO on one rollout. ``aux_loss(obs_batch, policy)``
-        -> (loss, {name: float}) is added to each minibatch's loss (e.g. ASE's
-        diversity objective)."""
+        """Minibatch epochs of PPO on one rollout. ``aux_loss(obs_batch, policy,
+        extras_batch)`` -> (loss, {name: float}) is added to each minibatch's loss
+        (e.g. ASE's diversity objective); extras_batch holds the minibatch's rows of
+        the rollout's ``extras`` (the task's info)."""
         cfg = self.cfg
         adv, ret = self.advantages(st)
         flat = lambda x: x.reshape(-1, *x.shape[2:])   # noqa: E731
         obs, act, old_logp, adv, ret = flat(st.obs), flat(st.actions), flat(st.logp), flat(adv), flat(ret)
+        extras = {k: flat(v) for k, v in st.extras.items()} if aux_loss is not None else {}
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         n = obs.shape[0]
         mb = min(cfg.minibatch_size, n)
@@ -261,7 +263,7 @@ class PPO:
                     loss = loss + cfg.bound_coef * bl
                     stats["bound_loss"] = bl.item()
                 if aux_loss is not None:
-                    al, extra = aux_loss(obs[idx], self.policy)
+                    al, extra = aux_loss(obs[idx], self.policy, {k: v[idx] for k, v in extras.items()})
                     loss = loss + al
                     stats.update(extra)
                 self.optim.zero_grad(set_to_none=True)
