@@ -16,10 +16,10 @@ held_out:
   lr: 0.001
 imitation:
   policies: all
-  # ~1,000-2,000 samples/s on 2 shared cores (bench/bench_train.py, 64 worlds);
-  # 1,000 updates x 2,048 = 2e6 samples per policy, 20-40 min each: 2-4 h for the
-  # 6 policies. Fewer policies: set `policies`.
-  updates: 1000
+  # ~1,000-2,000 samples/s on 2 shared cores (bench/bench_train.py, 64 worlds). The
+  # DAgger warm start does most of the work (3 min); 150 PPO updates x 2,048 samples
+  # then stop the falls (0.0125 -> 0 per s), 5-10 min per policy. Fewer policies: set `policies`.
+  updates: 150
   checkpoint_every: 50
   eval_steps: 150         # deterministic evaluation before and after (fixed starts)
   ppo:
@@ -42,22 +42,28 @@ imitation:
     # across z 5.9 mm, bench/latent_spread.py), so no ball control can steer it. Here
     # every clip has a fixed latent (z = "play this stroke now", clips back to back),
     # a joint-tracking term on the trunk and racket arm joins the ASE reward, the
-    # episode ends when those joints are 0.5 rad off on average, and a behaviour-
-    # cloning warm start makes the first policy play the strokes. Discriminator,
-    # encoder, gradient penalty and diversity stay as the SPEC.
+    # episode ends when those joints are 0.5 rad off on average, and behaviour
+    # cloning of the reference PD targets (DAgger: on the states the policy visits)
+    # makes the policy play the strokes. Discriminator, encoder, gradient penalty and
+    # diversity stay as the SPEC.
     latent_mode: clip
-    anchor_noise: 0.3         # z = anchor + noise: the policy sees a neighbourhood of each anchor
-    anchor_spread: 1.0        # anchors 45 deg about one direction (60 deg apart): a ball control's
-                              # exploration about the hold reaches the strokes
+    anchor_noise: 0.4         # z = anchor + noise: the policy sees a neighbourhood of each anchor
+    anchor_spread: 0.3        # anchors 17 deg about one direction, 0.41 apart: within a ball
+                              # control's exploration (std 0.1 per dimension) of the hold latent
+                              # (at spread 1.0, 1.0 apart, its noise never reached a stroke)
     track_weight: 5.0
     track_scale: 10.0
     track_termination: 0.5    # rad, mean over track_joints
     track_joints: [abdomen_x, abdomen_y, abdomen_z, right_shoulder_x, right_shoulder_y, right_shoulder_z,
                    right_elbow, right_wrist_x, right_wrist_y, right_wrist_z]
-    bc_steps: 2000
+    bc_steps: 1000
     bc_lr: 0.001
-    bc_weight: 20.0           # the same regression in every PPO minibatch: without it PPO trades
-                              # the warm start's style for survival (held-out score 0.26 -> 0.002)
+    bc_source: rollout        # DAgger: reference states alone teach no recovery (0.27-0.30 rad
+                              # off the strokes; the reference PD targets replayed track to 0.10)
+    dagger_rounds: 12         # 12 x 64 steps x 64 worlds = 49k labelled states: 0.40 -> 0.18 rad
+    dagger_steps: 64
+    bc_weight: 100.0          # the regression in every PPO minibatch: without it PPO trades
+                              # the style for survival (held-out score 0.26 -> 0.002)
     hold_prob: 0.5            # half the clips wait first (the ball control's "not yet")
     hold_steps: [5, 30]
 ball_control:             # omega^i on each frozen pi^i (training.ball_control)

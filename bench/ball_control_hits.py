@@ -1,0 +1,74 @@
+"""Paddle-hit rate of a trained ball control against untrained ones, on many fixed launches.
+
+    python bench/ball_control_hits.py RUN [--skill forehand_drive] [--launches 256] [--untrained 3] [--curve]
+
+RUN is a train-skills output folder (its resolved_config.yaml and
+ball_control/<skill>/). Every controller plays one deterministic episode (mean
+latent) on each of ``launches`` fixed launches and targets
+(ball_control.eval_launches, seed 12345; the training's own evaluation uses the
+first eval_episodes of the same draw), in the task the run trained on. Printed per
+controller: hits with a 95 % Wilson interval and the mean closest ball-paddle
+approach (closest_m, 0 once hit). "untrained" = fresh ControlTrainer policies
+(torch seeds 0, 1, ...: the same construction as training's first update, so with
+start_at_hold their mean is the hold latent plus a random first layer's
+variation). ``--curve`` also evaluates every update_*.json checkpoint: the hit
+rate over training.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import yaml  # noqa: E402
+
+from training import ball_control as BC  # noqa: E402
+from training import train_skills  # noqa: E402
+from training.strategy.eval import wilson  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("run", type=Path, help="train-skills output folder")
+    ap.add_argument("--skill", default="forehand_drive", help="ball control to evaluate (default forehand_drive)")
+    ap.add_argument("--launches", type=int, default=256, help="fixed launches (default 256)")
+    ap.add_argument("--untrained", type=int, default=3, help="untrained controllers to compare (default 3)")
+    ap.add_argument("--curve", action="store_true", help="also every update_*.json checkpoint")
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    cfg_path = a.run / "resolved_config.yaml"
+    folder = a.run / "ball_control" / a.skill
+    if not cfg_path.is_file() or not (folder / "final.json").is_file():
+        print(f"{a.run}: needs resolved_config.yaml and ball_control/{a.skill}/final.json", file=sys.stderr)
+        return 2
+    cfg = yaml.safe_load(cfg_path.read_text())
+    n = a.launches
+    task, _ = train_skills.build_control_task(cfg, a.run, "ball_control", a.skill, seed=7, num_envs=n)
+    launches = BC.eval_launches(n, 12345, task.cfg, task.env.ball.params)
+    _, _, net, ppo_cfg = train_skills._control_parts(cfg, "ball_control")
+
+    def report(label: str, act) -> None:
+        res = BC.evaluate(act, task, launches)
+        hits = int(round(res["hit_rate"] * n))
+        lo, hi = wilson(hits, n)
+        print(f"{label:28s} hits {hits:4d} / {n} = {hits / n:.3f} [{lo:.3f}, {hi:.3f}]   "
+              f"closest {res['closest_m']:.3f} m", flush=True)
+
+    print(f"# {a.run}, ball control {a.skill}: {n} fixed launches, one deterministic episode each")
+    for s in range(a.untrained):
+        torch.manual_seed(s)
+        fresh = BC.ControlTrainer(task, net, ppo_cfg)
+        report(f"untrained (seed {s})", lambda o, p=fresh.ppo: p.act(o, deterministic=True))
+    if a.curve:
+        for path in sorted(folder.glob("update_*.json")):
+            report(path.stem, BC.load_ball_control(path).raw)
+    report("trained (final)", BC.load_ball_control(folder / "final.json").raw)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
