@@ -1,6 +1,6 @@
 """Paddle-hit rate of a trained ball control against untrained ones, on many fixed launches.
 
-    python bench/ball_control_hits.py RUN [--skill forehand_drive] [--launches 256] [--untrained 3] [--curve]
+    python bench/ball_control_hits.py RUN [--skill forehand_drive] [--launches 256] [--untrained 3] [--curve [--plot PNG]]
 
 RUN is a train-skills output folder (its resolved_config.yaml and
 ball_control/<skill>/). Every controller plays one deterministic episode (mean
@@ -12,7 +12,7 @@ approach (closest_m, 0 once hit). "untrained" = fresh ControlTrainer policies
 (torch seeds 0, 1, ...: the same construction as training's first update, so with
 start_at_hold their mean is the hold latent plus a random first layer's
 variation). ``--curve`` also evaluates every update_*.json checkpoint: the hit
-rate over training.
+rate over training, and ``--plot`` draws that curve beside the untrained level.
 """
 from __future__ import annotations
 
@@ -38,6 +38,7 @@ def main() -> int:
     ap.add_argument("--launches", type=int, default=256, help="fixed launches (default 256)")
     ap.add_argument("--untrained", type=int, default=3, help="untrained controllers to compare (default 3)")
     ap.add_argument("--curve", action="store_true", help="also every update_*.json checkpoint")
+    ap.add_argument("--plot", type=Path, help="with --curve: write the curve to this PNG")
     a = ap.parse_args()
     torch.set_num_threads(1)
     cfg_path = a.run / "resolved_config.yaml"
@@ -51,23 +52,53 @@ def main() -> int:
     launches = BC.eval_launches(n, 12345, task.cfg, task.env.ball.params)
     _, _, net, ppo_cfg = train_skills._control_parts(cfg, "ball_control")
 
-    def report(label: str, act) -> None:
+    def report(label: str, act) -> tuple[float, float]:
         res = BC.evaluate(act, task, launches)
         hits = int(round(res["hit_rate"] * n))
         lo, hi = wilson(hits, n)
         print(f"{label:28s} hits {hits:4d} / {n} = {hits / n:.3f} [{lo:.3f}, {hi:.3f}]   "
               f"closest {res['closest_m']:.3f} m", flush=True)
+        return hits / n, res["closest_m"]
 
     print(f"# {a.run}, ball control {a.skill}: {n} fixed launches, one deterministic episode each")
+    base = []
     for s in range(a.untrained):
         torch.manual_seed(s)
         fresh = BC.ControlTrainer(task, net, ppo_cfg)
-        report(f"untrained (seed {s})", lambda o, p=fresh.ppo: p.act(o, deterministic=True))
+        base.append(report(f"untrained (seed {s})", lambda o, p=fresh.ppo: p.act(o, deterministic=True)))
+    curve = []
     if a.curve:
         for path in sorted(folder.glob("update_*.json")):
-            report(path.stem, BC.load_ball_control(path).raw)
+            curve.append((int(path.stem.split("_")[1]), *report(path.stem, BC.load_ball_control(path).raw)))
     report("trained (final)", BC.load_ball_control(folder / "final.json").raw)
+    if a.plot and curve:
+        plot(a.plot, curve, base, f"ball control {a.skill}, {n} fixed launches")
+        print(f"wrote {a.plot}")
     return 0
+
+
+def plot(path: Path, curve, base, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    u, hit, closest = (np.array(c) for c in zip(*curve))
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.2))
+    ax1.plot(u, hit, "o-", label="trained")
+    ax2.plot(u, closest, "o-", label="trained")
+    if base:
+        ax1.axhline(np.mean([b[0] for b in base]), color="grey", ls="--", label="untrained")
+        ax2.axhline(np.mean([b[1] for b in base]), color="grey", ls="--", label="untrained")
+    ax1.set(xlabel="update", ylabel="paddle-hit rate", ylim=(0, None))
+    ax2.set(xlabel="update", ylabel="closest ball-paddle approach (m)")
+    ax1.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    tmp.replace(path)
 
 
 if __name__ == "__main__":
