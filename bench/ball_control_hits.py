@@ -5,8 +5,8 @@
 RUN is a train-skills output folder (its resolved_config.yaml and
 ball_control/<skill>/). Every controller plays one deterministic episode (mean
 latent) on each of ``launches`` fixed launches and targets
-(ball_control.eval_launches, seed 12345; the training's own evaluation uses the
-first eval_episodes of the same draw), in the task the run trained on. Printed per
+(ball_control.eval_launches, seed 12345; the training's own evaluation draws its
+eval_episodes with the same call, so the two sets differ), in the task the run trained on. Printed per
 controller: hits with a 95 % Wilson interval and the mean closest ball-paddle
 approach (closest_m, 0 once hit). "untrained" = fresh ControlTrainer policies
 (torch seeds 0, 1, ...: the same construction as training's first update, so with
