@@ -432,20 +432,23 @@ def evaluate(agent: PPO, task: ImitationTask, steps: int, scorer=None) -> dict:
     move with training, unlike the policy's own discriminator reward.
 
     falls_per_s: falls (imitation's test, not off-track ends) per world-second;
-    track_error_rad: the mean joint angle error (imitation's track_joints)
+    track_reward: the mean tracking term exp(-track_scale err^2) of the imitation
+    reward (its adversarial part is judged by the held-out scorer instead: the
+    policy's own discriminator moves with training); track_error_rad: the mean joint angle error (imitation's track_joints)
     against the reference frame the world is on (its RSI motion, then in latent_mode clip the
     clips that follow); d_test_score: the mean of ``scorer(transitions)`` (a
     held-out discriminator's probability) over every transition."""
     obs = task.reset()
-    falls, scores, errs = 0.0, [], []
+    falls, scores, errs, track = 0.0, [], [], []
     for _ in range(steps):
         obs, _, term, _, info = task.step(agent.act(obs, deterministic=True))
         falls += (term & ~info["off_track"]).float().sum().item()
         errs.append(info["track_err"].mean().item())
+        track.append(info["track"].mean().item())
         if scorer is not None:
             scores.append(scorer(info["disc_obs"]))
     out = {"falls_per_s": falls / (task.num_envs * steps * task.env.control_dt),
-           "track_error_rad": float(np.mean(errs))}
+           "track_reward": float(np.mean(track)), "track_error_rad": float(np.mean(errs))}
     if scores:
         out["d_test_score"] = torch.cat(scores).mean().item()
     return out
