@@ -270,9 +270,10 @@ def test_follows_a_paddle_hit_within_two_frames(k, v_in, v_out, seed):
 # --------------------------------------------------------------------------
 # A fast white ball washed out into the grey floor right after a hit (a smash,
 # a drive): a pale streak, under the "white" colour class, found by its change.
-def washed_clip(n=30, k=20, v_in=(9.0, -1.5), v_out=(-42.0, -2.0), seed=7, radius=3.5):
-    """A small white ball flying right over the floor, hit back fast at frame
-    k (its streak then covers a pixel by about a third); frames, true path."""
+def washed_clip(n=30, k=20, v_in=(9.0, -1.5), v_out=(-42.0, -2.0), seed=7, radius=3.5, colour=(238, 238, 238)):
+    """A small ball (white, or ``colour``) flying right over the floor, hit
+    back fast at frame k (its streak then covers a pixel by about a third);
+    frames, true path."""
     rng = np.random.default_rng(seed)
     g = np.array([0.0, 0.15])
 
@@ -280,16 +281,27 @@ def washed_clip(n=30, k=20, v_in=(9.0, -1.5), v_out=(-42.0, -2.0), seed=7, radiu
         s = np.asarray(v_out) if t > k else np.asarray(v_in)
         return np.array([200.0, 150.0]) + np.asarray(v_in) * min(t, k) + s * max(t - k, 0) + 0.5 * g * t * t
 
-    frames = [draw_ball(background(i, rng, player=False), at(i - 0.25), at(i + 0.25), radius=radius)
+    frames = [draw_ball(background(i, rng, player=False), at(i - 0.25), at(i + 0.25), radius=radius, colour=colour)
               for i in range(n)]
     return frames, np.array([at(i) for i in range(n)])
 
 
-@pytest.mark.parametrize("k,v_out,seed", [(20, (-42.0, -2.0), 7), (18, (-38.0, -3.0), 4)])
-def test_follows_a_washed_out_streak_after_a_hit(k, v_out, seed):
-    frames, path = washed_clip(k=k, v_out=v_out, seed=seed)
+# an orange streak over the floor barely raises the grey level (red up, blue down): under the
+# motion mask, found by the orange change since both earlier frames (missed before: side seed 1's smash)
+ORANGE = (30, 130, 250)
+
+
+@pytest.mark.parametrize("k,v_out,seed,colour", [(20, (-42.0, -2.0), 7, (238, 238, 238)),
+                                                 (18, (-38.0, -3.0), 4, (238, 238, 238)),
+                                                 (20, (-42.0, -2.0), 7, ORANGE), (18, (-46.0, -3.0), 4, ORANGE)])
+def test_follows_a_washed_out_streak_after_a_hit(k, v_out, seed, colour):
+    frames, path = washed_clip(k=k, v_out=v_out, seed=seed, colour=colour)
     after = k + 2
-    assert frames[after][int(round(path[after, 1])), int(round(path[after, 0]))].max() < 160    # pale, not white
+    centre = frames[after][int(round(path[after, 1])), int(round(path[after, 0]))].astype(float)
+    assert centre.max() < 160                                   # pale, not white nor bright orange
+    if colour == ORANGE:      # and under the motion threshold in grey
+        floor = frames[after - 2][int(round(path[after, 1])), int(round(path[after, 0]))].astype(float)
+        assert (centre - floor) @ (0.114, 0.587, 0.299) < DIFF_THRESH
     track = track_ball(frames, FPS)
     rows = {int(f): i for i, f in enumerate(track.frame)}
     inside = [f for f in range(after, len(frames)) if path[f, 0] >= 20]        # the streak inside the image

@@ -111,6 +111,12 @@ def test_classify_boundary_rules():
     assert E.classify_boundary(a([-1.5, 0, 0.2]), 0.02, a([-5.0, 0, -1]), a([6.0, 0, 2]))[0] == "hit"
     # at the table top, vz turns up, no reversal: bounce
     assert E.classify_boundary(a([0.8, 0.1, 0.03]), 0.02, a([5.0, 0, -3]), a([4.5, 0, 2]))[0] == "bounce"
+    # same, with vx reversed (an end-on flight off in depth): still a bounce, no stroke meets the ball there
+    assert E.classify_boundary(a([0.9, -0.3, 0.03]), 0.04, a([4.0, 0, -2]), a([-2.2, 0, 4]))[0] == "bounce"
+    # ... and no hit at the table top at all (here just after the flight's own bounce; or met in the image only)
+    assert E.classify_boundary(a([0.96, -0.35, 0.03]), 0.04, a([2.6, 0, 1.3]), a([-2.2, 0, 4.3]))[0] == "none"
+    assert E.classify_boundary(a([-0.4, -0.2, 0.06]), 3.4, a([-8.0, 0, 7]), a([4.0, 0, 1.5]), image_only=True)[0] \
+        == "none"
     # same, but the flights are far apart: neither
     assert E.classify_boundary(a([0.8, 0.1, 0.03]), 0.8, a([5.0, 0, -3]), a([4.5, 0, 2]))[0] == "none"
     # mid-air, no reversal: a cut of the fit, not an event
@@ -233,3 +239,119 @@ def test_hits_within_one_frame_on_the_sample(sample_annotated):
         true = min(truth.hits, key=lambda x: abs(x["time"] - h.t))
         assert abs(h.t - true["time"]) <= 1.0 / truth.fps
         assert h.side == (-1 if true["player_index"] == 0 else 1)
+
+
+def test_breaks_find_a_slow_turn_under_the_kink_threshold():
+    """A push at the far end of an end-on view turns the ball by a few px per
+    frame: no kink (kink_px 8), but one smooth curve fits the stretch far
+    worse than two joined at the turn; the break is there, at its time. A
+    flight through a perspective camera (no event) has none."""
+    from pipeline.video_annotation.ball3d import kinks
+    rng = np.random.default_rng(4)
+    frames = np.arange(30.0)
+    turn = 13.4                                            # frames
+    s = frames - turn
+    p = np.where((s < 0)[:, None], np.stack([400 + 1.5 * s, 200 - 2.0 * s + 0.1 * s * s], 1),
+                 np.stack([400 - 0.5 * s, 200 + 2.5 * s + 0.1 * s * s], 1))
+    p = p + rng.normal(0, 0.3, p.shape)
+    t = frames / FPS
+    assert kinks(t, p, 8.0) == []
+    found = E._breaks(t, p, 0, len(t), 1.0 / FPS)
+    assert len(found) == 1
+    tau, at, vb, va = found[0]
+    assert abs(tau * FPS - turn) <= 0.2
+    assert np.linalg.norm(at - (400, 200)) < 1.0
+    assert np.allclose(vb, (1.5, -2.0), atol=0.4) and np.allclose(va, (-0.5, 2.5), atol=0.4)
+    # a smooth flight, projected: nothing
+    state = np.array([-1.2, 0.1, 0.3, 6.0, 0.5, 1.5, 0.0, -150.0, 20.0])
+    pos = fly(state, np.arange(25) / FPS, BallParams())[0][0]
+    uv = SIDE.project(pos) + rng.normal(0, 0.3, (25, 2))
+    assert E._breaks(np.arange(25) / FPS, uv, 0, 25, 1.0 / FPS) == []
+
+
+def test_hit_takes_the_time_of_a_near_2d_hit(side_rally):
+    """A hit of the flights takes the time of a 2D hit within SNAP_2D frames
+    of it (the image's turn is measured); one further off changes nothing."""
+    r, traj, ev = side_rally
+    t0 = ev.hits[0].t
+    near = E.find_events(traj, r["frames"], camera=SIDE, hits_2d_times=[t0 + 0.8 / FPS])
+    assert near.hits[0].t == pytest.approx(t0 + 0.8 / FPS) and near.hits[0].frame == round(near.hits[0].t * FPS)
+    far = E.find_events(traj, r["frames"], camera=SIDE, hits_2d_times=[t0 + 2.0 / FPS])
+    assert far.hits[0].t == t0
+    assert [h.t for h in near.hits[1:]] == [h.t for h in ev.hits[1:]]
+
+
+@pytest.fixture(scope="session")
+def end_on_annotated(tmp_path_factory):
+    """End-on view, seed 1 (orange ball), 2.5 s, no cut, 960 x 540: a far push
+    (a slow turn: no kink), a near drive whose contact projects onto the
+    table at |x| ~ 1 m and a far push near the end, through the annotate chain."""
+    from pipeline.fixtures.video import make_broadcast_clip
+    from pipeline.video_annotation import annotate as AN
+    d = tmp_path_factory.mktemp("events_end_on")
+    truth = make_broadcast_clip(d, view="end", size=(960, 540), seconds=2.5, seed=1, cut=False,
+                                show_progress=False)
+    vr = AN.annotate_video(truth.video, d / "out")
+    return truth, vr, AN.evaluate(vr, truth)
+
+
+def test_end_on_hits_within_one_frame(end_on_annotated):
+    """Measured 0 of 3 within one frame before the 2D breaks, the near-hit rule
+    (leaves faster than it came), the two-break search and the 2D fallback;
+    3 of 3 now on four renders (the fixture's video bytes differ from run to
+    run, its truth does not); the last, a slow push coming back, is the
+    marginal one (1.3 frames late on an earlier version), hence 2 of 3."""
+    truth, vr, e = end_on_annotated
+    assert e["hits_true"] == 3
+    assert e["hits_within_one_frame"] >= 2 / 3 - 1e-9
+    found = [h for s in vr.shots if s.status == "ok" for h in s.events.hits]
+    for h in found:     # nothing spurious: every found hit is within two frames of a true one
+        assert min(abs(h.t - x["time"]) for x in truth.hits) <= 2.0 / truth.fps
+    assert e["bounce_error_m"]["median"] <= 0.05 and e["landing_error_m"]["median"] <= 0.10
+
+
+def test_short_flight_after_the_last_hit_is_anchored_at_it():
+    """The shot cuts away 4 frames after a stroke: too few observations for a
+    free fit (ball3d.MIN_OBS), but the ball leaves the paddle where the
+    incoming flight puts it at the 2D hit, so the short flight is fitted
+    from there (ball3d._short_after_hit) and the hit is found on time."""
+    from pipeline.video_annotation.ball3d import MIN_OBS, MIN_OBS_SHORT
+    r = physics_rally(seed=3, shots=4)
+    uv = observe(SIDE, r["pos"], 2, miss=0.0)
+    last = r["hits"][-1]
+    keep = r["times"] < last["t"] + 4.5 / FPS             # 4 frames after the last hit
+    times, uv = r["times"][keep], uv[keep]
+    assert MIN_OBS_SHORT <= int(np.sum(times > last["t"])) < MIN_OBS
+    cuts = E.hits_2d(SIDE, times, uv)
+    assert any(abs(c - last["t"]) <= 1.0 / FPS for c in cuts)
+    traj = reconstruct_ball_3d(SIDE, times, uv, events=cuts)
+    short = traj.segments[-1]
+    assert short.n_obs == int(np.sum(times > last["t"]))
+    assert np.linalg.norm(traj.pos[short.start] - r["pos"][keep][short.start]) < 0.05
+    ev = E.find_events(traj, r["frames"][keep], camera=SIDE, hits_2d_times=cuts)
+    assert any(abs(h.t - last["t"]) <= 1.0 / FPS for h in ev.hits)
+    assert sum(abs(h.t - last["t"]) <= 1.0 / FPS for h in ev.hits) == 1
+
+
+def test_image_only_hit_needs_the_2d_turn(side_rally):
+    """Given the 2D hits, an image-only hit (flights that miss each other in
+    3D, crossing in the image only) stands only where the 2D track turns too.
+    Here the first hit's outgoing flight is pushed 25 % further along the
+    camera's rays: the same in the image, off in depth."""
+    import dataclasses
+    r, traj, ev = side_rally
+    h = ev.hits[0]
+    seg = traj.segments[h.segment_out]
+    far = dataclasses.replace(traj, pos=traj.pos.copy(), vel=traj.vel.copy())
+    c = SIDE.centre
+    far.pos[seg.start:seg.stop] = c + 1.25 * (far.pos[seg.start:seg.stop] - c)
+    far.vel[seg.start:seg.stop] *= 1.25
+    plain = E.find_events(far, r["frames"], camera=SIDE)
+    lone = [x for x in plain.hits if x.segment_in == h.segment_in]
+    assert len(lone) == 1 and lone[0].image_only
+    others = [x.t for x in ev.hits[1:]]
+    turn = E.find_events(far, r["frames"], camera=SIDE, hits_2d_times=others + [h.t + 0.3 / FPS])
+    assert len(turn.hits) == len(plain.hits)
+    without = E.find_events(far, r["frames"], camera=SIDE, hits_2d_times=others)
+    assert len(without.hits) == len(plain.hits) - 1 and not any(x.segment_in == h.segment_in for x in without.hits)
+    assert any("no hit in the 2D track" in x["reason"] for x in without.rejected)

@@ -21,7 +21,11 @@ the downscaled frames at the hits for the review sheet.
           each frame's point maps into it by the rotation homography
           K_ref R_ref R_k^T K_k^-1), cut at the hits the 2D track shows
           (``events.hits_2d``; ball3d's own segmentation does the rest: it
-          misses fast hits), then ``events.find_events``;
+          misses fast hits), then ``events.find_events`` with those 2D hits
+          (their times for the hits of the flights, and the hit where two
+          flights poorly fixed in depth do not meet: end-on views);
+          ShotResult keeps the 2D hit times (``hits_2d``) and the
+          trajectory for bench/bench_events.py;
   pass 3  per main shot: ``players.PlayerFinder`` blobs with the frame's
           camera every PLAYER_EVERY frames (players move slowly; a blob
           search costs about what a frame's decode and ball tracking do)
@@ -67,7 +71,7 @@ from core.paths import stage_dir
 from data_schemas.base import atomic_write_bytes
 from pipeline.video_annotation import demonstrations as D
 from pipeline.video_annotation.ball2d import BallTracker, BallTrack, track_csv
-from pipeline.video_annotation.ball3d import TrackError, reconstruct_ball_3d, trajectory_csv
+from pipeline.video_annotation.ball3d import TrackError, Trajectory, reconstruct_ball_3d, trajectory_csv
 from pipeline.video_annotation.camera import TABLE_KEYPOINTS, Camera
 from pipeline.video_annotation.events import Events, events_csv, find_events, hits_2d
 from pipeline.video_annotation.players import PlayerFinder, PlayerTrack, track_players
@@ -100,6 +104,8 @@ class ShotResult:
     info: dict = dataclasses.field(default_factory=dict)
     cameras: dict = dataclasses.field(default_factory=dict)
     detections: dict = dataclasses.field(default_factory=dict)   # frame -> ball2d.Detection
+    hits_2d: list = dataclasses.field(default_factory=list)      # s: the hits the 2D track shows
+    trajectory: Trajectory | None = None                          # 3D ball, table frame
     events: Events | None = None
     players: PlayerTrack | None = None
     strokes: list = dataclasses.field(default_factory=list)
@@ -234,13 +240,14 @@ def _ball_3d(sr: ShotResult, fps: float, sub: Path) -> None:
     sr.info.update(reference_frame=int(ref_frame), camera_centre_drift_m=drift)
     cuts = hits_2d(ref, times, uv)      # cut at the hits the 2D track shows: ball3d fits flight by flight
     sr.info["hits_2d"] = len(cuts)
+    sr.hits_2d = list(cuts)
     try:
         traj = reconstruct_ball_3d(ref, times, uv, conf, events=cuts)
     except TrackError as exc:
         sr.status, sr.message = "error", f"no usable ball track ({exc})"
         return
-    ev = find_events(traj, frames, camera=ref)
-    sr.events = ev
+    ev = find_events(traj, frames, camera=ref, hits_2d_times=cuts)
+    sr.trajectory, sr.events = traj, ev
     atomic_write_bytes(sub / f"shot{sr.index}_trajectory.csv", trajectory_csv(traj).encode())
     atomic_write_bytes(sub / f"shot{sr.index}_events.csv", events_csv(ev).encode())
     sr.info.update(segments=len(traj.segments), reprojection_rms_px=traj.rms_px, hits=len(ev.hits),

@@ -46,10 +46,12 @@ Candidates, per frame. The ball is small, bright, ball coloured and moving:
   Blobs up to
   ``max_area`` px;
 - faint: a fast white ball over the floor is a pale grey streak, under
-  the white colour class. Where a track may take it (one that lost the
+  the white colour class; a fast orange one hardly raises the grey level
+  (under the motion mask). Where a track may take it (one that lost the
   ball, or follows a fast one: near it), the pixels that rose the way a
   white ball's cover raises them (every channel by a like share of its
-  room to white, ``_white_change``) make candidates too, if their patch is
+  room to white, ``_white_change``), or changed the orange way since both
+  earlier frames (``_change_colour``), make candidates too, if their patch is
   a streak (FAINT_LENGTH px long, FAINT_ELONG times longer than wide).
   A highlight sliding over a player rises that way too, so a faint
   candidate never starts a track and feeds a believed one (or a restart)
@@ -79,7 +81,9 @@ candidate c1 since and one now, c2, when c0 -> c1 fits a corner path (on
 with the track's velocity, then with c1 -> c2's; within KINK_PX, or
 KINK_SIZE times the root of c1's blob area for a big ball, plus gravity's
 drift, c0 at most KINK_BACK frames back); c1 and c2 may be taken
-back from a track of less standing. The restart keeps the track's points
+back from a track of less standing; c2 may be weak (a streak over a
+table line) only right after c1 and on a corner within KINK_PX. The
+restart keeps the track's points
 and standing, so the turned ball is reported from the second frame after
 the hit. Reporting: the best track (score: hits times colour, plus speed:
 a ball flies, a player's highlight drifts; less per miss) with MIN_HITS
@@ -436,13 +440,28 @@ class BallTracker:
 
     def _faint(self, frame, small, moving, near) -> list[_Candidate]:
         """Faint candidates: pale, elongated streaks where the pixels rose the
-        way a white ball's cover raises them (``_white_change``), inside one
-        of the circles ``near`` ((u, v, radius) px). A fast white ball washed
-        out into the floor (after a hit, a smash) is found only this way."""
-        white = _white_change(small, self._small[0]) & moving
+        way a white ball's cover raises them (``_white_change``) or changed
+        the way an orange ball's does since both earlier frames
+        (``_change_colour``), inside one of the circles ``near`` ((u, v,
+        radius) px). A fast ball washed out into the floor (after a hit, a
+        smash) is found only this way."""
+        ds = self.ds
+        hs, ws = small.shape[:2]          # only round the circles (speed): reduced-size box of them all
+        x0 = max(0, int(min(u - r for u, _, r in near) // ds))
+        y0 = max(0, int(min(v - r for _, v, r in near) // ds))
+        x1 = min(ws, int(max(u + r for u, _, r in near) // ds) + 2)
+        y1 = min(hs, int(max(v + r for _, v, r in near) // ds) + 2)
+        white = np.zeros((hs, ws), np.uint8)
+        if x1 <= x0 or y1 <= y0:
+            return []
+        box = (slice(y0, y1), slice(x0, x1))
+        now, two, one = small[box], self._small[0][box], self._small[-1][box]
+        # an orange streak over the floor raises red but hardly the grey level (under the motion
+        # mask): the orange change since both earlier frames marks it
+        white[box] = (_white_change(now, two) & moving[box]) | (_change_colour(now, two) & _change_colour(now, one))
         n, lab, stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(white, np.ones((3, 3), np.uint8)),
                                                             connectivity=8)
-        ds, out = self.ds, []
+        out = []
         for k in range(1, n):
             x, y, w, h, a = stats[k] * ds
             if not (MIN_AREA <= a <= self.max_area) or max(w, h) < FAINT_LENGTH:
@@ -573,7 +592,9 @@ class BallTracker:
         a track of less standing: the paddle the ball turned at, say). A hit
         or a bounce turns the ball at once, so c0 -> c1 is a corner: on with
         the track's velocity, then with the c1 -> c2 velocity; c1 must lie
-        within KINK_PX (plus gravity's drift over the gap) of such a path. The
+        within KINK_PX (plus gravity's drift over the gap) of such a path; a
+        weak c2 only in the frame after c1 and on a corner within KINK_PX (a
+        washed-out streak after a smash crossing a table line). The
         new track keeps the old one's points up to c0 and its standing
         (believed at once: it continues a ball); the frames between are
         bridged on the corner's path and on the chord c1 -> c2."""
@@ -591,7 +612,8 @@ class BallTracker:
                 for c1 in cb:
                     for c2 in cands:
                         if (id(c1) in used or id(c2) in used or min(c1.colour, c2.colour) < TRACK_COLOUR
-                                or c1.weak or c2.weak or not (tr.outranks(c1.owner) and tr.outranks(c2.owner))):
+                                or c1.weak or (c2.weak and index - ib > 1)
+                                or not (tr.outranks(c1.owner) and tr.outranks(c2.owner))):
                             continue
                         v = np.array([c2.u - c1.u, c2.v - c1.v]) / (index - ib)
                         speed = float(np.hypot(*v))
@@ -604,7 +626,9 @@ class BallTracker:
                         dv = tr.vel - v
                         frac = float(np.clip(r @ dv / (gap * float(dv @ dv) + 1e-9), 0.0, 1.0))
                         miss = float(np.hypot(*(r - frac * gap * dv)))
-                        if miss > max(KINK_PX, KINK_SIZE * math.sqrt(c1.area)) + 0.5 * gap * gap:
+                        # a weak c2 (a streak over a table line) only on a tight corner
+                        size = KINK_PX if c2.weak else max(KINK_PX, KINK_SIZE * math.sqrt(c1.area))
+                        if miss > size + 0.5 * gap * gap:
                             continue
                         score = c1.colour + c2.colour - 0.05 * miss
                         if best is None or score > best[0]:

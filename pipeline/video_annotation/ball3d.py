@@ -88,6 +88,7 @@ HALF_L, HALF_W = TABLE_LENGTH / 2, TABLE_WIDTH / 2
 
 MAX_STEP = 0.05          # s: longest integration step of a flight (see fly)
 MIN_OBS = 6              # observations a segment needs (9 unknowns, 2 equations each)
+MIN_OBS_SHORT = 3        # ... or, anchored at a hit (its start point known), this many (see _short_after_hit)
 KINK_WINDOW = 6          # observations on each side of a gap for the kink test
 SPIN_PRIOR = 600.0       # rad/s: one sigma of the spin prior (~100 rps, a hard loop)
 X_SCALE = np.array([0.1] * 3 + [1.0] * 3 + [100.0] * 3)  # typical sizes of the unknowns (trust region scale)
@@ -473,9 +474,12 @@ def kinks(t: np.ndarray, uv: np.ndarray, kink_px: float, w: int = KINK_WINDOW):
 
 
 def outliers(t: np.ndarray, uv: np.ndarray, limit_px: float, w: int = 5) -> np.ndarray:
-    """Isolated false detections: points off the quadratics through the w
-    observations before them and through the w after them by more than
-    limit_px both (a kink's point stays on one side's curve)."""
+    """Isolated false detections: points off the quadratics through the (up
+    to) w observations before them and through the (up to) w after them by
+    more than limit_px both (a kink's point stays on one side's curve). A
+    point with fewer than 3 observations on a side is kept: the few points
+    a track has after a stroke just before it ends sit on no curve of the
+    flight before."""
     n = len(t)
     out = np.zeros(n, bool)
     if n < 2:
@@ -483,11 +487,11 @@ def outliers(t: np.ndarray, uv: np.ndarray, limit_px: float, w: int = 5) -> np.n
     frame = float(np.median(np.diff(t)))          # time in frames: well-conditioned fits
     for j in range(n):
         devs = []
-        for side in (np.arange(j - w, j), np.arange(j + 1, j + 1 + w)):
-            if side[0] >= 0 and side[-1] < n:
+        for side in (np.arange(max(0, j - w), j), np.arange(j + 1, min(n, j + 1 + w))):
+            if len(side) >= 3:
                 c = np.polyfit((t[side] - t[j]) / frame, uv[side], 2)
                 devs.append(np.linalg.norm(c[2] - uv[j]))
-        out[j] = bool(devs) and min(devs) > limit_px
+        out[j] = len(devs) == 2 and min(devs) > limit_px
     return out
 
 
@@ -635,7 +639,33 @@ def reconstruct_ball_3d(camera: Camera, times, uv, conf=None, params: BallParams
     for a, b in zip(starts, starts[1:] + [len(obs_idx)]):
         segs += solve(a, b)
     _anchor(camera, times, uv, conf, obs_idx, segs, params, fit_spin, gate_px)
+    _short_after_hit(camera, times, uv, conf, obs_idx, segs, sorted(events or []), params, fit_spin, gate_px)
     return _assemble(camera, times, uv, obs_idx, segs, params)
+
+
+def _short_after_hit(camera, times, uv, conf, obs_idx, segs, events, params, fit_spin, gate_px) -> None:
+    """Fit, in place, a flight of MIN_OBS_SHORT..MIN_OBS-1 observations (too
+    few for a free fit: the shot cuts away, or the clip ends, soon after a
+    stroke) that starts at a given hit time right after a good flight: the
+    ball leaves the paddle where the good flight puts it at the hit, so that
+    point anchors it (``_anchored_fit``) and the velocity is what the few
+    observations fix."""
+    for n in range(1, len(segs)):
+        a, b, f = segs[n]
+        g = segs[n - 1][2]
+        if f is not None or b - a < MIN_OBS_SHORT or g is None or not g.good:
+            continue
+        i = obs_idx[a:b]
+        prev_last = obs_idx[segs[n - 1][1] - 1]
+        hit = [te for te in events if times[prev_last] <= te <= times[i[0]]]
+        if not hit or times[i[0]] - times[prev_last] > MEET_GAP_S:
+            continue
+        t_g = times[obs_idx[segs[n - 1][0]]]
+        point = fly(g.state, np.array([0.0, hit[0] - t_g]), params)[0][0, -1]
+        fit = _anchored_fit(camera, times, uv, conf, i, None, hit[0], point, params, fit_spin, gate_px)
+        if fit is not None:
+            log.debug("samples %d-%d: a short flight anchored at the hit at %.3f s", i[0], i[-1], hit[0])
+            segs[n][2] = fit
 
 
 def _anchor(camera, times, uv, conf, obs_idx, segs, params, fit_spin, gate_px) -> None:
@@ -681,7 +711,8 @@ def _anchored_fit(camera, times, uv, conf, i, free, t_meet, point, params, fit_s
     pr = _Problem(camera, times[i[0]:i[-1] + 1] - times[i[0]], i - i[0], uv[i], conf[i], params, fit_spin,
                   anchor=(dt, point))
     tau = times[i] - times[i[0]]
-    for x0 in (_guess_pinned(camera, tau, _rays(camera, uv[i]), False, (dt, point)), free.state):
+    for x0 in (_guess_pinned(camera, tau, _rays(camera, uv[i]), False, (dt, point)),
+               None if free is None else free.state):
         if not _plausible(camera, x0):
             continue
         fit = _fit(pr, x0, gate_px)

@@ -25,7 +25,10 @@ frame each side, its point the midpoint of the two there. The boundary is
                 in 3D; the contact point then comes from the flight whose
                 depth a bounce pins (``Hit.image_only``);
     a bounce    when the meeting point is at the table top (z < BOUNCE_Z, over
-                the table) with vz turning from down to up and no reversal;
+                the table) with vz turning from down to up, whatever vx does;
+                no stroke meets the ball at the table top, so a meeting there
+                is never a hit (a reversal there is a flight off in depth, as
+                end-on views give; checked first);
     neither     otherwise (a cut of the fit, or two flights that do not meet,
                 e.g. across a long gap): logged, no event; unless (given
                 ``hits_2d_times``, the 2D track's hits) the 2D track shows a
@@ -33,6 +36,11 @@ frame each side, its point the midpoint of the two there. The boundary is
                 leaves one flight fitted off, so the hit is the 2D one, at
                 its time (where the image flights meet), its point and the
                 striker from the better-fitted flight (``Hit.image_only``).
+A hit of the flights takes the time of a 2D hit within SNAP_2D frames of it:
+the image's turn is measured, while two flights poorly fixed in depth (an
+end-on view) may meet a frame off. Given ``hits_2d_times``, an image-only
+hit needs such a 2D hit (flights that miss each other in 3D and only cross
+in the image, with no turn in the track there, are a depth-poor fit).
 The striker of a hit is the player at the end the ball leaves from: side -1
 (x < 0) when the outgoing vx > 0, else +1.
 
@@ -73,7 +81,11 @@ RK4_STEP = 1 / 240       # s: step of the short flight extensions
 REVERSE_SHARE = 0.2      # a 2D hit: motion along the table axis this share of the speed, both sides
 END_MARGIN = 0.1         # m: an end-on kink whose table point is this far beyond an end line is a hit
 MAX_2D_GAP = 5           # frames: the 2D fallback of a hit spans at most this gap
-NEAR_HIT_X = 1.1         # m: an end-on near hit's table point lies at |x| >= this
+SNAP_2D = 1.5            # frames: a hit of the flights takes the time of a 2D hit this near it
+NEAR_HIT_X = 0.8         # m: an end-on near hit's table point lies at |x| >= this
+BREAK_PX = 1.5           # px: a stretch of the 2D track one smooth curve leaves this RMS ...
+BREAK_RATIO = 1.3        # ... this many times that of two curves joined at a point has a break there
+BREAK_SIDE = 4           # observations on each side of a break
 
 
 @dataclasses.dataclass
@@ -126,8 +138,12 @@ def hits_2d(camera, times, uv, kink_px: float = 8.0) -> list[float]:
     """Hit times seen in the 2D track alone, to cut it before the 3D fit.
 
     Candidates are the kinks of the track (``ball3d.kinks``: the velocities of
-    the local quadratics either side differ by more than kink_px per frame);
-    P is where the kink's ray meets the table plane. A kink is a hit when
+    the local quadratics either side differ by more than kink_px per frame)
+    and, between them, its breaks (``_breaks``: where one smooth curve
+    through a stretch fits far worse than two that meet; a slow push at the
+    far end of an end-on view turns the ball by a few px per frame only,
+    under kink_px, and a kink's local curves straddle the bounce before it).
+    P is where the candidate's ray meets the table plane. A candidate is a hit when
       side view (the image shows the long axis apart from the vertical): the
         image motion along that axis reverses, each side moving along it at
         least REVERSE_SHARE of its own speed;
@@ -135,23 +151,31 @@ def hits_2d(camera, times, uv, kink_px: float = 8.0) -> list[float]:
         beyond an end line (more than END_MARGIN) or there is none (no bounce
         projects there: the far player's hits), or P is on the camera's half
         near its end line (|x| >= NEAR_HIT_X: the near player's contact, 0.2-
-        0.3 m above the table behind the line, projects there; bounces land
-        mostly nearer the net) and the ball turns from coming towards the
-        camera to going away (REVERSE_SHARE of its speed; a bounce keeps
-        coming, except a serve's own bounce). A deep bounce taken for a hit
-        only adds a cut: events.find_events still calls it a bounce.
-    The time is where the two sides' local curves meet in the gap
-    (``_meet_time``), not the gap's middle."""
+        0.3 m above the table behind the line, projects there) and the ball
+        turns from coming towards the camera to going away, faster than it
+        came (and REVERSE_SHARE of its speed): a bounce keeps coming, its rise
+        alone moving it up the image, slower than it came; a stroke sends it
+        away. A deep bounce taken for a hit only adds a cut (events.find_events
+        still calls it a bounce) or, with the 2D fallback there, a hit.
+    A kink's time and point are where the two sides' local curves meet in
+    the gap (``_meet_time``), not the gap's middle; a break's where its two
+    curves join."""
     times = np.asarray(times, float)
     uv = np.asarray(uv, float)
     seen = np.flatnonzero(np.isfinite(uv).all(1))
     if len(seen) < 2 * KINK_WINDOW:
         return []
     t, p = times[seen], uv[seen]
+    frame = float(np.median(np.diff(t)))
+    ks = kinks(t, p, kink_px)
+    found = [(*_meet_time(t, p, j), vb, va) for j, _, vb, va in ks]
+    cuts = [j + 1 for j, *_ in ks]
+    for lo, hi in zip([0] + cuts, cuts + [len(t)]):
+        found += _breaks(t, p, lo, hi, frame)
     out = []
     cx = camera.centre[0]
-    for j, _, vb, va in kinks(t, p, kink_px):
-        P, ax, up = _image_axes(camera, p[j])
+    for tau, at, vb, va in found:
+        P, ax, up = _image_axes(camera, at)
         if ax is None:
             continue
         if abs(ax @ up) <= 0.5:          # the view shows the long axis: a reversal along it
@@ -162,17 +186,87 @@ def hits_2d(camera, times, uv, kink_px: float = 8.0) -> list[float]:
             away = -np.sign(cx) * ax     # image direction of moving away from the camera
             beyond = P is None or abs(P[0]) > HALF_L + END_MARGIN
             near = P is not None and np.sign(P[0]) == np.sign(cx) and NEAR_HIT_X <= abs(P[0]) <= HALF_L + END_MARGIN
-            turn = float(vb @ away) < 0 < float(va @ away) and float(va @ away) > REVERSE_SHARE * np.linalg.norm(va)
+            came, goes = float(vb @ away), float(va @ away)
+            turn = came < 0 < goes and goes > max(REVERSE_SHARE * np.linalg.norm(va), -came)
             hit = beyond or (near and turn)
         if hit:
-            out.append(_meet_time(t, p, j))
+            out.append(tau)
+    return sorted(out)
+
+
+def _breaks(t, p, lo, hi, frame) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
+    """Breaks of the 2D track in observations lo..hi-1 (no kink inside):
+    (time, image point, velocity before, after (px per frame)), recursively.
+    A break is where quadratics that join there (same point, velocities
+    free: ``_joined``) fit the stretch best; there is one when a single cubic
+    through the stretch leaves an RMS of at least BREAK_PX and BREAK_RATIO
+    times the joined curves' (a flight, even in perspective, is smooth over
+    a stretch between events), with BREAK_SIDE observations on each side.
+    One break first; if that does not explain the stretch, two (a hit and a
+    bounce the kink test missed, close together); the pieces are searched again."""
+    if hi - lo < 2 * BREAK_SIDE:
+        return []
+    tt, pp = t[lo:hi], p[lo:hi]
+    s = (tt - tt.mean()) / frame
+    cubic = np.stack([np.ones_like(s), s, s * s, s ** 3], 1)
+    rms_one = math.sqrt(float(np.sum((cubic @ np.linalg.lstsq(cubic, pp, rcond=None)[0] - pp) ** 2)) / len(tt))
+    if rms_one < BREAK_PX:
+        return []
+    n, m = len(tt), BREAK_SIDE
+    mids = 0.5 * (tt[:-1] + tt[1:])           # mids[g]: the gap after observation g
+
+    def fine(taus, k):
+        """taus with the k-th moved to its best place (a twentieth of a frame) in its gap."""
+        g = int(np.searchsorted(tt, taus[k])) - 1
+        grid = tt[g] + (tt[g + 1] - tt[g]) * np.arange(1, 20) / 20
+        rss = [_joined(tt, pp, [*taus[:k], x, *taus[k + 1:]], frame)[0] for x in grid]
+        return [*taus[:k], float(grid[int(np.argmin(rss))]), *taus[k + 1:]]
+
+    g1 = min(range(m - 1, n - m), key=lambda g: _joined(tt, pp, [mids[g]], frame)[0])
+    taus = fine([mids[g1]], 0)
+    rss, breaks = _joined(tt, pp, taus, frame)
+    if rms_one < BREAK_RATIO * math.sqrt(rss / n) and n >= 3 * m:
+        pairs = [(g, h) for g in range(m - 1, n - 2 * m) for h in range(g + m, n - m)]
+        g, h = min(pairs, key=lambda gh: _joined(tt, pp, [mids[gh[0]], mids[gh[1]]], frame)[0])
+        taus = fine(fine([mids[g], mids[h]], 0), 1)
+        rss, breaks = _joined(tt, pp, taus, frame)
+    if rms_one < BREAK_RATIO * math.sqrt(rss / n):
+        return []
+    cuts = [lo + int(np.searchsorted(tt, x)) for x in taus]       # first observation after each break
+    out = _breaks(t, p, lo, cuts[0], frame)
+    for k, br in enumerate(breaks):
+        out += [br] + _breaks(t, p, cuts[k], cuts[k + 1] if k + 1 < len(cuts) else hi, frame)
     return out
 
 
-def _meet_time(t, p, j, w: int = KINK_WINDOW) -> float:
+def _joined(tt, pp, taus, frame):
+    """(residual sum of squares, breaks) of quadratics joined at the times
+    taus (same point there, a velocity jump): a quadratic plus, per break, a
+    truncated line and square (s - s_k)+ and (s - s_k)+^2, s in frames.
+    Each break: (time, point, velocity before, after (px per frame))."""
+    s = (tt - tt[0]) / frame
+    sk = [(x - tt[0]) / frame for x in taus]
+    cols = [np.ones_like(s), s, s * s]
+    for x in sk:
+        r = np.maximum(s - x, 0.0)
+        cols += [r, r * r]
+    A = np.stack(cols, 1)
+    c = np.linalg.lstsq(A, pp, rcond=None)[0]
+    rss = float(np.sum((A @ c - pp) ** 2))
+    out = []
+    for k, x in enumerate(sk):
+        before = c[1] + 2 * c[2] * x + sum(c[3 + 2 * i] + 2 * c[4 + 2 * i] * (x - sk[i]) for i in range(k))
+        point = c[0] + c[1] * x + c[2] * x * x + sum(c[3 + 2 * i] * (x - sk[i]) + c[4 + 2 * i] * (x - sk[i]) ** 2
+                                                     for i in range(k))
+        out.append((float(taus[k]), point, before, before + c[3 + 2 * k]))
+    return rss, out
+
+
+def _meet_time(t, p, j, w: int = KINK_WINDOW) -> tuple[float, np.ndarray]:
     """Where the flights either side of gap j (between observations j and
     j + 1) meet in the image: the time in the gap at which the quadratics
-    through the w observations on each side come closest. A hit turns the
+    through the w observations on each side come closest, and the image
+    point there (the middle of the two curves). A hit turns the
     ball at once, so this is the contact time even when the ball is lost for
     a few frames after it (a washed-out streak), where the gap's middle
     would be late."""
@@ -186,7 +280,8 @@ def _meet_time(t, p, j, w: int = KINK_WINDOW) -> float:
         c = np.polyfit((t[side] - t[j]) / frame, p[side], deg)
         curves.append(np.stack([np.polyval(c[:, k], (tau - t[j]) / frame) for k in range(2)], axis=1))
     gap = np.linalg.norm(curves[0] - curves[1], axis=1)
-    return float(tau[int(np.argmin(gap))])
+    k = int(np.argmin(gap))
+    return float(tau[k]), 0.5 * (curves[0][k] + curves[1][k])
 
 
 def _image_axes(camera, uv):
@@ -314,6 +409,11 @@ def classify_boundary(point, dist, vel_in, vel_out, image_only=False) -> tuple[s
     """("hit" | "bounce" | "none", reason) of a segment boundary (rule in the module docstring)."""
     reverse = vel_in[0] * vel_out[0] < 0 and min(abs(vel_in[0]), abs(vel_out[0])) >= MIN_VX
     on_table = point[2] < BOUNCE_Z and abs(point[0]) <= HALF_L + 0.05 and abs(point[1]) <= HALF_W + 0.05
+    if on_table and (dist <= MAX_MEET_M or image_only):
+        # no stroke meets the ball at the table top: a reversal there is a flight off in depth (end-on)
+        if vel_in[2] < 0 < vel_out[2]:
+            return "bounce", "meets on the table top, vz turns up"
+        return "none", "meets at the table top, where no stroke is played"
     if image_only and reverse:
         return "hit", f"motion along the table reverses; the flights meet in the image only ({dist:.2f} m apart)"
     if dist > MAX_MEET_M:
@@ -337,6 +437,7 @@ def find_events(traj: Trajectory, frames=None, params: BallParams | None = None,
     frames = None if frames is None else np.asarray(frames)
     seen_2d = np.asarray([] if hits_2d_times is None else hits_2d_times, float)
     hits, bounces, rejected = [], [], []
+    frame = float(np.median(np.diff(times))) if len(times) > 1 else 0.02
     for k in range(len(traj.segments) - 1):
         m = _meet(traj, k, params, camera)
         if m is None:
@@ -345,7 +446,14 @@ def find_events(traj: Trajectory, frames=None, params: BallParams | None = None,
             continue
         t, point, dist, vin, vout, image_only = m
         kind, reason = classify_boundary(point, dist, vin, vout, image_only)
+        near = seen_2d[np.abs(seen_2d - t) <= SNAP_2D * frame] if len(seen_2d) else seen_2d
+        if kind == "hit" and image_only and hits_2d_times is not None and not len(near):
+            # flights that miss each other in 3D and only cross in the image, with no turn in the
+            # 2D track there: a depth-poor (end-on) fit, not a stroke
+            kind, reason = "none", reason + "; no hit in the 2D track there"
         if kind == "hit":
+            if len(near):         # the image's turn is measured; two flights off in depth may meet a frame off
+                t = float(near[np.argmin(np.abs(near - t))])
             hits.append(Hit(t, _frame_at(t, times, frames), point, vin, vout,
                             traj.segments[k + 1].state[6:9].copy(), -1 if vout[0] > 0 else 1, k, k + 1, dist,
                             image_only))
