@@ -269,7 +269,8 @@ def test_bc_weight_adds_the_reference_regression_to_ppo(library):
 
 def test_reference_action_labels_the_state_the_action_answers(library):
     motions = M.MotionSet.load(library)
-    cfg = I.ImitationConfig(latent_dim=8, latent_mode="clip", hold_prob=0.5, hold_steps=(2, 4), episode_steps=1000)
+    cfg = I.ImitationConfig(latent_dim=8, latent_mode="clip", hold_prob=0.5, hold_steps=(2, 4), episode_steps=1000,
+                            bc_source="rollout")
     task = I.ImitationTask(motions, EnvConfig(num_envs=6, nthread=1), cfg, seed=1)
     task.reset()
     seen_hold = seen_play = False

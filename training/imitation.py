@@ -115,7 +115,8 @@ class ImitationConfig:
         bad = set(self.track_joints) - set(humanoid.JOINT_NAMES)
         if bad:
             raise ValueError(f"imitation: track_joints {sorted(bad)} are not joints of the humanoid")
-        if (self.track_weight or self.bc_steps or self.bc_weight or self.dagger_rounds) and self.latent_mode != "clip":
+        uses_clip = self.track_weight or self.bc_steps or self.bc_weight or self.dagger_rounds or self.bc_source == "rollout"
+        if uses_clip and self.latent_mode != "clip":
             raise ValueError("imitation: track_weight, bc_* and dagger_* need latent_mode 'clip' (the clip is the latent's)")
         if self.bc_source not in ("reference", "rollout"):
             raise ValueError(f"imitation: bc_source {self.bc_source!r} is not 'reference' or 'rollout'")
@@ -287,7 +288,8 @@ class ImitationTask:
         return ((q - self.act_offset) / self.act_scale).clamp(-1, 1)
 
     def step(self, action: torch.Tensor):
-        ref_action = self.reference_action() if self.cfg.latent_mode == "clip" else None
+        # the DAgger label, only where it is used (every step would store 31 numbers per sample)
+        ref_action = self.reference_action() if self.cfg.bc_source == "rollout" else None
         targets = self.act_offset + self.act_scale * action.detach().cpu()
         z_used = self.z.clone()
         res = self.env.step(targets)
