@@ -36,15 +36,14 @@ class Replay:
     frame under the hold latent, then one frame per call (control step) once a
     clip's anchor comes."""
 
-    def __init__(self, motions: MotionSet, hold: torch.Tensor, anchors: torch.Tensor):
-        self.motions, self.hold, self.anchors = motions, hold, anchors
-        self.hold_latent = hold
+    def __init__(self, motions: MotionSet, hold_latent: torch.Tensor):
+        self.motions, self.hold_latent = motions, hold_latent
 
     def start(self, k: int) -> None:
         self.k, self.frame = k, 0
 
     def __call__(self, s: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        if not torch.allclose(z[0], self.hold):
+        if not torch.allclose(z[0], self.hold_latent):
             self.frame = min(self.frame + 1, int(self.motions.last[self.k]))
         q = self.motions.motions[self.k].dof_pos[self.frame]
         return torch.tensor(q, dtype=torch.float32).expand(len(s), -1)
@@ -67,19 +66,17 @@ def main() -> int:
         return 2
     n = a.launches
     task_cfg = BC.ControlConfig()
-    replay = None
-    if a.expert:
+    ms = None
+    if a.expert or a.start == "ready":   # the policy's reference clips
         ms = MotionSet.load(cfg["motions"])
         ms = ms if art.meta["skill"] == "universal" else ms.subset([art.meta["skill"]])
-        replay = Replay(ms, pi.hold_latent, anchors)
+    replay = Replay(ms, pi.hold_latent) if a.expert else None
     task = BC.BallControlTask(EnvConfig(num_envs=n, nthread=2, opponent=False), task_cfg,
                               replay or pi, disc, seed=0)
     launches = BC.eval_launches(n, 12345, task_cfg, task.env.ball.params)
     ready = None
     if a.start == "ready":
-        ms = MotionSet.load(cfg["motions"])
-        first = (ms if art.meta["skill"] == "universal" else ms.subset([art.meta["skill"]])).motions[0]
-        ready = [np.repeat(getattr(first, k)[:1], n, 0) for k in STATE_KEYS]
+        ready = [np.repeat(getattr(ms.motions[0], k)[:1], n, 0) for k in STATE_KEYS]
 
     def hits(k: int, delay: int) -> np.ndarray:
         task.fixed = launches
