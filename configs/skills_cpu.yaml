@@ -48,7 +48,7 @@ imitation:
     # diversity stay as the SPEC.
     latent_mode: clip
     anchor_noise: 0.4         # z = anchor + noise: the policy sees a neighbourhood of each anchor
-    anchor_spread: 0.3        # anchors 17 deg about one direction, 0.41 apart: within a ball
+    anchor_spread: 0.3        # anchors 17 deg about one direction, 0.40 apart: within a ball
                               # control's exploration (std 0.1 per dimension) of the hold latent
                               # (at spread 1.0, 1.0 apart, its noise never reached a stroke)
     track_weight: 5.0
@@ -59,7 +59,8 @@ imitation:
     bc_steps: 1000
     bc_lr: 0.001
     bc_source: rollout        # DAgger: reference states alone teach no recovery (0.27-0.30 rad
-                              # off the strokes; the reference PD targets replayed track to 0.10)
+                              # off the strokes; the reference PD targets replayed track to 0.105,
+                              # bench/reference_replay.py)
     dagger_rounds: 12         # 12 x 64 steps x 64 worlds = 49k labelled states: 0.40 -> 0.18 rad
     dagger_steps: 64
     bc_weight: 100.0          # the regression in every PPO minibatch: without it PPO trades
