@@ -212,18 +212,22 @@ def test_find_events_falls_back_on_the_2d_hit(side_rally, monkeypatch):
     assert len(E.find_events(moved, r["frames"], camera=SIDE, hits_2d_times=[t2d]).hits) == len(plain.hits)
 
 
+def _annotated(tmp_path_factory, name, **clip):
+    """A 960 x 540 fixture clip through the annotate chain: (truth, VideoResult, evaluation)."""
+    from pipeline.fixtures.video import make_broadcast_clip
+    from pipeline.video_annotation import annotate as AN
+    d = tmp_path_factory.mktemp(name)
+    truth = make_broadcast_clip(d, size=(960, 540), show_progress=False, **clip)
+    vr = AN.annotate_video(truth.video, d / "out")
+    return truth, vr, AN.evaluate(vr, truth)
+
+
 @pytest.fixture(scope="session")
 def sample_annotated(tmp_path_factory):
     """The make-annotate sample's rally (side view, 6 s, seed 0, a cut to a
     close-up; at 960 x 540 for speed, where it scores as at 720p) through the
     annotate chain, evaluated against its truth."""
-    from pipeline.fixtures.video import make_broadcast_clip
-    from pipeline.video_annotation import annotate as AN
-    d = tmp_path_factory.mktemp("events_sample")
-    truth = make_broadcast_clip(d, view="side", size=(960, 540), seconds=6.0, seed=0, cut=True,
-                                show_progress=False)
-    vr = AN.annotate_video(truth.video, d / "out")
-    return truth, vr, AN.evaluate(vr, truth)
+    return _annotated(tmp_path_factory, "events_sample", view="side", seconds=6.0, seed=0, cut=True)
 
 
 def test_hits_within_one_frame_on_the_sample(sample_annotated):
@@ -286,13 +290,7 @@ def end_on_annotated(tmp_path_factory):
     """End-on view, seed 1 (orange ball), 2.5 s, no cut, 960 x 540: a far push
     (a slow turn: no kink), a near drive whose contact projects onto the
     table at |x| ~ 1 m and a far push near the end, through the annotate chain."""
-    from pipeline.fixtures.video import make_broadcast_clip
-    from pipeline.video_annotation import annotate as AN
-    d = tmp_path_factory.mktemp("events_end_on")
-    truth = make_broadcast_clip(d, view="end", size=(960, 540), seconds=2.5, seed=1, cut=False,
-                                show_progress=False)
-    vr = AN.annotate_video(truth.video, d / "out")
-    return truth, vr, AN.evaluate(vr, truth)
+    return _annotated(tmp_path_factory, "events_end_on", view="end", seconds=2.5, seed=1, cut=False)
 
 
 def test_end_on_hits_within_one_frame(end_on_annotated):
