@@ -28,7 +28,7 @@ os.environ.setdefault("TT_PROGRESS", "0")
 
 import numpy as np  # noqa: E402
 
-from pipeline.fixtures.video import load_truth, make_broadcast_clip  # noqa: E402
+from pipeline.fixtures.video import cached_clip  # noqa: E402
 from pipeline.video_annotation.ball2d import f1_of, track_ball, track_counts  # noqa: E402
 from pipeline.video_annotation.video_io import open_video  # noqa: E402
 
@@ -36,12 +36,8 @@ FAR_PX = 20.0
 
 
 def clip(cache: Path, view: str, seed: int, seconds: float):
-    name = f"{view}_s{seed}_{seconds:g}s"
-    path = cache / f"{name}.truth.json"
-    if path.is_file():
-        return load_truth(path)
-    return make_broadcast_clip(cache, name=name, view=view, seconds=seconds, seed=seed, cut=True,
-                               show_progress=False)
+    return cached_clip(cache, f"{view}_s{seed}_{seconds:g}s", view=view, seconds=seconds, seed=seed, cut=True,
+                       show_progress=False)
 
 
 def main() -> int:

@@ -50,7 +50,7 @@ os.environ.setdefault("TT_PROGRESS", "0")
 import numpy as np  # noqa: E402
 
 from core.log import setup_logging  # noqa: E402
-from pipeline.fixtures.video import TruthError, load_truth, make_broadcast_clip  # noqa: E402
+from pipeline.fixtures.video import cached_clip  # noqa: E402
 from pipeline.video_annotation import annotate as AN  # noqa: E402
 from pipeline.video_annotation.ball3d import MIN_OBS  # noqa: E402
 
@@ -61,17 +61,9 @@ def clip_name(view: str, seed: int, seconds: float, height: int) -> str:
 
 def get_clip(work: Path, clips: Path | None, view: str, seed: int, seconds: float, height: int):
     """The clip's truth: from --clips or the work cache where present, else generated into the cache."""
-    name = clip_name(view, seed, seconds, height)
-    for folder in [d for d in (clips, work / "clips") if d is not None]:
-        path = folder / f"{name}.truth.json"
-        if path.is_file():
-            try:
-                return load_truth(path)
-            except TruthError as exc:
-                print(f"# {exc}: generating the clip instead")
     width = int(round(height * 16 / 9 / 2)) * 2
-    return make_broadcast_clip(work / "clips", name=name, view=view, size=(width, height), seconds=seconds,
-                               seed=seed, cut=True, show_progress=False)
+    return cached_clip(work / "clips", clip_name(view, seed, seconds, height), reuse=[clips] if clips else [],
+                       view=view, size=(width, height), seconds=seconds, seed=seed, cut=True, show_progress=False)
 
 
 def counted_hits(truth) -> tuple[list[dict], list[dict]]:

@@ -135,7 +135,7 @@ def main(argv=None) -> int:
         return 0
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("TT_PROGRESS", "0")
-    from pipeline.fixtures.video import TruthError, load_truth, make_broadcast_clip
+    from pipeline.fixtures.video import cached_clip
 
     tmp = tempfile.TemporaryDirectory()
     work = args.keep or Path(tmp.name)
@@ -146,16 +146,8 @@ def main(argv=None) -> int:
     print(f"{'clip':<22}{'stage':<10}{'frames':>7}{'best s':>9}{'cpu s':>8}{'frames/s':>10}{'peak MB':>9}"
           f"{'base MB':>9}")
     for sec in args.seconds:
-        name = f"side_720p_{sec:g}s"
-        truth = None
-        if args.clips and (args.clips / f"{name}.truth.json").is_file():
-            try:
-                truth = load_truth(args.clips / f"{name}.truth.json")
-            except TruthError as exc:
-                print(f"{exc}: generating the clip instead")
-        if truth is None:
-            truth = make_broadcast_clip(work / "clips", name=name, view="side", size=(1280, 720),
-                                        seconds=sec, seed=0, cut=True)
+        truth = cached_clip(work / "clips", f"side_720p_{sec:g}s", reuse=[args.clips] if args.clips else [],
+                            view="side", size=(1280, 720), seconds=sec, seed=0, cut=True)
         for kind in ("chain", "annotate"):
             best = None
             for r in range(args.rounds):

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from data_schemas.skills import SKILLS
+from pipeline.fixtures import video as V
 from pipeline.fixtures.video import (SCHEMA, ClipTruth, TruthError, load_truth, main, make_broadcast_clip,
                                      simulate_rally)
 from pipeline.video_annotation.camera import TABLE_KEYPOINTS
@@ -409,6 +410,19 @@ def test_load_truth_bad_input(tiny_pair, tmp_path):
         load_truth(p)
     # the .mp4 path finds its truth
     assert load_truth(truth.video).name == truth.name
+
+
+def test_cached_clip_reuses_a_valid_truth_and_renders_past_a_broken_one(tiny_pair, tmp_path, monkeypatch):
+    a = tiny_pair[0]
+    name = a.path.name[:-len(".truth.json")]
+    json_path = copy_clip(a, tmp_path / "reuse")
+    rendered = []
+    monkeypatch.setattr(V, "make_broadcast_clip", lambda out, name, **kw: rendered.append((out, name, kw)) or "new")
+    got = V.cached_clip(tmp_path / "out", name, reuse=[tmp_path / "reuse"], view="side", seed=5)
+    assert not rendered and got.path == json_path and np.array_equal(got.arrays["ball_pos"], a.arrays["ball_pos"])
+    json_path.write_text("")                          # broken: rendered anew into out_dir, with the arguments
+    assert V.cached_clip(tmp_path / "out", name, reuse=[tmp_path / "reuse"], view="side", seed=5) == "new"
+    assert rendered == [(tmp_path / "out", name, {"view": "side", "seed": 5})]
 
 
 def test_cli(tmp_path, capsys):
