@@ -403,7 +403,10 @@ def dagger(ppo: PPO, task: ImitationTask, cfg: ImitationConfig, seed: int = 0) -
     mean joint error and falls per world-second, and the pool size."""
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(ppo.policy.parameters(), lr=cfg.bc_lr)
-    pool_obs, pool_act, errs, falls = [], [], [], []
+    n = task.num_envs
+    size = cfg.dagger_rounds * cfg.dagger_steps * n          # the pool, filled round by round
+    pool_obs, pool_act = torch.empty(size, task.obs_dim), torch.empty(size, task.act_dim)
+    filled, errs, falls = 0, [], []
     obs = task.reset()
     for _ in range(cfg.dagger_rounds):
         err, fell = [], 0.0
@@ -411,21 +414,20 @@ def dagger(ppo: PPO, task: ImitationTask, cfg: ImitationConfig, seed: int = 0) -
             for _ in range(cfg.dagger_steps):
                 ppo.norm.update(obs)
                 nxt, _, term, _, info = task.step(ppo.policy.dist(ppo.norm(obs)).sample())
-                pool_obs.append(obs)
-                pool_act.append(info["ref_action"])
+                pool_obs[filled:filled + n], pool_act[filled:filled + n] = obs, info["ref_action"]
+                filled += n
                 err.append(info["track_err"].mean().item())
                 fell += (term & ~info["off_track"]).float().sum().item()
                 obs = nxt
         errs.append(float(np.mean(err)))
-        falls.append(fell / (task.num_envs * cfg.dagger_steps * task.env.control_dt))
-        x, y = torch.cat(pool_obs), torch.cat(pool_act)
+        falls.append(fell / (n * cfg.dagger_steps * task.env.control_dt))
         for _ in range(cfg.bc_steps):
-            idx = torch.randint(0, len(x), (min(1024, len(x)),), generator=gen)
-            loss = (ppo.policy(ppo.norm(x[idx])) - y[idx]).pow(2).mean()
+            idx = torch.randint(0, filled, (min(1024, filled),), generator=gen)
+            loss = (ppo.policy(ppo.norm(pool_obs[idx])) - pool_act[idx]).pow(2).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-    return {"track_error_rad": errs, "falls_per_s": falls, "samples": sum(len(o) for o in pool_obs)}
+    return {"track_error_rad": errs, "falls_per_s": falls, "samples": filled}
 
 
 @torch.no_grad()
