@@ -6,7 +6,8 @@ Three panels from RUN/imitation/<skill>/summary.yaml and RUN/tb/<skill>/: the jo
 tracking error of the DAgger rounds' rollouts (bc_source rollout) and of the PPO
 updates' rollouts, with the deterministic evaluations (untrained, warm start, after
 PPO) as markers; the episode length of the PPO rollouts; the held-out D_test score
-of the three evaluations. Prints the figures it plots.
+of the three evaluations. Prints the figures it plots (and each evaluation's
+tracking reward, where the run's evaluation reported it).
 """
 from __future__ import annotations
 
@@ -50,7 +51,8 @@ def main() -> int:
     _, length = scalars(a.run / "tb" / a.skill, f"{a.skill}/episode_length")
     evals = [(k, d) for k, d in (("untrained", before), ("warm start", warm), ("after PPO", after)) if "track_error_rad" in d]
     for k, d in evals:
-        print(f"{k:11s} track error {d['track_error_rad']:.3f} rad, D_test {d.get('d_test_score', float('nan')):.4f}, "
+        print(f"{k:11s} track error {d['track_error_rad']:.3f} rad, tracking reward "
+              f"{d.get('track_reward', float('nan')):.3f}, D_test {d.get('d_test_score', float('nan')):.4f}, "
               f"falls {d.get('falls_per_s', float('nan')):.4f}/s")
     if rounds.size:
         print("DAgger rounds' rollout track error:", " ".join(f"{v:.3f}" for v in rounds))
