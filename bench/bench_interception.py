@@ -6,8 +6,8 @@ Full physics (TableTennisEnv, 30 Hz control), one random launch per world, the
 skill commanded, landing targets uniform on the far half. Printed:
 
 reach      per ball, when the plan freezes (0.15 s before the contact), the paddle IK's
-           residual at the planned contact from the ready posture; "reachable" = under
-           3 cm. Paddle hits among reachable and unreachable balls.
+           residual at the planned contact from the controller's contact posture (the
+           reach map's stored posture polished); "reachable" = under 3 cm. Paddle hits among reachable and unreachable balls.
 tracking   the paddle's distance to the planned contact at the control step closest
            to the contact time (balls whose plan held to the contact).
 cost       ms per plan for one ball (training.skills.interception.planner.plan), beside
@@ -62,7 +62,8 @@ def main(argv=None) -> int:
         for i in np.flatnonzero(ctrl.have_plan & np.isnan(residual) & (ctrl.plan_time - ctrl.clock < 0.15)):
             rot = state["mat"][i, 0]
             contact = rot.T @ (ctrl.point[i] - state["pos"][i, 0])
-            residual[i] = ctrl.ik.solve(contact, rot.T @ ctrl.normal[i] * ctrl.face[i], ctrl.ready, iters=30)[1]
+            posture = ctrl.contact_posture(i, state["pos"][i, 0], rot)
+            residual[i] = np.linalg.norm(ctrl.ik.paddle_pose(posture)[0] - contact)
         t = time.perf_counter()
         action = ctrl.act(env.observe()[0], command, target)
         step_s += time.perf_counter() - t

@@ -156,3 +156,23 @@ def test_ready_stance_and_lean_stay_balanced():
         heights[name] = env.state()[0]["pos"][0, 0, 2] - scene.FLOOR_Z
     assert heights["athletic"] > 0.75 and heights["straight"] > 0.85      # both standing
     assert heights["straight"] - heights["athletic"] > 0.02               # the knees bend
+
+
+def test_plan_tries_another_contact_when_the_first_has_no_landing(params, monkeypatch):
+    rng = np.random.default_rng(5)
+    n = 48
+    pos, vel, spin = launch.LaunchDistribution().sample(rng, n, params)
+    root = np.tile([-scene.PLAYER_DISTANCE, 0.0, 0.17], (n, 1))
+    mat = np.tile(np.eye(3), (n, 1, 1))
+    targets = np.stack([rng.uniform(0.35, 1.05, n), rng.uniform(-0.5, 0.5, n)], 1)
+    skills = [SKILLS[i % len(SKILLS)] for i in range(n)]
+    with_retries = planner.plan(pos, vel, spin, root, mat, skills, targets, params)
+    monkeypatch.setattr(planner, "RETRIES", 0)
+    first_only = planner.plan(pos, vel, spin, root, mat, skills, targets, params)
+    lands, lands_first = (~np.isnan(p.predicted_landing[:, 0]) for p in (with_retries, first_only))
+    # every ball that landed on its first choice keeps that choice; some more land now
+    assert (lands >= lands_first).all() and lands.sum() >= lands_first.sum() + 3
+    same = lands_first
+    np.testing.assert_array_equal(with_retries.time[same], first_only.time[same])
+    changed = lands & ~lands_first
+    assert (np.abs(with_retries.time[changed] - first_only.time[changed]) > planner.RETRY_GAP * planner.PREDICT_DT - 1e-9).all()

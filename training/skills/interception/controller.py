@@ -22,7 +22,7 @@ import torch
 
 from data_schemas.skills import SKILLS
 from training.skills.interception import planner, reach
-from training.skills.interception.paddle_ik import PaddleIK
+from training.skills.interception.paddle_ik import CHAIN_INDEX, NORMAL_WEIGHT, PaddleIK
 from training.skills.interception.tracking import PaddleTracker
 from world import humanoid, scene
 from world.referee import AGENT
@@ -42,6 +42,8 @@ class StrokeTiming:
     match_velocity: float = 0.1  # s either side of the contact where the tracker matches the blade velocity too
 
 
+CONTACT_IK_ITERS = 20     # the two best starts, solved to the end
+SCREEN_IK_ITERS = 4       # every start, to rank them
 READY_NORMAL = np.array([1.0, 0.0, 0.0])    # the forehand face looks at the table
 # the legs of the ready pose: feet apart, knees bent (hip, knee and ankle pitch sum to
 # zero and the rolls cancel, so the feet stay flat); the balance tracker holds it
@@ -109,6 +111,7 @@ class InterceptionController:
         self.preferred_y = np.zeros(n)           # the skill's preferred contact, sideways (pelvis frame)
         self.start_point = np.tile(self.ready_point, (n, 1))   # pelvis frame, where the swing begins
         self.joints = np.tile(self.ready, (n, 1))
+        self.contact_joints = np.tile(self.ready, (n, 1))   # the posture planned for the contact
         self.since_contact = np.full(n, np.inf)
         self.last_ball_vx = np.zeros(n)
 
@@ -162,6 +165,8 @@ class InterceptionController:
             self.face[ok] = plan.face[plan.valid]
             self.preferred_y[ok] = [planner.preference(SKILLS[k]).point[1] for k in skill[ok]]
             self.have_plan[ok] = True
+            for i in ok:
+                self.contact_joints[i] = self.contact_posture(i, root_pos[i], root_mat[i])
             if first.size:   # the swing starts from where the paddle is now
                 self.start_point[first] = self._to_pelvis(state["paddle"][first], root_pos[first], root_mat[first])
         # the ball was met or has gone past: follow through, then recover
@@ -208,6 +213,30 @@ class InterceptionController:
         offset_local = np.array([0.0, lateral, 0.0])
         return (root_mat @ offset_local)[:2]
 
+    def contact_posture(self, i: int, root_pos, root_mat) -> np.ndarray:
+        """The chain's posture at the planned contact. The paddle IK is local (from the
+        ready pose it stalls short of points across the body): it starts from the
+        reach map's postures around the contact, the last plan's and the current
+        targets, a few iterations each, and the two best are solved to the end."""
+        contact = self._to_pelvis(self.point[i], root_pos, root_mat)
+        normal = root_mat.T @ self.normal[i] * self.face[i]
+        starts = [self.contact_joints[i], self.joints[i]]
+        for chain in reach.chain_postures(contact, int(self.face[i])):
+            start = self.ready.copy()
+            start[CHAIN_INDEX] = chain
+            starts.append(start)
+        screened = []
+        for start in starts:
+            q, err, angle = self.ik.solve(contact, normal, start, nominal=self.ready, iters=SCREEN_IK_ITERS)
+            screened.append((err + NORMAL_WEIGHT * angle, q))
+        screened.sort(key=lambda item: item[0])
+        best, best_score = None, np.inf
+        for _, start in screened[:2]:
+            q, err, angle = self.ik.solve(contact, normal, start, nominal=self.ready, iters=CONTACT_IK_ITERS)
+            if err + NORMAL_WEIGHT * angle < best_score:
+                best, best_score = q, err + NORMAL_WEIGHT * angle
+        return best
+
     def _goal(self, i: int, root_pos, root_mat, ahead: float):
         """The path's paddle point and face (pelvis frame) ``ahead`` s from now."""
         timing = self.timing
@@ -237,6 +266,11 @@ class InterceptionController:
             self.joints[i] = (1 - w) * self.joints[i] + w * self.ready if w < 1 else self.ready
             return self.joints[i].copy()
         goal, face = self._goal(i, root_pos, root_mat, timing.lead)
-        q, _, _ = self.ik.solve(goal, face, self.joints[i], nominal=self.ready, iters=self.ik_iters)
+        # through the swing the solve starts ever nearer the contact posture, and the
+        # null space leans towards it, so the arm ends in the planned basin
+        s = np.clip((self.clock[i] + timing.lead - (self.plan_time[i] - timing.windup)) / timing.windup, 0.0, 1.0)
+        start = (1 - s) * self.joints[i] + s * self.contact_joints[i]
+        nominal = (1 - s) * self.ready + s * self.contact_joints[i]
+        q, _, _ = self.ik.solve(goal, face, start, nominal=nominal, iters=self.ik_iters)
         self.joints[i] = q
         return q

@@ -134,18 +134,50 @@ def plan(ball_pos, ball_vel, ball_spin, root_pos, root_mat, skills, targets, par
         # above the table plane and in front of the body (a ball behind it is lost)
         allowed[first:last + 1, i] = (positions[first:last + 1, i, 2] > RADIUS) & (local[first:last + 1, i, 0] > 0.05)
     cost = np.where(allowed, cost, np.inf)
+    target = np.concatenate([np.asarray(targets, float), np.full((n, 1), RADIUS)], 1)
     k = np.argmin(cost, axis=0)
     valid = np.isfinite(cost[k, np.arange(n)])
-    rows = np.arange(n)
-    bp, bv = positions[k, rows], velocities[k, rows]
-    # spin at contact: re-fly to that instant (trajectory keeps no spin)
-    flight = ballistics.fly(ball_pos, ball_vel, ball_spin, params, dt=dt, steps=np.maximum(k, 1), until=())
-    bw = np.where((k > 0)[:, None], flight.spin, ball_spin)
-    target = np.concatenate([np.asarray(targets, float), np.full((n, 1), RADIUS)], 1)
-    normal, paddle_vel, v_out, landing = _solve_stroke(bp, bv, bw, target, skills, params)
+    bp, bv, bw, normal, paddle_vel, v_out, landing = _strokes_at(k, np.arange(n), positions, velocities, ball_pos,
+                                                               ball_vel, ball_spin, target, skills, params, dt)
+    # a contact from which no stroke lands (too low behind the net, too far) gives way
+    # to the next best contact at least a few steps away, while there is one
+    for _ in range(RETRIES):
+        todo = np.flatnonzero(valid & np.isnan(landing[:, 0]))
+        if todo.size == 0:
+            break
+        for i in todo:
+            cost[max(k[i] - RETRY_GAP, 0):k[i] + RETRY_GAP + 1, i] = np.inf
+        alternative = np.argmin(cost[:, todo], axis=0)
+        todo = todo[np.isfinite(cost[alternative, todo])]
+        if todo.size == 0:
+            break
+        alternative = np.argmin(cost[:, todo], axis=0)
+        found = _strokes_at(alternative, todo, positions, velocities, ball_pos, ball_vel, ball_spin, target,
+                            [skills[i] for i in todo], params, dt)
+        better = ~np.isnan(found[6][:, 0])
+        rows = todo[better]
+        k[rows] = alternative[better]
+        for whole, part in zip((bp, bv, bw, normal, paddle_vel, v_out, landing), found):
+            whole[rows] = part[better]
     # the blade centre sits one ball radius behind the ball along the face normal
     contact = bp - RADIUS * normal
     return Interception(valid, k * dt, contact, bp, bv, bw, normal, paddle_vel, face, v_out, landing)
+
+
+RETRIES = 2        # further contacts tried for a ball whose first choice has no stroke that lands
+RETRY_GAP = 3      # prediction steps (50 ms) either side of a failed contact left out
+
+
+def _strokes_at(k, rows, positions, velocities, ball_pos, ball_vel, ball_spin, target, skills, params, dt):
+    """The ball at prediction step k[j] of ball rows[j] and the stroke solved there:
+    (ball pos, vel, spin, face normal, blade velocity, outgoing velocity, landing)."""
+    bp, bv = positions[k, rows], velocities[k, rows]
+    # spin at contact: re-fly to that instant (trajectory keeps no spin)
+    flight = ballistics.fly(ball_pos[rows], ball_vel[rows], ball_spin[rows], params, dt=dt, steps=np.maximum(k, 1),
+                            until=())
+    bw = np.where((k > 0)[:, None], flight.spin, ball_spin[rows])
+    normal, paddle_vel, v_out, landing = _solve_stroke(bp, bv, bw, target[rows], skills, params)
+    return bp, bv, bw, normal, paddle_vel, v_out, landing
 
 
 SPEED_FACTORS = (0.85, 0.65, 0.5, 0.4)   # tried in turn: the fastest that clears the net (15 cm over it)
