@@ -15,7 +15,7 @@ import numpy as np
 from scipy.signal import butter, filtfilt
 
 from data_schemas import base
-from pipeline.mocap.retarget import maps
+from pipeline.mocap.retarget import clusters, maps
 from pipeline.mocap.retarget.config import RetargetConfig, RetargetError
 from pipeline.mocap.retarget.maps import KEY_BODIES, ROT_BODIES, ROT_INDEX, MapError
 from pipeline.mocap.retarget.rotations import min_rotation, quat_to_matrix, unit
@@ -135,12 +135,20 @@ def source_from_c3d(clip: base.Artifact, doc: dict, sim: SimHumanoid, cutoff_hz:
         raise RetargetError(f"clip {meta['clip']!r}: every marker sample is NaN")
     empty = [n for n, ok in zip(names, finite.any(axis=0)) if not ok]
     m = {n: pts[:, i] for i, n in enumerate(names) if n not in empty}
+    # CAST clusters first, on the raw samples: a landmark seen only in a static stretch is
+    # then placed by its segment's cluster, not held or interpolated over the trial.
+    m, cluster_notes, found = clusters.rebuild_landmarks(m)
+    finite = np.stack([np.isfinite(m[key]).all(axis=-1) if (key := n.split(":")[-1].upper()) in m else finite[:, i]
+                       for i, n in enumerate(names)], axis=1)
     try:
         filled_m, notes = maps.complete_markers(_fill_markers(m, float(meta["fps"]), cutoff_hz))
         pos_d, rot_d, paddle = maps.marker_keypoints(doc, filled_m)
     except MapError as exc:
         extra = f" (all-NaN markers: {', '.join(empty)})" if empty else ""
+        if found:
+            extra += "; clusters: " + ", ".join(f"{k} {'/'.join(v)}" for k, v in found.items())
         raise RetargetError(f"clip {meta['clip']!r}: {exc}{extra}") from None
+    notes = cluster_notes + notes
     # gaps of the markers the map reads only: unlabelled or unused markers are not this clip's gaps
     used_names = maps.markers_used(doc)
     for note in notes:   # a rebuilt marker's gaps are those of the markers it came from
