@@ -24,9 +24,10 @@ process' maximum resident set (Linux ru_maxrss), workers included.
 
 Raw limit, measured in the same run right before each workload, in the same number of
 processes at once (so a machine shared with other jobs slows both alike): one IK
-iteration alone (mink's QP for the same tasks and limits, the daqp solve and the
-integration, from a fixed pose, nothing else) repeated for a second; at one iteration
-per frame no retargeting can beat that rate. "of raw" = frames/s / raw limit.
+iteration alone (the solver's own QP for the same tasks and limits, ``Solver.velocity``:
+the daqp solve and the integration, from a fixed pose, nothing else) repeated for a
+second; at one iteration per frame no retargeting can beat that rate. "of raw" =
+frames/s / raw limit.
 """
 from __future__ import annotations
 
@@ -107,8 +108,6 @@ def default_frame_poses(solver) -> np.ndarray:
 def raw_iteration_rate(seconds: float = 1.0) -> tuple[float, float]:
     """IK iterations per second of the bare solve (see the module docstring), one process:
     per wall second and per CPU second of this process."""
-    import mink
-
     from pipeline.mocap.retarget.ik import Solver
 
     sim = SimHumanoid()
@@ -120,9 +119,7 @@ def raw_iteration_rate(seconds: float = 1.0) -> tuple[float, float]:
     count, t0, cpu0 = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - t0 < seconds:
         solver.conf.update(q)
-        v = mink.solve_ik(solver.conf, solver.task_list, 1.0, "daqp", damping=solver.cfg.damping,
-                          limits=solver.limits)
-        solver.conf.integrate_inplace(v, 1.0)
+        solver.conf.integrate_inplace(solver.velocity(), 1.0)
         count += 1
     return count / (time.perf_counter() - t0), count / max(time.process_time() - cpu0, 1e-9)
 

@@ -620,3 +620,70 @@ def test_hinge_limits_are_minks_configuration_limit(sim):
         a, b = mine.compute_qp_inequalities(conf, 1.0), ref.compute_qp_inequalities(conf, 1.0)
         assert np.array_equal(a.G, b.G) and np.allclose(a.h, b.h, rtol=0, atol=1e-12)
     assert (a.h < 0).any()    # the wide spread left some joints outside their ranges
+
+
+def test_floor_rows_are_mujoco_point_jacobians(sim):
+    """The floor limit's rows (from each foot's body Jacobian) equal mj_jac at every
+    foot corner near the floor, at poses with the feet on, in and above the floor."""
+    import mink
+    import mujoco
+
+    from pipeline.mocap.retarget.ik import FloorLimit
+    from pipeline.mocap.retarget.sim_humanoid import FEET
+
+    conf, limit = mink.Configuration(sim.model), FloorLimit(sim)
+    rng = np.random.default_rng(7)
+    jac = np.zeros((3, sim.model.nv))
+    counts = []
+    for lift in (-0.02, 0.0, 0.03, 0.5):
+        q = sim.model.qpos0.copy()
+        q[sim.index.qpos_adr] += rng.uniform(-0.3, 0.3, len(sim.index.qpos_adr))
+        q[2] += lift
+        conf.update(q)
+        G, h = limit.rows(sim.model, conf.data)
+        ref_rows, ref_h = [], []
+        for b in (sim.body_id[f] for f in FEET):
+            for c in conf.data.xpos[b] + sim.sole @ conf.data.xmat[b].reshape(3, 3).T:
+                if c[2] < limit.band:
+                    mujoco.mj_jac(sim.model, conf.data, jac, None, c, b)
+                    ref_rows.append(-jac[2].copy())
+                    ref_h.append(c[2])
+        counts.append(len(ref_h))
+        if not ref_h:
+            assert G is None
+            continue
+        assert np.allclose(G, np.array(ref_rows), atol=1e-12) and np.allclose(h, ref_h, atol=1e-15)
+    assert max(counts) > 0 and min(counts) == 0
+
+
+@pytest.mark.parametrize("smooth", [0.0, 0.05])
+def test_solver_velocity_is_mink_solve_ik(sim, smooth):
+    """The solver's own QP (posture on the diagonal, joint limits as daqp's bounds, the
+    floor rows) gives the velocity mink.solve_ik gives for the same tasks and limits, at
+    random poses near and in the floor and away from the targets."""
+    import mink
+
+    from pipeline.mocap.retarget.ik import Solver
+    from pipeline.mocap.retarget.rotations import quat_wxyz
+
+    cfg = RetargetConfig(smooth_cost=smooth)
+    solver = Solver(sim, cfg)
+    rng = np.random.default_rng(11)
+    for lift in (-0.01, 0.0, 0.02):
+        q = solver.q_default.copy()
+        q[solver.sim.index.qpos_adr] += rng.uniform(-0.5, 0.5, len(solver.sim.index.qpos_adr))
+        q[2] += lift
+        solver.conf.update(q)
+        poses = np.concatenate([quat_wxyz(Rotation.random(len(solver.frames.names), random_state=rng).as_matrix()),
+                                rng.normal(0.0, 0.3, (len(solver.frames.names), 3)) + q[:3]], axis=1)
+        solver.frames.set_targets(poses)
+        previous = q.copy()
+        previous[solver.sim.index.qpos_adr] += 0.1
+        tasks = list(solver.task_list)
+        if smooth:
+            solver.smooth.set_target(previous)
+            tasks.append(solver.smooth)
+        ref = mink.solve_ik(solver.conf, tasks, 1.0, "daqp", damping=cfg.damping, limits=solver.limits)
+        mine = solver.velocity(previous if smooth else None)
+        assert np.abs(ref).max() > 0.05                      # a real step
+        assert np.allclose(mine, ref, rtol=0, atol=1e-7), np.abs(mine - ref).max()

@@ -10,6 +10,7 @@ from the previous frame, RetargetConfig.iterations per frame; a per-limb joint s
 """
 from __future__ import annotations
 
+import daqp
 import mink
 import mujoco
 import numpy as np
@@ -50,7 +51,7 @@ class HingeLimits(mink.Limit):
             qadr.append(model.jnt_qposadr[jnt])
             lower.append(model.jnt_range[jnt, 0])
             upper.append(model.jnt_range[jnt, 1])
-        self.qadr = np.array(qadr)
+        self.qadr, self.dofs = np.array(qadr), np.array(dofs)
         self.lower, self.upper, self.gain = np.array(lower), np.array(upper), gain
         rows = np.eye(model.nv)[np.array(dofs)]
         self.G = np.vstack([rows, -rows])
@@ -61,26 +62,35 @@ class HingeLimits(mink.Limit):
 
 
 class FloorLimit(mink.Limit):
-    """Every bottom corner of each foot box stays at z >= 0 (linearised each iteration)."""
+    """Every bottom corner of each foot box stays at z >= 0 (linearised each iteration).
+    A corner's Jacobian row comes from its foot's body Jacobian (v_corner = v_origin +
+    omega x r): one mj_jacBody per foot near the floor instead of one mj_jac per corner."""
 
     def __init__(self, sim: SimHumanoid, band: float = 0.05):
         self.sim, self.band = sim, band
         self.bodies = [sim.body_id[b] for b in FEET]
-        self.jac = np.zeros((3, sim.model.nv))
+        self.jacp, self.jacr = np.zeros((3, sim.model.nv)), np.zeros((3, sim.model.nv))
+
+    def rows(self, model: mujoco.MjModel, data: mujoco.MjData):
+        """(G, h) of the corners within ``band`` of the floor, or (None, None)."""
+        xpos, xmat = data.xpos[self.bodies], data.xmat[self.bodies].reshape(-1, 3, 3)
+        corners = xpos[:, None] + np.einsum("kj,fij->fki", self.sim.sole, xmat)   # (feet, 4, 3)
+        near = corners[..., 2] < self.band        # only corners near the floor enter the QP
+        if not near.any():
+            return None, None
+        rows, h = [], []
+        for f, b in enumerate(self.bodies):
+            if near[f].any():
+                mujoco.mj_jacBody(model, data, self.jacp, self.jacr, b)
+                r = corners[f, near[f]] - xpos[f]
+                # z row of (J_p - [r]x J_r): J_p[2] + r_y J_r[0] - r_x J_r[1]
+                rows.append(-(self.jacp[2] + r[:, 1:2] * self.jacr[0] - r[:, 0:1] * self.jacr[1]))
+                h.append(corners[f, near[f], 2])
+        return np.vstack(rows), np.concatenate(h)
 
     def compute_qp_inequalities(self, configuration, dt):
-        m, d = self.sim.model, configuration.data
-        rows, h = [], []
-        for b in self.bodies:
-            corners = d.xpos[b] + self.sim.sole @ d.xmat[b].reshape(3, 3).T
-            for c in corners:
-                if c[2] < self.band:   # only corners near the floor enter the QP
-                    mujoco.mj_jac(m, d, self.jac, None, c, b)
-                    rows.append(-self.jac[2].copy())
-                    h.append(c[2])
-        if not rows:
-            return mink.Constraint()
-        return mink.Constraint(G=np.array(rows), h=np.array(h))
+        G, h = self.rows(configuration.model, configuration.data)
+        return mink.Constraint() if G is None else mink.Constraint(G=G, h=h)
 
 
 class FrameTasks:
@@ -159,7 +169,18 @@ class Solver:
         self.q_default = q0
         self.smooth = mink.PostureTask(m, cost=cfg.smooth_cost)
         self.limits = [HingeLimits(m), FloorLimit(sim)]
-        self.task_list = [self.frames, self.posture]
+        self.task_list = [self.frames, self.posture]   # the same QP through mink (tests)
+        # the posture tasks act on every dof but the free root's (mink.PostureTask)
+        hinges = [j for j in range(m.njnt) if int(m.jnt_type[j]) != int(mujoco.mjtJoint.mjJNT_FREE)]
+        self.posture_dof = np.array([m.jnt_dofadr[j] for j in hinges])
+        self.posture_qadr = np.array([m.jnt_qposadr[j] for j in hinges])
+        self._no_rows = np.zeros((0, m.nv))
+        # the posture tasks' weights (cost squared) on the QP diagonal, with the damping
+        self._posture_w, self._smooth_w = cfg.posture_cost ** 2, cfg.smooth_cost ** 2
+        self._diag = np.full(m.nv, cfg.damping)
+        self._diag[self.posture_dof] += self._posture_w
+        self._diag_smooth = self._diag.copy()
+        self._diag_smooth[self.posture_dof] += self._smooth_w
 
     def _poses(self, tg: Targets, frames: range) -> np.ndarray:
         """Target poses (len(frames), tasks, 7) as mink's wxyz_xyz, in FrameTasks order, converted in one go."""
@@ -174,15 +195,50 @@ class Solver:
             poses[b] = np.concatenate([quat_wxyz(rot), pos], axis=-1)
         return np.stack([poses[b] for b in self.frames.names], axis=1)
 
-    def _step(self, n_iter: int, tasks: list, tol: float = 0.0) -> int:
+    def velocity(self, smooth_target: np.ndarray | None = None, floor: bool = True) -> np.ndarray:
+        """One Gauss-Newton step's joint velocity: the QP mink.solve_ik builds for the frame
+        tasks, the posture task (and the smoothing one), the joint limits and the floor limit,
+        assembled here and handed to daqp directly. The posture tasks add a constant diagonal;
+        the joint limits are daqp's simple bounds, not 62 inequality rows; mink's per-call
+        wrapping (limit checks, task lists, qpsolvers' problem) is skipped.
+        tests/test_mocap_retarget.py checks the velocity equals mink.solve_ik's."""
+        conf, nv = self.conf, self.sim.model.nv
+        W, e, _ = self.frames.compute_qp_residual(conf)
+        H = W.T @ W
+        c = -(e @ W)
+        q = conf.q
+        pd, pq = self.posture_dof, self.posture_qadr
+        c[pd] += self._posture_w * (q[pq] - self.q_default[pq])
+        if smooth_target is None:
+            H.flat[:: nv + 1] += self._diag
+        else:
+            H.flat[:: nv + 1] += self._diag_smooth
+            c[pd] += self._smooth_w * (q[pq] - smooth_target[pq])
+        hinge = self.limits[0]
+        qh = q[hinge.qadr]
+        G, h = self.limits[1].rows(self.sim.model, conf.data) if floor else (None, None)
+        m = 0 if G is None else len(h)
+        bupper, blower = np.empty(nv + m), np.full(nv + m, -1e30)
+        bupper[:nv] = 1e30
+        bupper[hinge.dofs] = hinge.gain * (hinge.upper - qh)
+        blower[hinge.dofs] = hinge.gain * (hinge.lower - qh)
+        if m:
+            bupper[nv:] = h
+        else:
+            G = self._no_rows
+        x, _, exitflag, _ = daqp.solve(H, c, G, bupper, blower, np.zeros(nv + m, dtype=np.intc))
+        if exitflag > 0:
+            return x
+        if floor:   # infeasible linearisation: retry with joint limits only
+            return self.velocity(smooth_target, floor=False)
+        raise mink.NoSolutionFound("daqp")
+
+    def _step(self, n_iter: int, smooth_target: np.ndarray | None = None, tol: float = 0.0) -> int:
         """Up to ``n_iter`` Gauss-Newton steps; stop early once a step moves no coordinate more
         than ``tol`` (rad or m): the cold start converges in far fewer steps than its budget.
         Returns the steps taken."""
         for k in range(n_iter):
-            try:
-                v = mink.solve_ik(self.conf, tasks, 1.0, "daqp", damping=self.cfg.damping, limits=self.limits)
-            except mink.NoSolutionFound:   # infeasible linearisation: retry with joint limits only
-                v = mink.solve_ik(self.conf, tasks, 1.0, "daqp", damping=self.cfg.damping, limits=self.limits[:1])
+            v = self.velocity(smooth_target)
             self.conf.integrate_inplace(v, 1.0)
             if tol > 0 and np.abs(v).max() < tol:
                 return k + 1
@@ -216,13 +272,9 @@ class Solver:
                 q[:3] = tg.pos[k, KEY_INDEX["pelvis"]]
                 q[3:7] = quat_wxyz(tg.rot[k, ROT_INDEX["pelvis"]])
                 self.conf.update(q)
-                self.cold_start_steps = self._step(self.cfg.first_iterations, self.task_list, self.cfg.first_tolerance)
+                self.cold_start_steps = self._step(self.cfg.first_iterations, None, self.cfg.first_tolerance)
             else:
-                extra = []
-                if self.cfg.smooth_cost > 0:
-                    self.smooth.set_target(out[j - 1])
-                    extra = [self.smooth]
-                self._step(n_iter, self.task_list + extra)
+                self._step(n_iter, out[j - 1] if self.cfg.smooth_cost > 0 else None)
             q = self.conf.q.copy()
             if j > 0:
                 q[adr] = self._limit_speed(out[j - 1][adr], q[adr], tg.fps)
