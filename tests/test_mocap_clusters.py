@@ -167,3 +167,15 @@ def test_non_rigid_or_collinear_markers_are_no_cluster():
     assert used == {} and "not a rigid cluster" in notes[0]
     R, t_, ok = clusters.kabsch(shape, pts, np.isfinite(pts).all(-1) & (np.arange(4) < 2))
     assert not ok.any()                                                     # two markers give no pose
+
+
+def test_cast_clip_segments_like_the_full_set(cast):
+    """The segment stage reads the wrist through the forearm cluster too: the CAST clip's
+    stroke is found, with the skill and the contact time of the full marker set's."""
+    from pipeline.mocap.segment import segment_clip
+
+    skel, motion, seg, truth, clip, full = cast
+    mine, ref = segment_clip(clip.meta, clip.arrays), segment_clip(full.meta, full.arrays)
+    assert [s.skill for s in mine] == [s.skill for s in ref] == ["forehand_drive"]
+    assert abs(mine[0].contact - ref[0].contact) < 0.02
+    assert abs(mine[0].contact - motion.strokes[0].contact) < 0.05

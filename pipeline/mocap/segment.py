@@ -94,6 +94,7 @@ from core.safe_paths import UnsafePathError, distinct_names, inside
 from data_schemas import SchemaError, base, mocap_clip, segments as segments_schema
 from data_schemas.skills import SKILL_INDEX, SKILL_REGISTRY, SKILLS, SkillRegistry
 
+from .retarget.clusters import rebuild_landmarks
 from .skeleton_maps import auto_joints, resolve_joints, resolve_markers
 
 log = logging.getLogger("pipeline.mocap.segment")
@@ -280,6 +281,10 @@ def signals_from_clip(meta: dict, arrays: dict) -> Signals:
         return Signals(fps, paddle, pos[:, found["hips"]], _horizontal_unit(left), pos[:, shoulder, 2], free,
                        pos[:, hand])
     pts = arrays["marker_positions"].astype(np.float64)
+    # CAST clusters: wrist landmarks seen only in a static stretch, placed by the forearm cluster
+    rebuilt, _, _ = rebuild_landmarks({n: pts[:, i] for i, n in enumerate(meta["marker_names"])})
+    for i, n in enumerate(meta["marker_names"]):
+        pts[:, i] = rebuilt.get(n.split(":")[-1].upper(), pts[:, i])
     found = resolve_markers(meta["marker_names"])
     if "paddle" not in found and "r_hand" not in found:
         raise ValueError("no paddle markers (PAD*, BAT*, RACKET*) and no right wrist markers (RWRA + RWRB, or RWRI)")

@@ -19,6 +19,8 @@ import re
 
 import numpy as np
 
+from pipeline.mocap.retarget.maps import MARKER_ALIASES
+
 # Segment codes in cluster marker names -> the cluster's segment.
 SEGMENT_CODES = {
     "thigh": ("TH", "THI", "THIGH", "FEM", "TC"),
@@ -112,8 +114,6 @@ def cluster_shape(pts: np.ndarray, seen: np.ndarray) -> np.ndarray:
 
 def _landmark_key(m: dict, side: str, name: str):
     """The clip's marker for a Plug-in-Gait landmark: its own name or an alias."""
-    from pipeline.mocap.retarget.maps import MARKER_ALIASES   # maps imports this module lazily
-
     for cand in (f"{side}{name}", *MARKER_ALIASES.get(f"{side}{name}", ())):
         if cand in m:
             return cand
