@@ -283,8 +283,10 @@ def signals_from_clip(meta: dict, arrays: dict) -> Signals:
     pts = arrays["marker_positions"].astype(np.float64)
     # CAST clusters: wrist landmarks seen only in a static stretch, placed by the forearm cluster
     rebuilt, _, _ = rebuild_landmarks({n: pts[:, i] for i, n in enumerate(meta["marker_names"])})
-    for i, n in enumerate(meta["marker_names"]):
-        pts[:, i] = rebuilt.get(n.split(":")[-1].upper(), pts[:, i])
+    for i, n in enumerate(meta["marker_names"]):   # only the samples the clip lacks
+        key = n.split(":")[-1].upper()
+        if key in rebuilt:
+            pts[:, i] = np.where(np.isnan(pts[:, i]), rebuilt[key], pts[:, i])
     found = resolve_markers(meta["marker_names"])
     if "paddle" not in found and "r_hand" not in found:
         raise ValueError("no paddle markers (PAD*, BAT*, RACKET*) and no right wrist markers (RWRA + RWRB, or RWRI)")
