@@ -143,7 +143,8 @@ def test_landmark_never_seen_names_the_bodies(cast):
     arrays = {"marker_positions": clip.arrays["marker_positions"].copy()}
     arrays["marker_positions"][:, clip.meta["marker_names"].index("RKNE")] = np.nan
     bad = base.Artifact("mocap_clip", clip.meta, arrays)
-    with pytest.raises(RetargetError, match=r"no markers for sim bod.*right_shin.*missing RKNE.*R thigh RTH1"):
+    with pytest.raises(RetargetError, match=r"no markers for sim bod.*right_shin.*missing RKNE.*the R thigh cluster \(RTH1/RTH2/RTH3/RTH4\) "
+                       r"places RKNE only once seen with it$"):
         map_source(bad, SimHumanoid())
 
 

@@ -145,8 +145,12 @@ def source_from_c3d(clip: base.Artifact, doc: dict, sim: SimHumanoid, cutoff_hz:
         pos_d, rot_d, paddle = maps.marker_keypoints(doc, filled_m)
     except MapError as exc:
         extra = f" (all-NaN markers: {', '.join(empty)})" if empty else ""
-        if found:
-            extra += "; clusters: " + ", ".join(f"{k} {'/'.join(v)}" for k, v in found.items())
+        for key, members in found.items():   # the clusters that would have carried a missing landmark
+            side, segment = key.split(" ")
+            lost = [f"{side}{lm}" for lm in clusters.LANDMARKS[segment] if f"{side}{lm}" in str(exc)]
+            if lost:
+                extra += (f"; the {key.replace('_', ' ')} cluster ({'/'.join(members)}) places "
+                          f"{', '.join(lost)} only once seen with it")
         raise RetargetError(f"clip {meta['clip']!r}: {exc}{extra}") from None
     notes = cluster_notes + notes
     # gaps of the markers the map reads only: unlabelled or unused markers are not this clip's gaps
