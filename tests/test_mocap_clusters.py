@@ -180,3 +180,77 @@ def test_cast_clip_segments_like_the_full_set(cast):
     assert [s.skill for s in mine] == [s.skill for s in ref] == ["forehand_drive"]
     assert abs(mine[0].contact - ref[0].contact) < 0.02
     assert abs(mine[0].contact - motion.strokes[0].contact) < 0.05
+
+
+def _tpose_trial(skel, frames=60, noise=NOISE_M, seed=5):
+    """A static calibration trial: the subject in the T-pose, every marker on, 1 mm noise."""
+    from types import SimpleNamespace
+
+    pose = SimpleNamespace(world_pos=np.repeat(skel.rest_positions[None], frames, axis=0),
+                           world_rot=np.repeat(np.eye(3)[None, None], frames, axis=0).repeat(len(skel.names), axis=1))
+    pig = marker_trajectories(skel, pose.world_pos, pose.world_rot)
+    plates, plate_names = _plate_markers(skel, pose)
+    keep = [i for i, name in enumerate(MARKER_LABELS) if name not in WANDS]
+    labels = [MARKER_LABELS[i] for i in keep] + plate_names
+    pts = np.concatenate([pig[:, keep], plates], axis=1)
+    return labels, pts + np.random.default_rng(seed).normal(0.0, noise, pts.shape)
+
+
+def _without_landmarks(clip):
+    """The trial as a lab exports it after a static calibration: no landmark labels at all."""
+    names = clip.meta["marker_names"]
+    keep = [i for i, n in enumerate(names) if n not in LANDMARKS]
+    meta = {**clip.meta, "marker_names": [names[i] for i in keep], "clip": "sub01_drive"}
+    return base.Artifact("mocap_clip", meta, {"marker_positions": clip.arrays["marker_positions"][:, keep]})
+
+
+def test_landmarks_from_a_static_trial_in_mm(cast):
+    """A trial without any landmark labels, calibrated on a separate T-pose static trial:
+    the landmarks are added in every frame within a few mm of the truth."""
+    skel, motion, seg, truth, clip, _ = cast
+    dynamic = _without_landmarks(clip)
+    labels, pts = _tpose_trial(skel)
+    m = {n: dynamic.arrays["marker_positions"][:, i].astype(float) for i, n in enumerate(dynamic.meta["marker_names"])}
+    alone, notes_alone, _ = clusters.rebuild_landmarks(m)
+    assert not any(name in alone for name in LANDMARKS) and not notes_alone
+    rebuilt, notes, used = clusters.rebuild_landmarks(m, {n: pts[:, i] for i, n in enumerate(labels)})
+    assert len(used) == 8 and all("0 + static 60 calibration frames" in note for note in notes), notes
+    errors = {name: np.linalg.norm(rebuilt[name] - truth[name], axis=-1) * 1000
+              for name in LANDMARKS if not name.endswith("FIN")}
+    assert max(e.mean() for e in errors.values()) < 4.0, {k: e.mean() for k, e in errors.items()}
+    assert max(e.max() for e in errors.values()) < 12.0, {k: e.max() for k, e in errors.items()}
+
+
+def test_static_trial_paired_in_a_batch(cast, tmp_path):
+    """The retarget stage pairs a trial with the static trial of its marker set in the same
+    run (`sub01_static` for `sub01_drive`), records it among the motion's inputs and notes
+    it in the map; without the static trial the trial is refused naming its bodies."""
+    from data_schemas import mocap_clip, segments as segments_schema
+    from pipeline.mocap.retarget.cli import run
+
+    skel, motion, seg, truth, clip, _ = cast
+    dynamic = _without_landmarks(clip)
+    labels, pts = _tpose_trial(skel)
+    static_meta = {**dynamic.meta, "clip": "sub01_static", "n_frames": len(pts), "marker_names": labels,
+                   "gaps": [], "events": []}
+    clips_dir, segs_dir = tmp_path / "clips", tmp_path / "segments"
+    path = mocap_clip.save(clips_dir / "sub01_drive.c3d.json", dynamic.meta, dynamic.arrays)
+    s = motion.strokes[0]
+    stroke = {"index": 0, "skill": s.skill, "skill_index": 0, "start": s.start, "end": s.end,
+              "start_frame": int(round(s.start * FPS)), "end_frame": int(round(s.end * FPS)),
+              "label_source": "manual", "confidence": 1.0, "contact": s.contact}
+    segments_schema.save(segs_dir / "sub01_drive.c3d.json", {"clip": "sub01_drive", "clip_sha256": base.sha256_file(path),
+                                                             "fps": FPS, "n_frames": dynamic.meta["n_frames"],
+                                                             "segments": [stroke]})
+    alone = run(clips_dir, segs_dir, tmp_path / "alone", sheets=False)
+    assert not alone["report"] and len(alone["errors"]) == 1
+    assert "no markers for sim bodies right_lower_arm" in alone["errors"][0] and "sub01_drive" in alone["errors"][0]
+    static_path = mocap_clip.save(clips_dir / "sub01_static.c3d.json", static_meta,
+                                  {"marker_positions": pts.astype(np.float32)})
+    result = run(clips_dir, segs_dir, tmp_path / "motions", sheets=False)
+    assert result["errors"] == [] and result["no_strokes"] == ["sub01_static"]
+    report = result["report"]["sub01_drive"]
+    assert "static trial sub01_static" in report["map"] and report["mean_capture_error_cm"] < 3.5, report
+    motion_file = next((tmp_path / "motions" / "motions").glob("sub01_drive_*.json"))
+    inputs = [r["path"] for r in base.load(motion_file, "reference_motion").inputs]
+    assert str(static_path) in inputs or any(p.endswith("sub01_static.c3d.json") for p in inputs), inputs

@@ -397,12 +397,12 @@ def test_cli_deals_one_clips_strokes_to_processes(synth, sim, tmp_path, bvh_resu
 
     skel, motion, segs = synth
     path = _save_take(tmp_path, bvh_clip(skel, motion), segs, "take.bvh")
-    task = (str(path), segs, RetargetConfig(), None, "take")
+    task = (str(path), segs, RetargetConfig(), None, "take", None)
     (motions, _, src, seconds), = list(_solve_all([task], 2, sim))
     assert [m.segment["index"] for m in motions] == [s["index"] for s in segs] and seconds > 0
     for mine, ref in zip(motions, bvh_result[0]):
         assert np.array_equal(mine.source["dof_pos"], ref.source["dof_pos"])
-    bad = (str(tmp_path / "clips" / "missing.json"), segs, RetargetConfig(), None, "missing")
+    bad = (str(tmp_path / "clips" / "missing.json"), segs, RetargetConfig(), None, "missing", None)
     problem, = list(_solve_all([bad], 2, sim))   # a clip that cannot be read: its one line, once
     assert isinstance(problem, str) and "missing.json" in problem
 

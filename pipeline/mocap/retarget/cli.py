@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -22,7 +24,7 @@ from core.log import progress, setup_logging
 from core.paths import stage_dir
 from core.safe_paths import distinct_names, inside
 from data_schemas import base, mocap_clip, motion_library, reference_motion, segments as segments_schema
-from pipeline.mocap.retarget import maps
+from pipeline.mocap.retarget import clusters, maps
 from pipeline.mocap.retarget.clip import retarget_clip
 from pipeline.mocap.retarget.config import TRAIN_FPS, RetargetConfig, RetargetError
 from pipeline.mocap.retarget.contact_sheet import contact_sheet
@@ -87,13 +89,14 @@ def _solve(task, sim: SimHumanoid | None = None):
     """One clip's IK (in this process or a worker): (motions, targets, source, seconds), or
     the one-line problem."""
     global _WORKER_SIM
-    path, seg_list, cfg, user_map, stem = task
+    path, seg_list, cfg, user_map, stem, static = task
     if sim is None:
         _WORKER_SIM = _WORKER_SIM or SimHumanoid()
         sim = _WORKER_SIM
     t0 = time.perf_counter()
     try:
-        motions, tg, src = retarget_clip(mocap_clip.load(path), seg_list, cfg, user_map, sim, stem=stem)
+        motions, tg, src = retarget_clip(mocap_clip.load(path), seg_list, cfg, user_map, sim, stem=stem,
+                                         static=mocap_clip.load(static) if static else None)
     except (RetargetError, MapError, base.SchemaError) as exc:
         return str(exc)
     return motions, tg, src, time.perf_counter() - t0
@@ -110,8 +113,8 @@ def _solve_all(tasks: list, jobs: int, sim: SimHumanoid):
         return
     from concurrent.futures import ProcessPoolExecutor
 
-    parts = [(path, segs[k::n], cfg, user_map, stem)
-             for (path, segs, cfg, user_map, stem), n in zip(tasks, shares) for k in range(n)]
+    parts = [(path, segs[k::n], cfg, user_map, stem, static)
+             for (path, segs, cfg, user_map, stem, static), n in zip(tasks, shares) for k in range(n)]
     with ProcessPoolExecutor(max_workers=min(jobs, len(parts))) as pool:
         results = iter(progress(pool.map(_solve, parts), desc="retarget", unit="share", total=len(parts)))
         for n in shares:
@@ -128,6 +131,30 @@ def _merge(results: list):
     total = sum(len(r[0]) for r in results)
     motions = [results[i % n][0][i // n] for i in range(total)]
     return motions, results[0][1], results[0][2], sum(r[3] for r in results)
+
+
+STATIC_NAME = re.compile(r"(^|[^a-z])(static|cal|calib|calibration)([^a-z]|$)", re.IGNORECASE)
+
+
+def _static_for(clip: base.Artifact, clips: list[base.Artifact]) -> base.Artifact | None:
+    """A C3D trial's static calibration trial among this run's clips: a C3D clip named
+    ``*static*`` / ``*cal*`` (not the trial itself) with a CAST cluster of the trial's
+    (clusters.find_clusters on the marker names); of several, the one whose name shares
+    the longest start with the trial's (``sub01_static`` for ``sub01_walk``)."""
+    if clip.meta["source_format"] != "c3d" or STATIC_NAME.search(clip.meta["clip"]):
+        return None
+    own = set(clusters.find_clusters({n.split(":")[-1].upper(): 0 for n in clip.meta["marker_names"]}))
+    if not own:
+        return None
+    candidates = []
+    for other in clips:
+        if other is clip or other.meta["source_format"] != "c3d" or not STATIC_NAME.search(other.meta["clip"]):
+            continue
+        theirs = set(clusters.find_clusters({n.split(":")[-1].upper(): 0 for n in other.meta["marker_names"]}))
+        if own & theirs:
+            shared = len(os.path.commonprefix([clip.meta["clip"].lower(), other.meta["clip"].lower()]))
+            candidates.append((-shared, other.meta["clip"], other))
+    return min(candidates, key=lambda c: c[:2])[2] if candidates else None
 
 
 def _whole_segment(clip: base.Artifact) -> dict:
@@ -177,9 +204,10 @@ def run(clips_dir, segments_dir, out_dir, user_map: dict | None = None, cfg: Ret
                           f"{seg_art.meta['fps']} fps, clip {name!r} has {clip.meta['n_frames']} at {clip.meta['fps']}")
         else:
             plan.append((clip, stem, seg_art.meta["segments"], seg_art))
+    statics = {id(clip): _static_for(clip, clips) for clip, *_ in plan}
     tasks = [(str(clip.path), seg_list, cfg, maps.map_for(user_map, clip.meta["clip"],
                                                           [r.get("path", "") for r in clip.inputs] + [str(clip.path)]),
-              stem) for clip, stem, seg_list, _ in plan]
+              stem, str(statics[id(clip)].path) if statics[id(clip)] else None) for clip, stem, seg_list, _ in plan]
     for (clip, stem, seg_list, seg_art), result in zip(plan, _solve_all(tasks, jobs, sim)):
         name = clip.meta["clip"]
         if isinstance(result, str):
@@ -192,6 +220,8 @@ def run(clips_dir, segments_dir, out_dir, user_map: dict | None = None, cfg: Ret
             report[name] = {**clip_report(motions, tg, src, seconds), "whole": str(target)}
         else:
             inputs = [base.input_record(clip.path), base.input_record(seg_art.path)]
+            if statics[id(clip)] is not None and "static trial" in src.map_name:
+                inputs.append(base.input_record(statics[id(clip)].path))
             common = {"source_fps": src.fps, "source_format": clip.meta["source_format"],
                       "source_map": src.map_name, "scale": tg.scale}
             if src.joints:

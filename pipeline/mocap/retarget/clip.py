@@ -16,11 +16,12 @@ from pipeline.mocap.retarget.targets import Targets, build_targets
 
 def retarget_clip(clip: base.Artifact, segs: list[dict], cfg: RetargetConfig | None = None,
                   user_map: dict | None = None, sim: SimHumanoid | None = None,
-                  stem: str | None = None) -> tuple[list[Motion], Targets, Source]:
-    """Retarget every segment of one clip; returns the motions, the targets and the source."""
+                  stem: str | None = None, static: base.Artifact | None = None) -> tuple[list[Motion], Targets, Source]:
+    """Retarget every segment of one clip; returns the motions, the targets and the source.
+    ``static``: a C3D clip's static calibration trial (CAST clusters, see clusters.py)."""
     cfg = cfg or RetargetConfig()
     sim = sim or SimHumanoid()
-    src = map_source(clip, sim, user_map, cfg)
+    src = map_source(clip, sim, user_map, cfg, static)
     tg = build_targets(src, sim, cfg)
     solver = Solver(sim, cfg)
     out = []

@@ -120,12 +120,22 @@ def _landmark_key(m: dict, side: str, name: str):
     return None
 
 
-def rebuild_landmarks(m: dict) -> tuple[dict, list[str], dict]:
+def _normalised(m: dict) -> dict:
+    return {k.split(":")[-1].upper(): np.asarray(v, float) for k, v in m.items()}
+
+
+def rebuild_landmarks(m: dict, static: dict | None = None) -> tuple[dict, list[str], dict]:
     """Landmarks filled in from their segment's cluster wherever the cluster is seen and the
-    landmark is not. Returns the markers (name -> (N, 3), names upper-cased without a
-    subject prefix; the input is not changed), notes on what was rebuilt, and the clusters
-    found ({"R thigh": [markers]}), for the report and for naming what is missing."""
-    m = {k.split(":")[-1].upper(): np.asarray(v, float) for k, v in m.items()}
+    landmark is not. ``static``: the markers of a static calibration trial of the same
+    subject and marker set (name -> (M, 3)); its frames calibrate the landmark offsets
+    (with the trial's own frames where the landmark was seen), and a landmark the trial
+    does not have at all is added. Returns the markers (name -> (N, 3), names upper-cased
+    without a subject prefix; the input is not changed), notes on what was rebuilt, and
+    the clusters found ({"R thigh": [markers]}), for the report and for naming what is
+    missing."""
+    m = _normalised(m)
+    static = _normalised(static) if static else {}
+    n = len(next(iter(m.values()))) if m else 0
     notes, used = [], {}
     for (side, segment), names in sorted(find_clusters(m).items()):
         members = rigid_members(m, names)
@@ -133,24 +143,37 @@ def rebuild_landmarks(m: dict) -> tuple[dict, list[str], dict]:
             notes.append(f"{side}{SEGMENT_CODES[segment][0]} markers {'/'.join(names)} not a rigid cluster, unused")
             continue
         used[f"{side} {segment}"] = members
-        pts = np.stack([m[n] for n in members], axis=1)
+        pts = np.stack([m[k] for k in members], axis=1)
         seen = np.isfinite(pts).all(axis=-1)
         ref = cluster_shape(pts, seen)
         R, t, ok = kabsch(ref, pts, seen)
+        cal = None
+        if all(k in static for k in members):   # the static trial's poses of the same cluster shape
+            spts = np.stack([static[k] for k in members], axis=1)
+            sR, st, sok = kabsch(ref, spts, np.isfinite(spts).all(axis=-1))
+            cal = (sR, st, sok)
         for landmark in LANDMARKS[segment]:
             key = _landmark_key(m, side, landmark)
-            if key is None:
+            skey = _landmark_key(static, side, landmark) if cal else None
+            if key is None and skey is None:
                 continue
-            p = m[key]
+            p = m[key] if key is not None else np.full((n, 3), np.nan)
             have = np.isfinite(p).all(axis=-1)
             calib = have & ok
             missing = ~have & ok
-            if calib.sum() < MIN_CALIBRATION_FRAMES or not missing.any():
+            local = [np.einsum("nji,nj->ni", R[calib], p[calib] - t[calib])]   # R^T (p - t)
+            if skey is not None:
+                sp = static[skey]
+                scal = np.isfinite(sp).all(axis=-1) & cal[2]
+                local.append(np.einsum("nji,nj->ni", cal[0][scal], sp[scal] - cal[1][scal]))
+            local = np.concatenate(local)
+            if len(local) < MIN_CALIBRATION_FRAMES or not missing.any():
                 continue
-            local = np.einsum("nji,nj->ni", R[calib], p[calib] - t[calib])   # R^T (p - t)
             offset = np.median(local, axis=0)
             p = p.copy()
             p[missing] = np.einsum("nij,j->ni", R[missing], offset) + t[missing]
+            key = key if key is not None else skey
             m[key] = p
-            notes.append(f"{key} from {'/'.join(members)} ({int(calib.sum())} calibration frames)")
+            source = f"{int(calib.sum())} + static {len(local) - int(calib.sum())}" if skey else f"{int(calib.sum())}"
+            notes.append(f"{key} from {'/'.join(members)} ({source} calibration frames)")
     return m, notes, used

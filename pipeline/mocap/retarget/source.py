@@ -126,7 +126,10 @@ def _fill_nan(x: np.ndarray) -> np.ndarray:
     return x
 
 
-def source_from_c3d(clip: base.Artifact, doc: dict, sim: SimHumanoid, cutoff_hz: float = 0.0) -> Source:
+def source_from_c3d(clip: base.Artifact, doc: dict, sim: SimHumanoid, cutoff_hz: float = 0.0,
+                    static: base.Artifact | None = None) -> Source:
+    """``static``: a static calibration trial (a mocap_clip of the same marker set) for the
+    CAST clusters' landmarks (clusters.rebuild_landmarks)."""
     meta = clip.meta
     pts = clip.arrays["marker_positions"].astype(np.float64)
     names = maps.renamed(doc, list(meta["marker_names"]))
@@ -137,7 +140,13 @@ def source_from_c3d(clip: base.Artifact, doc: dict, sim: SimHumanoid, cutoff_hz:
     m = {n: pts[:, i] for i, n in enumerate(names) if n not in empty}
     # CAST clusters first, on the raw samples: a landmark seen only in a static stretch is
     # then placed by its segment's cluster, not held or interpolated over the trial.
-    m, cluster_notes, found = clusters.rebuild_landmarks(m)
+    static_m = None
+    if static is not None:
+        spts = static.arrays["marker_positions"].astype(np.float64)
+        static_m = {n: spts[:, i] for i, n in enumerate(maps.renamed(doc, list(static.meta["marker_names"])))}
+    m, cluster_notes, found = clusters.rebuild_landmarks(m, static_m)
+    if static is not None and any("static" in note for note in cluster_notes):
+        cluster_notes.append(f"static trial {static.meta['clip']}")
     finite = np.stack([np.isfinite(m[key]).all(axis=-1) if (key := n.split(":")[-1].upper()) in m else finite[:, i]
                        for i, n in enumerate(names)], axis=1)
     try:
@@ -182,7 +191,7 @@ def _fill_markers(m: dict, fps: float, cutoff_hz: float) -> dict:
 
 
 def map_source(clip: base.Artifact, sim: SimHumanoid, user_map: dict | None = None,
-               cfg: RetargetConfig | None = None) -> Source:
+               cfg: RetargetConfig | None = None, static: base.Artifact | None = None) -> Source:
     meta = clip.meta
     fmt = meta["source_format"]
     names = meta["joint_names"] if fmt == "bvh" else meta["marker_names"]
@@ -199,6 +208,6 @@ def map_source(clip: base.Artifact, sim: SimHumanoid, user_map: dict | None = No
                                 f"map {doc.get('name', '?')!r} is '{doc['kind']}'")
         if fmt == "bvh":
             return source_from_bvh(clip, doc, sim)
-        return source_from_c3d(clip, doc, sim, (cfg or RetargetConfig()).marker_cutoff_hz)
+        return source_from_c3d(clip, doc, sim, (cfg or RetargetConfig()).marker_cutoff_hz, static)
     except MapError as exc:
         raise RetargetError(f"clip {meta['clip']!r}: {exc}") from None
