@@ -9,6 +9,9 @@ Plug-in-Gait set.
 """
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -254,3 +257,46 @@ def test_static_trial_paired_in_a_batch(cast, tmp_path):
     motion_file = next((tmp_path / "motions" / "motions").glob("sub01_drive_*.json"))
     inputs = [r["path"] for r in base.load(motion_file, "reference_motion").inputs]
     assert str(static_path) in inputs or any(p.endswith("sub01_static.c3d.json") for p in inputs), inputs
+
+
+CAST_REAL = Path(os.environ.get("TT_MOCAP_CAST", "/work/data/mocap_cast"))
+
+
+def _real(name):
+    path = CAST_REAL / f"{name}.c3d"
+    if not path.is_file():
+        pytest.skip(f"real capture not found at {path} (set TT_MOCAP_CAST)")
+    clip = read_c3d(path)
+    pts = clip.arrays["marker_positions"].astype(float)
+    return clip, {n: pts[:, i] for i, n in enumerate(clip.meta["marker_names"])}
+
+
+def test_real_arm_clusters_rebuild_the_epicondyle():
+    """Kinetics Toolkit's wheelchair racing capture (3-marker plates ArmR1-3, ForearmR1-3 ...,
+    a static and a propulsion trial): the clusters are found by name and kept as rigid;
+    the lateral epicondyle marker, hidden in the propulsion trial and rebuilt from the
+    upper-arm cluster, lands 11 mm (calibrated on the trial's own first 50 frames) and
+    22-28 mm (on the static trial) from where it was measured: the skin over the
+    epicondyle moves relative to the arm plate (its distances to the plate markers differ
+    by 2-10 mm between the trials and vary 3 mm within one)."""
+    _, static = _real("kinematics_racing_static")
+    clip, dynamic = _real("kinematics_racing_propulsion")
+    found = clusters.find_clusters({k.upper(): v for k, v in dynamic.items()})
+    assert set(found) == {(s, seg) for s in "LR" for seg in ("upper_arm", "forearm")}
+    m = {k.upper(): v for k, v in dynamic.items()}
+    assert all(clusters.rigid_members(m, names) == names for names in found.values())
+    for landmark in ("LateralEpicondyleR", "LateralEpicondyleL"):
+        truth = dynamic[landmark]
+        own = dict(dynamic)
+        own[landmark] = truth.copy()
+        own[landmark][50:] = np.nan
+        rebuilt, notes, _ = clusters.rebuild_landmarks(own)
+        err_own = np.linalg.norm(rebuilt[landmark.upper()][50:] - truth[50:], axis=-1) * 1000
+        hidden = {k: v for k, v in dynamic.items() if k != landmark}
+        rebuilt, notes, _ = clusters.rebuild_landmarks(hidden, static)
+        assert any("static 700 calibration frames" in n for n in notes), notes
+        err_static = np.linalg.norm(rebuilt[landmark.upper()] - truth, axis=-1) * 1000
+        assert err_own.mean() < 15.0 and err_static.mean() < 35.0, (landmark, err_own.mean(), err_static.mean())
+    # an upper body on a wheelchair: no pelvis or leg markers, refused naming the bodies
+    with pytest.raises(RetargetError, match="no markers for sim bodies pelvis"):
+        map_source(base.Artifact("mocap_clip", clip.meta, clip.arrays), SimHumanoid())

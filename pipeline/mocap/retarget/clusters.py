@@ -36,18 +36,30 @@ RIGID_TOLERANCE_M = 0.005      # std of a pairwise distance in a rigid cluster (
 MIN_SPREAD_M = 0.01            # markers must span a plane: second singular value of the shape
 MIN_CALIBRATION_FRAMES = 3     # frames with the landmark and the cluster both seen
 
+# Segment words, for names like ``ArmR1`` / ``ForearmL3`` / ``RightThigh2`` (segment word,
+# side, index, in either order).
+SEGMENT_WORDS = {"thigh": ("THIGH", "FEMUR", "UPPERLEG"), "shank": ("SHANK", "TIBIA", "LOWERLEG", "CALF"),
+                 "upper_arm": ("ARM", "UPPERARM", "HUMERUS"), "forearm": ("FOREARM", "LOWERARM")}
+
 _NAME = re.compile(r"^([LR])_?([A-Z]+?)_?(\d{1,2})$")
+_WORD_NAME = re.compile(r"^(?:(LEFT|RIGHT)_?)?([A-Z]+?)_?(L|R|LEFT|RIGHT)?_?(\d{1,2})$")
 
 
 def find_clusters(m: dict) -> dict:
     """Cluster markers by name: {(side 'L'/'R', segment): [marker names, sorted]} with at
     least three markers; geometry is checked by ``rigid_members``."""
     code_to_segment = {code: seg for seg, codes in SEGMENT_CODES.items() for code in codes}
+    word_to_segment = {word: seg for seg, words in SEGMENT_WORDS.items() for word in words}
     found: dict = {}
     for name in m:
         hit = _NAME.match(name)
         if hit and hit.group(2) in code_to_segment:
             found.setdefault((hit.group(1), code_to_segment[hit.group(2)]), []).append(name)
+            continue
+        hit = _WORD_NAME.match(name)
+        if hit and hit.group(2) in word_to_segment and bool(hit.group(1)) != bool(hit.group(3)):
+            side = (hit.group(1) or hit.group(3))[0]
+            found.setdefault((side, word_to_segment[hit.group(2)]), []).append(name)
     return {key: sorted(names) for key, names in found.items() if len(names) >= 3}
 
 

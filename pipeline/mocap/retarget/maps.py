@@ -378,6 +378,15 @@ MARKER_ALIASES = {
         "KNE": ("LFE", "KNEL", "FLE"), "ANK": ("LMAL", "LMA", "ANKL", "FAL"), "HEE": ("HEEL", "FCC"),
         "TOE": ("MT2", "TOE2", "FM2"), "WRI": ("WRIST", "WRS", "USP")}.items()},
 }
+# Landmarks named by anatomy with the side after or before the word (Kinetics Toolkit's
+# ``LateralEpicondyleR``, ``RightAcromion``): added to the aliases above.
+_SIDE_WORDS = {"ELB": ("LATERALEPICONDYLE", "LATEPICONDYLE"), "KNE": ("LATERALFEMORALEPICONDYLE", "LATERALKNEE"),
+               "ANK": ("LATERALMALLEOLUS",), "WRA": ("RADIALSTYLOID",), "WRB": ("ULNARSTYLOID",),
+               "SHO": ("ACROMION",), "ASI": ("ASIS",), "PSI": ("PSIS",)}
+for _S, _word_side in (("L", "LEFT"), ("R", "RIGHT")):
+    for _name, _words in _SIDE_WORDS.items():
+        MARKER_ALIASES[f"{_S}{_name}"] = MARKER_ALIASES.get(f"{_S}{_name}", ()) + tuple(
+            form for w in _words for form in (f"{w}{_S}", f"{w}_{_S}", f"{_word_side}{w}", f"{_word_side}_{w}"))
 SACRUM = ("SACR", "VSAC", "SACRUM", "S2", "MPSI")
 WRIST_WIDTH = 0.055      # m between the radial and ulnar styloid markers (adult)
 HAND_LENGTH = 0.08       # m from the wrist centre to the finger marker (PiG FIN)
