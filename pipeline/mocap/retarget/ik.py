@@ -175,6 +175,10 @@ class Solver:
         self.posture_dof = np.array([m.jnt_dofadr[j] for j in hinges])
         self.posture_qadr = np.array([m.jnt_qposadr[j] for j in hinges])
         self._no_rows = np.zeros((0, m.nv))
+        # the speed cap's limbs as one padded index table: a max per limb in one call
+        width = max(len(idx) for idx in _LIMBS)
+        self._limb_joints = np.array([np.pad(idx, (0, width - len(idx)), mode="edge") for idx in _LIMBS])
+        self._limb_mask = np.array([np.arange(width) < len(idx) for idx in _LIMBS])
         # the posture tasks' weights (cost squared) on the QP diagonal, with the damping
         self._posture_w, self._smooth_w = cfg.posture_cost ** 2, cfg.smooth_cost ** 2
         self._diag = np.full(m.nv, cfg.damping)
@@ -248,13 +252,12 @@ class Solver:
         """Scale each limb's step so no joint moves faster than max_joint_speed."""
         step = q - prev
         cap = self.cfg.max_joint_speed / fps
-        capped = False
-        for idx in _LIMBS:
-            peak = np.abs(step[idx]).max()
-            if peak > cap:
+        peaks = np.abs(step[self._limb_joints]).max(axis=1, initial=0.0, where=self._limb_mask)
+        over = peaks > cap
+        self.last_capped = bool(over.any())
+        if self.last_capped:
+            for idx, peak in zip(np.array(_LIMBS, dtype=object)[over], peaks[over]):
                 step[idx] *= cap / peak
-                capped = True
-        self.last_capped = capped
         return prev + step
 
     def solve(self, tg: Targets, frames: range) -> np.ndarray:
@@ -281,10 +284,12 @@ class Solver:
                 self.capped_frames[j] = self.last_capped
             q[adr] = np.clip(q[adr], lo, hi)
             # post-fix for what the linearised floor limit let through: lift the root
-            self.conf.update(q)
+            if not np.array_equal(q, self.conf.q):   # the cap or the clip moved it
+                self.conf.update(q)
             d = self.conf.data
-            low = min(float((d.xpos[b] + sim.sole @ d.xmat[b].reshape(3, 3).T)[:, 2].min())
-                      for b in (sim.body_id[f] for f in FEET))
+            feet = self.limits[1].bodies
+            low = float(np.einsum("kj,fij->fki", sim.sole, d.xmat[feet].reshape(-1, 3, 3))[..., 2].min(axis=1)
+                        .__add__(d.xpos[feet, 2]).min())
             if low < 0.0:
                 q[2] -= low
                 self.conf.update(q)
