@@ -300,3 +300,21 @@ def test_real_arm_clusters_rebuild_the_epicondyle():
     # an upper body on a wheelchair: no pelvis or leg markers, refused naming the bodies
     with pytest.raises(RetargetError, match="no markers for sim bodies pelvis"):
         map_source(base.Artifact("mocap_clip", clip.meta, clip.arrays), SimHumanoid())
+
+
+def test_landmark_on_another_segment_is_not_rebuilt(cast):
+    """Bad input: markers named like a thigh cluster but riding on another segment (a hand
+    set's thumb markers RTH1-4, here the forearm plate renamed): the knee landmark does not
+    move with them (seen every 20th frame, through the stroke), so it is not placed by them,
+    and the note says why. (In a still stretch alone no check can tell.)"""
+    *_, truth, clip, _ = cast
+    m = {n: clip.arrays["marker_positions"][:, i].astype(float) for i, n in enumerate(clip.meta["marker_names"])}
+    for k in range(1, 5):
+        m[f"RTH{k}"] = m.pop(f"RFA{k}")
+    seen = np.arange(len(truth["RKNE"])) % 20 == 0
+    m["RKNE"] = np.where(seen[:, None], truth["RKNE"], np.nan)
+    rebuilt, notes, used = clusters.rebuild_landmarks(m)
+    assert used["R thigh"] == ["RTH1", "RTH2", "RTH3", "RTH4"]          # rigid: a cluster all the same
+    assert np.isnan(rebuilt["RKNE"][~seen]).all()
+    assert any(n.startswith("RKNE does not move with RTH1/RTH2/RTH3/RTH4") for n in notes), notes
+    assert not np.isnan(rebuilt["LKNE"]).any()                          # the genuine one still is

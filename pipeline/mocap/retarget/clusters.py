@@ -9,9 +9,11 @@ offset there, calibrated on the frames where both were seen, places it in every 
 the cluster is seen. The Plug-in-Gait map then finds its joint centres as usual.
 
 Clusters are found by name (side, segment code, an index: ``RTH1``, ``L_SK_2``,
-``RUA3``) and kept only where the geometry says rigid (every pairwise distance steady
-within ``RIGID_TOLERANCE_M``) and not on a line; a marker that wobbles on the skin
-is dropped from its cluster.
+``RUA3``, ``ArmR1``) and kept only where the geometry says rigid (every pairwise distance
+steady within ``RIGID_TOLERANCE_M``) and not on a line; a marker that wobbles on the skin
+is dropped from its cluster. A landmark that its calibration frames do not keep at one
+place in the cluster frame (``MAX_LANDMARK_SPREAD_M``) is not on that segment (a name
+clash: a hand set's thumb markers ``RTH1..``) and is left alone.
 """
 from __future__ import annotations
 
@@ -35,6 +37,9 @@ LANDMARKS = {"thigh": ("KNE",), "shank": ("ANK",), "upper_arm": ("ELB",), "forea
 RIGID_TOLERANCE_M = 0.005      # std of a pairwise distance in a rigid cluster (skin and noise)
 MIN_SPREAD_M = 0.01            # markers must span a plane: second singular value of the shape
 MIN_CALIBRATION_FRAMES = 3     # frames with the landmark and the cluster both seen
+MAX_LANDMARK_SPREAD_M = 0.04   # 90th percentile of the calibration frames' landmark distance
+                               # from its offset in the cluster frame: past it, not on that
+                               # segment (skin over a real epicondyle: 15-18 mm; another limb: metres)
 
 # Segment words, for names like ``ArmR1`` / ``ForearmL3`` / ``RightThigh2`` (segment word,
 # side, index, in either order).
@@ -182,6 +187,11 @@ def rebuild_landmarks(m: dict, static: dict | None = None) -> tuple[dict, list[s
             if len(local) < MIN_CALIBRATION_FRAMES or not missing.any():
                 continue
             offset = np.median(local, axis=0)
+            spread = float(np.percentile(np.linalg.norm(local - offset, axis=-1), 90))
+            if spread > MAX_LANDMARK_SPREAD_M:   # it does not ride on this cluster (a name clash: thumb markers)
+                notes.append(f"{key or skey} does not move with {'/'.join(members)} ({spread * 1000:.0f} mm), "
+                             "not rebuilt")
+                continue
             p = p.copy()
             p[missing] = np.einsum("nij,j->ni", R[missing], offset) + t[missing]
             key = key if key is not None else skey
