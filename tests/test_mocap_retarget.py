@@ -687,3 +687,28 @@ def test_solver_velocity_is_mink_solve_ik(sim, smooth):
         mine = solver.velocity(previous if smooth else None)
         assert np.abs(ref).max() > 0.05                      # a real step
         assert np.allclose(mine, ref, rtol=0, atol=1e-7), np.abs(mine - ref).max()
+
+
+def test_real_tennis_serve_within_5_cm_of_the_capture():
+    """A Vicon Plug-in-Gait capture with subject prefixes (Kinetics Toolkit's tennis serve,
+    50 Hz, Apache-2.0; not in the repository, TT_MOCAP_EXTRA): ingested, no table tennis
+    stroke in it, retarget whole within the issue's 5 cm of the capture (3.61 cm in
+    docs/results/2026-12-24-mocap-real.md)."""
+    import os
+    from pathlib import Path
+
+    path = Path(os.environ.get("TT_MOCAP_EXTRA", "/work/data/mocap_extra")) / "kinematics_tennis_serve.c3d"
+    if not path.is_file():
+        pytest.skip(f"real capture not found at {path} (set TT_MOCAP_EXTRA)")
+    from pipeline.mocap.ingest import read_capture
+    from pipeline.mocap.retarget.cli import _whole_segment
+    from pipeline.mocap.segment import segment_clip
+
+    clip = read_capture(path)
+    assert clip.meta["fps"] == 50.0 and clip.meta["marker_names"][0].startswith("Derrick:")
+    assert segment_clip(clip.meta, clip.arrays) == []
+    art = base.Artifact("mocap_clip", clip.meta, clip.arrays)
+    motions, _, src = retarget_clip(art, [_whole_segment(art)], sim=SimHumanoid())
+    q = motions[0].quality
+    assert src.map_name == "plug_in_gait" and q["mean_capture_error_cm"] < 4.5, q
+    assert q["joint_limit_violations"] == 0 and q["max_floor_penetration_cm"] < 0.5, q
