@@ -25,8 +25,8 @@ from pipeline.mocap.retarget.maps import MARKER_ALIASES
 
 # Segment codes in cluster marker names -> the cluster's segment.
 SEGMENT_CODES = {
-    "thigh": ("TH", "THI", "THIGH", "FEM", "TC"),
-    "shank": ("SK", "SH", "SHK", "SHANK", "TIB", "SC"),
+    "thigh": ("TH", "THI", "THIGH", "FEM"),
+    "shank": ("SK", "SH", "SHK", "SHANK", "TIB"),
     "upper_arm": ("UA", "UPA", "ARM", "HUM"),
     "forearm": ("FA", "FRM", "FARM", "FORE", "RAD"),
 }
@@ -111,7 +111,7 @@ def kabsch(ref: np.ndarray, pts: np.ndarray, seen: np.ndarray):
     H = np.einsum("nk,nki,nkj->nij", w, ref[None] - cr[:, None], x - cx[:, None])
     U, _, Vt = np.linalg.svd(H)
     V = np.swapaxes(Vt, 1, 2)
-    flip = np.sign(np.linalg.det(V @ np.swapaxes(U, 1, 2)))
+    flip = np.where(np.linalg.det(V @ np.swapaxes(U, 1, 2)) < 0.0, -1.0, 1.0)   # a rotation, not a mirror
     V[:, :, 2] *= flip[:, None]
     R = V @ np.swapaxes(U, 1, 2)
     t = cx - np.einsum("nij,nj->ni", R, cr)
