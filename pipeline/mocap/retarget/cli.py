@@ -136,24 +136,23 @@ def _merge(results: list):
 STATIC_NAME = re.compile(r"(^|[^a-z])(static|cal|calib|calibration)([^a-z]|$)", re.IGNORECASE)
 
 
-def _static_for(clip: base.Artifact, clips: list[base.Artifact]) -> base.Artifact | None:
+def _cluster_set(clip: base.Artifact) -> set:
+    """The CAST clusters a C3D clip's marker names form (none for a BVH clip)."""
+    if clip.meta["source_format"] != "c3d":
+        return set()
+    return set(clusters.find_clusters({n.split(":")[-1].upper(): 0 for n in clip.meta["marker_names"]}))
+
+
+def _static_for(clip: base.Artifact, statics: list[tuple[base.Artifact, set]]) -> base.Artifact | None:
     """A C3D trial's static calibration trial among this run's clips: a C3D clip named
-    ``*static*`` / ``*cal*`` (not the trial itself) with a CAST cluster of the trial's
-    (clusters.find_clusters on the marker names); of several, the one whose name shares
-    the longest start with the trial's (``sub01_static`` for ``sub01_walk``)."""
+    ``*static*`` / ``*cal*`` (``statics``: those clips and their cluster sets) with a CAST
+    cluster of the trial's; of several, the one whose name shares the longest start with
+    the trial's (``sub01_static`` for ``sub01_drive``)."""
     if clip.meta["source_format"] != "c3d" or STATIC_NAME.search(clip.meta["clip"]):
         return None
-    own = set(clusters.find_clusters({n.split(":")[-1].upper(): 0 for n in clip.meta["marker_names"]}))
-    if not own:
-        return None
-    candidates = []
-    for other in clips:
-        if other is clip or other.meta["source_format"] != "c3d" or not STATIC_NAME.search(other.meta["clip"]):
-            continue
-        theirs = set(clusters.find_clusters({n.split(":")[-1].upper(): 0 for n in other.meta["marker_names"]}))
-        if own & theirs:
-            shared = len(os.path.commonprefix([clip.meta["clip"].lower(), other.meta["clip"].lower()]))
-            candidates.append((-shared, other.meta["clip"], other))
+    own = _cluster_set(clip)
+    candidates = [(-len(os.path.commonprefix([clip.meta["clip"].lower(), other.meta["clip"].lower()])),
+                   other.meta["clip"], other) for other, theirs in statics if other is not clip and own & theirs]
     return min(candidates, key=lambda c: c[:2])[2] if candidates else None
 
 
@@ -204,7 +203,9 @@ def run(clips_dir, segments_dir, out_dir, user_map: dict | None = None, cfg: Ret
                           f"{seg_art.meta['fps']} fps, clip {name!r} has {clip.meta['n_frames']} at {clip.meta['fps']}")
         else:
             plan.append((clip, stem, seg_art.meta["segments"], seg_art))
-    statics = {id(clip): _static_for(clip, clips) for clip, *_ in plan}
+    static_clips = [(c, _cluster_set(c)) for c in clips
+                    if c.meta["source_format"] == "c3d" and STATIC_NAME.search(c.meta["clip"])]
+    statics = {id(clip): _static_for(clip, static_clips) for clip, *_ in plan}
     tasks = [(str(clip.path), seg_list, cfg, maps.map_for(user_map, clip.meta["clip"],
                                                           [r.get("path", "") for r in clip.inputs] + [str(clip.path)]),
               stem, str(statics[id(clip)].path) if statics[id(clip)] else None) for clip, stem, seg_list, _ in plan]
