@@ -7,6 +7,8 @@ posture task; joint limits (mink ConfigurationLimit's rows, then a clip) and a f
 (each foot-box corner at z >= 0, a linear inequality in the QP, plus a root lift for
 what linearisation lets through); a cold start stopped once converged, then a warm start
 from the previous frame, RetargetConfig.iterations per frame; a per-limb joint speed cap.
+The QP is mink.solve_ik's, assembled by ``Solver.velocity`` (the joint limits as daqp's
+simple bounds) and solved with daqp directly.
 """
 from __future__ import annotations
 
