@@ -71,24 +71,27 @@ class FloorLimit(mink.Limit):
     def __init__(self, sim: SimHumanoid, band: float = 0.05):
         self.sim, self.band = sim, band
         self.bodies = [sim.body_id[b] for b in FEET]
-        self.jacp, self.jacr = np.zeros((3, sim.model.nv)), np.zeros((3, sim.model.nv))
+        self.jac = np.zeros((len(self.bodies), 6, sim.model.nv))
+        self.sole_t = sim.sole.T.copy()
 
-    def rows(self, model: mujoco.MjModel, data: mujoco.MjData):
-        """(G, h) of the corners within ``band`` of the floor, or (None, None)."""
+    def rows(self, model: mujoco.MjModel, data: mujoco.MjData, foot_jacobians: np.ndarray | None = None):
+        """(G, h) of the corners within ``band`` of the floor, or (None, None).
+        ``foot_jacobians``: the feet's body Jacobians (feet, 6, nv: linear, angular rows) at
+        this configuration when the caller has them (the frame tasks do)."""
         xpos, xmat = data.xpos[self.bodies], data.xmat[self.bodies].reshape(-1, 3, 3)
-        corners = xpos[:, None] + np.einsum("kj,fij->fki", self.sim.sole, xmat)   # (feet, 4, 3)
+        corners = xpos[:, None] + np.matmul(xmat, self.sole_t).transpose(0, 2, 1)   # (feet, 4, 3)
         near = corners[..., 2] < self.band        # only corners near the floor enter the QP
         if not near.any():
             return None, None
-        rows, h = [], []
-        for f, b in enumerate(self.bodies):
-            if near[f].any():
-                mujoco.mj_jacBody(model, data, self.jacp, self.jacr, b)
-                r = corners[f, near[f]] - xpos[f]
-                # z row of (J_p - [r]x J_r): J_p[2] + r_y J_r[0] - r_x J_r[1]
-                rows.append(-(self.jacp[2] + r[:, 1:2] * self.jacr[0] - r[:, 0:1] * self.jacr[1]))
-                h.append(corners[f, near[f], 2])
-        return np.vstack(rows), np.concatenate(h)
+        jac = foot_jacobians
+        if jac is None:
+            jac = self.jac
+            for f, b in enumerate(self.bodies):
+                mujoco.mj_jacBody(model, data, jac[f, :3], jac[f, 3:], b)
+        r = corners - xpos[:, None]
+        # z row of (J_p - [r]x J_r) per corner: J_p[2] + r_y J_r[0] - r_x J_r[1]
+        rows = jac[:, None, 2] + r[..., 1:2] * jac[:, None, 3] - r[..., 0:1] * jac[:, None, 4]
+        return -rows[near], corners[near][:, 2]
 
     def compute_qp_inequalities(self, configuration, dt):
         G, h = self.rows(configuration.model, configuration.data)
@@ -177,6 +180,9 @@ class Solver:
         self.posture_dof = np.array([m.jnt_dofadr[j] for j in hinges])
         self.posture_qadr = np.array([m.jnt_qposadr[j] for j in hinges])
         self._no_rows = np.zeros((0, m.nv))
+        # the feet's rows in the frame tasks, whose Jacobians the floor limit reuses
+        self._foot_rows = (np.array([self.frames.names.index(f) for f in FEET])
+                           if all(f in self.frames.names for f in FEET) else None)
         # the speed cap's limbs as one padded index table: a max per limb in one call
         width = max(len(idx) for idx in _LIMBS)
         self._limb_joints = np.array([np.pad(idx, (0, width - len(idx)), mode="edge") for idx in _LIMBS])
@@ -222,7 +228,8 @@ class Solver:
             c[pd] += self._smooth_w * (q[pq] - smooth_target[pq])
         hinge = self.limits[0]
         qh = q[hinge.qadr]
-        G, h = self.limits[1].rows(self.sim.model, conf.data) if floor else (None, None)
+        feet = None if self._foot_rows is None else self.frames._jac[self._foot_rows]
+        G, h = self.limits[1].rows(self.sim.model, conf.data, feet) if floor else (None, None)
         m = 0 if G is None else len(h)
         bupper, blower = np.empty(nv + m), np.full(nv + m, -1e30)
         bupper[:nv] = 1e30
