@@ -5,7 +5,8 @@ ingest: rigid 4-marker plates on the thighs, shanks, upper arms and forearms, th
 landmarks (knee, ankle, elbow, wrist, finger) seen only in the first 0.25 s (the static
 stretch), 1 mm marker noise everywhere. The landmarks rebuilt from the clusters are
 compared with the truth in mm, and the retargeted joint centres with those of the full
-Plug-in-Gait set.
+Plug-in-Gait set; then a separate T-pose static trial, and a real capture's arm plates
+(Kinetics Toolkit's wheelchair racing trials, skipped without the files).
 """
 from __future__ import annotations
 
