@@ -15,7 +15,7 @@ import numpy as np
 from scipy.signal import butter, filtfilt
 
 from data_schemas import base
-from pipeline.mocap.retarget import maps
+from pipeline.mocap.retarget import clusters, maps
 from pipeline.mocap.retarget.config import RetargetConfig, RetargetError
 from pipeline.mocap.retarget.maps import KEY_BODIES, ROT_BODIES, ROT_INDEX, MapError
 from pipeline.mocap.retarget.rotations import min_rotation, quat_to_matrix, unit
@@ -126,7 +126,10 @@ def _fill_nan(x: np.ndarray) -> np.ndarray:
     return x
 
 
-def source_from_c3d(clip: base.Artifact, doc: dict, sim: SimHumanoid, cutoff_hz: float = 0.0) -> Source:
+def source_from_c3d(clip: base.Artifact, doc: dict, sim: SimHumanoid, cutoff_hz: float = 0.0,
+                    static: base.Artifact | None = None) -> Source:
+    """``static``: a static calibration trial (a mocap_clip of the same marker set) for the
+    CAST clusters' landmarks (clusters.rebuild_landmarks)."""
     meta = clip.meta
     pts = clip.arrays["marker_positions"].astype(np.float64)
     names = maps.renamed(doc, list(meta["marker_names"]))
@@ -135,12 +138,30 @@ def source_from_c3d(clip: base.Artifact, doc: dict, sim: SimHumanoid, cutoff_hz:
         raise RetargetError(f"clip {meta['clip']!r}: every marker sample is NaN")
     empty = [n for n, ok in zip(names, finite.any(axis=0)) if not ok]
     m = {n: pts[:, i] for i, n in enumerate(names) if n not in empty}
+    # CAST clusters first, on the raw samples: a landmark seen only in a static stretch is
+    # then placed by its segment's cluster, not held or interpolated over the trial.
+    static_m = None
+    if static is not None:
+        spts = static.arrays["marker_positions"].astype(np.float64)
+        static_m = {n: spts[:, i] for i, n in enumerate(maps.renamed(doc, list(static.meta["marker_names"])))}
+    m, cluster_notes, found = clusters.rebuild_landmarks(m, static_m)
+    if static is not None and any("static" in note for note in cluster_notes):
+        cluster_notes.append(f"static trial {static.meta['clip']}")
+    finite = np.stack([np.isfinite(m[key]).all(axis=-1) if (key := n.split(":")[-1].upper()) in m else finite[:, i]
+                       for i, n in enumerate(names)], axis=1)
     try:
         filled_m, notes = maps.complete_markers(_fill_markers(m, float(meta["fps"]), cutoff_hz))
         pos_d, rot_d, paddle = maps.marker_keypoints(doc, filled_m)
     except MapError as exc:
         extra = f" (all-NaN markers: {', '.join(empty)})" if empty else ""
+        for key, members in found.items():   # the clusters that would have carried a missing landmark
+            side, segment = key.split(" ")
+            lost = [f"{side}{lm}" for lm in clusters.LANDMARKS[segment] if f"{side}{lm}" in str(exc)]
+            if lost:
+                extra += (f"; the {key.replace('_', ' ')} cluster ({'/'.join(members)}) places "
+                          f"{', '.join(lost)} only once seen with it")
         raise RetargetError(f"clip {meta['clip']!r}: {exc}{extra}") from None
+    notes = cluster_notes + notes
     # gaps of the markers the map reads only: unlabelled or unused markers are not this clip's gaps
     used_names = maps.markers_used(doc)
     for note in notes:   # a rebuilt marker's gaps are those of the markers it came from
@@ -170,7 +191,7 @@ def _fill_markers(m: dict, fps: float, cutoff_hz: float) -> dict:
 
 
 def map_source(clip: base.Artifact, sim: SimHumanoid, user_map: dict | None = None,
-               cfg: RetargetConfig | None = None) -> Source:
+               cfg: RetargetConfig | None = None, static: base.Artifact | None = None) -> Source:
     meta = clip.meta
     fmt = meta["source_format"]
     names = meta["joint_names"] if fmt == "bvh" else meta["marker_names"]
@@ -187,6 +208,6 @@ def map_source(clip: base.Artifact, sim: SimHumanoid, user_map: dict | None = No
                                 f"map {doc.get('name', '?')!r} is '{doc['kind']}'")
         if fmt == "bvh":
             return source_from_bvh(clip, doc, sim)
-        return source_from_c3d(clip, doc, sim, (cfg or RetargetConfig()).marker_cutoff_hz)
+        return source_from_c3d(clip, doc, sim, (cfg or RetargetConfig()).marker_cutoff_hz, static)
     except MapError as exc:
         raise RetargetError(f"clip {meta['clip']!r}: {exc}") from None
