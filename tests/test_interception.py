@@ -166,6 +166,8 @@ def test_plan_tries_another_contact_when_the_first_has_no_landing(params, monkey
     mat = np.tile(np.eye(3), (n, 1, 1))
     targets = np.stack([rng.uniform(0.35, 1.05, n), rng.uniform(-0.5, 0.5, n)], 1)
     skills = [SKILLS[i % len(SKILLS)] for i in range(n)]
+    # fewer speeds to fall back on, so that more first choices have no stroke that lands
+    monkeypatch.setattr(planner, "SPEED_FACTORS", planner.SPEED_FACTORS[:4])
     with_retries = planner.plan(pos, vel, spin, root, mat, skills, targets, params)
     monkeypatch.setattr(planner, "RETRIES", 0)
     first_only = planner.plan(pos, vel, spin, root, mat, skills, targets, params)

@@ -30,7 +30,9 @@ from world.referee import AGENT
 
 @dataclasses.dataclass(frozen=True)
 class StrokeTiming:
-    windup: float = 0.25        # s of swing before the contact
+    takeback: float = 0.2       # s the paddle takes to go back before the forward swing
+    windup: float = 0.55        # s of forward swing before the contact (longer: a gentler swing the PD arm follows)
+    backswing: float = 0.5      # its length per (windup x blade speed); >= 1/3 keeps the cubic going forwards
     follow: float = 0.15        # s after it
     lead: float = 0.10          # s the joint targets run ahead of the path (PD lag; bench sweeps it)
     freeze: float = 0.12        # s before contact after which the plan is kept as it is
@@ -42,6 +44,8 @@ class StrokeTiming:
     match_velocity: float = 0.1  # s either side of the contact where the tracker matches the blade velocity too
 
 
+BACKSWING_RANGE = (0.1, 0.45)   # m behind the contact
+MIN_WINDUP = 0.15               # s: the shortest forward swing
 CONTACT_IK_ITERS = 20     # the two best starts, solved to the end
 SCREEN_IK_ITERS = 4       # every start, to rank them
 READY_NORMAL = np.array([1.0, 0.0, 0.0])    # the forehand face looks at the table
@@ -112,6 +116,8 @@ class InterceptionController:
         self.start_point = np.tile(self.ready_point, (n, 1))   # pelvis frame, where the swing begins
         self.joints = np.tile(self.ready, (n, 1))
         self.contact_joints = np.tile(self.ready, (n, 1))   # the posture planned for the contact
+        self.takeback = np.zeros(n)                # s the take-back of the current stroke lasts
+        self.windup = np.full(n, self.timing.windup)   # s its forward swing lasts
         self.since_contact = np.full(n, np.inf)
         self.last_ball_vx = np.zeros(n)
 
@@ -169,6 +175,10 @@ class InterceptionController:
                 self.contact_joints[i] = self.contact_posture(i, root_pos[i], root_mat[i])
             if first.size:   # the swing starts from where the paddle is now
                 self.start_point[first] = self._to_pelvis(state["paddle"][first], root_pos[first], root_mat[first])
+                # the take-back fits in the time before the forward swing (none when the plan comes late)
+                # a ball that comes late gets a shorter forward swing and no take-back
+                self.windup[first] = np.clip(self.plan_time[first], MIN_WINDUP, self.timing.windup)
+                self.takeback[first] = np.clip(self.plan_time[first] - self.windup[first], 0.0, self.timing.takeback)
         # the ball was met or has gone past: follow through, then recover
         passed = self.have_plan & (self.clock > self.plan_time + self.timing.follow)
         hit_now = self.have_plan & ~self.met & passed
@@ -237,6 +247,15 @@ class InterceptionController:
                 best, best_score = q, err + NORMAL_WEIGHT * angle
         return best
 
+    def _swing(self, i: int):
+        """(duration s, length m) of the forward swing: the backswing lies behind the
+        contact along the blade's velocity, and the swing is short enough that its
+        cubic never runs backwards (length >= duration x speed / 3): fast blades
+        get the longest backswing and a quicker swing."""
+        speed = float(np.linalg.norm(self.velocity[i]))
+        length = float(np.clip(self.timing.backswing * self.windup[i] * speed, *BACKSWING_RANGE))
+        return min(self.windup[i], 3.0 * length / max(speed, 1e-6)), length
+
     def _goal(self, i: int, root_pos, root_mat, ahead: float):
         """The path's paddle point and face (pelvis frame) ``ahead`` s from now."""
         timing = self.timing
@@ -244,14 +263,20 @@ class InterceptionController:
         contact = self._to_pelvis(self.point[i], root_pos, root_mat)
         velocity = root_mat.T @ self.velocity[i]
         normal = root_mat.T @ self.normal[i] * self.face[i]
-        swing_start = self.plan_time[i] - timing.windup
-        if t < swing_start:      # wait in the ready pose, the face turning towards the stroke's
-            s = np.clip(t / max(swing_start, 1e-3), 0.0, 1.0)
-            goal, face = self.start_point[i], (1 - s) * READY_NORMAL + s * normal
+        windup, reach_back = self._swing(i)
+        swing_start = self.plan_time[i] - windup
+        back = contact - velocity / max(np.linalg.norm(velocity), 1e-6) * reach_back
+        if t < swing_start:
+            # wait, then take the paddle back (over the time there is, at most timing.takeback),
+            # the face turning towards the stroke's
+            s = np.clip(1.0 - (swing_start - t) / max(self.takeback[i], 1e-3), 0.0, 1.0)
+            s = s * s * (3 - 2 * s)
+            goal = (1 - s) * self.start_point[i] + s * back
+            face = (1 - s) * READY_NORMAL + s * normal
         elif t < self.plan_time[i]:
-            # the swing: a cubic from the ready point (at rest) into the contact at the
-            # blade velocity; its overshoot at the start is the backswing
-            goal = hermite(self.start_point[i], contact, velocity, timing.windup, t - swing_start)
+            # the forward swing: a cubic from the backswing (at rest) into the contact at
+            # the blade velocity
+            goal = hermite(back, contact, velocity, windup, t - swing_start)
             face = normal
         else:
             goal = contact + velocity * min(t - self.plan_time[i], timing.follow)
@@ -268,7 +293,8 @@ class InterceptionController:
         goal, face = self._goal(i, root_pos, root_mat, timing.lead)
         # through the swing the solve starts ever nearer the contact posture, and the
         # null space leans towards it, so the arm ends in the planned basin
-        s = np.clip((self.clock[i] + timing.lead - (self.plan_time[i] - timing.windup)) / timing.windup, 0.0, 1.0)
+        windup = self._swing(i)[0]
+        s = np.clip((self.clock[i] + timing.lead - (self.plan_time[i] - windup)) / windup, 0.0, 1.0)
         start = (1 - s) * self.joints[i] + s * self.contact_joints[i]
         nominal = (1 - s) * self.ready + s * self.contact_joints[i]
         q, _, _ = self.ik.solve(goal, face, start, nominal=nominal, iters=self.ik_iters)

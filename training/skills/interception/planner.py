@@ -180,7 +180,7 @@ def _strokes_at(k, rows, positions, velocities, ball_pos, ball_vel, ball_spin, t
     return bp, bv, bw, normal, paddle_vel, v_out, landing
 
 
-SPEED_FACTORS = (0.85, 0.65, 0.5, 0.4)   # tried in turn: the fastest that clears the net (15 cm over it)
+SPEED_FACTORS = (0.85, 0.65, 0.5, 0.4, 0.3, 0.22)   # tried in turn: the fastest that clears the net (15 cm over it)
 NET_MARGIN = 0.15        # m the planned ball clears the net top by: room for the blade's error
 AIM_DT = 3 * scene.TIMESTEP   # aiming flies at 40 Hz: landing within a few cm of 120 Hz, a third of the cost
 
