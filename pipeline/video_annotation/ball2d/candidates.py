@@ -48,6 +48,27 @@ Candidates, per frame. The ball is small, bright, ball coloured and moving:
   candidates outside it are dropped.
 A frame where over CUT_FRACTION of the pixels change is a shot cut: the
 history and the tracks restart.
+
+Pan: a broadcast camera that pans or tilts over a textured scene (board
+lettering, floor logos) moves every still thing across the image, and the
+double difference then finds them all (70-120 candidates a frame in a real
+720p pan, about 10 when the camera is still). A frame whose motion mask has
+over BUSY_BLOBS blobs (per 640 x 360 px; the untextured synthetic fixture
+clips stay under it, so their figures are those of the plain difference) is
+compared with its past frames shifted onto it: the image motion per tile
+(phase correlation of ALIGN_GRID tiles at ALIGN_WIDTH px wide; even tiles
+of a size OpenCV's DFT takes as it is, else it is biased by half a pixel),
+an affine map through the tiles' shifts (RANSAC: tiles on a player are
+outliers; a camera tilted down that pans swings the image, so one
+translation does not do). A pixel then counts as moving where it became
+brighter than the brightest of the shifted past's 3 x 3 neighbourhood (the
+map is good to a few tenths of a pixel, tens of grey levels on a letter's
+edge) and than the past as it is (the scoreboard and logos stay put on the
+screen), and a candidate's bright patch must be at least MIN_MOVED covered
+by that motion (a ball moves further than its size in a frame; a sliver
+along a still thing's edge, left by the changing motion blur, does not).
+The tracker reads the motion (``flow_at``) to tell still things from the
+ball.
 """
 from __future__ import annotations
 
@@ -70,6 +91,12 @@ FAINT_ELONG = 2.0         # ... this many times longer than wide (when one count
 MIN_COLOUR = 0.25         # candidates less ball-coloured than this are dropped
 TRACK_COLOUR = 0.45       # and a live track takes only candidates at least this ball-coloured
 CUT_FRACTION = 0.08       # changed pixels of a shot cut
+ALIGN_WIDTH = 320         # px: the image motion between frames is measured this wide ...
+ALIGN_GRID = (6, 4)       # ... in this many tiles (across, down) ...
+ALIGN_MIN_RESPONSE = 0.2  # ... each trusted when its phase correlation peak is at least this sharp ...
+ALIGN_MIN_PX = 0.2        # ... and used when it moves a corner at least this (reduced-size px; a still camera jitters 0.1-0.4)
+BUSY_BLOBS = 150          # motion blobs (per 640 x 360 px) over which a frame is compared shifted (a pan) ...
+MIN_MOVED = 0.5           # ... and a candidate's bright patch must be this much covered by the motion mask
 
 
 @dataclasses.dataclass
@@ -84,6 +111,7 @@ class Candidate:
     faint: bool = False       # a pale streak found by its white change only: see BallTracker._along
     axis: tuple = (1.0, 0.0)  # a faint one's patch: major axis (unit) and elongation
     elong: float = 1.0
+    moved: float = 1.0        # share of its bright patch that the motion mask covers
     owner: object = dataclasses.field(default=None, compare=False, repr=False)   # the track that took it
 
 
@@ -197,6 +225,22 @@ def _streak_axis(mask: np.ndarray) -> tuple[np.ndarray, float]:
     return np.array([math.cos(angle), math.sin(angle)]), math.sqrt(max(mid + half, 0.0) / max(mid - half, 0.25))
 
 
+def _corner_motion(m: np.ndarray, shape) -> float:
+    """The most an affine image motion moves a corner of an image of ``shape`` (px)."""
+    h, w = shape[:2]
+    corners = np.float32([[0, 0], [w, 0], [0, h], [w, h]])
+    moved = corners @ m[:, :2].T + m[:, 2] - corners
+    return float(np.hypot(*moved.T).max())
+
+
+def _dft_size(n: int) -> int:
+    """The largest even size <= n that OpenCV's DFT takes as it is: its phase
+    correlation is biased by up to half a pixel on tiles it must pad."""
+    while n > 16 and (n % 2 or cv2.getOptimalDFTSize(n) != n):
+        n -= 1
+    return n
+
+
 @dataclasses.dataclass
 class Scan:
     """One frame's candidates found by motion and colour, and the masks the faint search reuses."""
@@ -215,6 +259,7 @@ class CandidateDetector:
         self.width, self.height = int(width), int(height)
         self.table_mask = table_mask
         self.ds = 2 if width >= 960 else 1          # motion at half size from about 720p up
+        self.busy_blobs = BUSY_BLOBS                # per 640 x 360 px: a frame over it is compared shifted
         # the largest blob: a blurred ball streak at 1080p is a few hundred px
         self.max_area = int(max_area if max_area is not None else 0.003 * width * height)
         self.reset()
@@ -223,6 +268,69 @@ class CandidateDetector:
         """Forget the past frames (a shot cut)."""
         self._grey: list[np.ndarray] = []           # the last LAGS[-1] grey frames (reduced size)
         self._small: list[np.ndarray] = []          # and in colour
+        self._aligned: tuple[np.ndarray, np.ndarray] | None = None   # the past colour frames shifted onto the last scanned
+        self._motion: np.ndarray | None = None     # the last scan's image motion from the frame before (2 x 3, reduced px)
+        self._panning = False                       # and whether the frame was compared shifted
+        self._window = None
+
+    def _shift(self, now: np.ndarray, past: np.ndarray) -> np.ndarray | None:
+        """The image motion (a 2 x 3 affine matrix, reduced-size px) that carries
+        ``past`` onto ``now`` (grey, reduced size), or None where there is
+        none to trust or it is under ALIGN_MIN_PX everywhere. A camera tilted
+        down that pans swings the image (the top moves unlike the bottom), so
+        the motion is measured per tile (phase correlation, ALIGN_GRID tiles
+        over the frame at ALIGN_WIDTH px wide) and an affine map fitted
+        through the tiles' shifts (RANSAC: tiles on a player are outliers)."""
+        h, w = now.shape[:2]
+        scale = min(1.0, ALIGN_WIDTH / w)
+        a = cv2.resize(past, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA).astype(np.float32)
+        b = cv2.resize(now, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA).astype(np.float32)
+        nx, ny = ALIGN_GRID
+        th, tw = _dft_size(b.shape[0] // ny), _dft_size(b.shape[1] // nx)
+        if th < 16 or tw < 16:
+            return None
+        if self._window is None or self._window.shape != (th, tw):
+            self._window = cv2.createHanningWindow((tw, th), cv2.CV_32F)
+        src, dst = [], []
+        for j in range(ny):
+            for i in range(nx):
+                sl = (slice(j * th, (j + 1) * th), slice(i * tw, (i + 1) * tw))
+                if b[sl].std() < 2.0:               # a flat tile (a dark floor) says nothing
+                    continue
+                (dx, dy), response = cv2.phaseCorrelate(a[sl], b[sl], self._window)
+                if response >= ALIGN_MIN_RESPONSE and math.hypot(dx, dy) < 0.25 * tw:
+                    c = ((i + 0.5) * tw, (j + 0.5) * th)
+                    src.append(c)
+                    dst.append((c[0] + dx, c[1] + dy))
+        if len(src) < 6:
+            return None
+        m, inliers = cv2.estimateAffine2D(np.float32(src), np.float32(dst), method=cv2.RANSAC,
+                                          ransacReprojThreshold=0.5)
+        if m is None or inliers.sum() < 6:
+            return None
+        m[:, 2] /= scale                              # back to reduced-size px
+        if _corner_motion(m, now.shape) < ALIGN_MIN_PX:
+            return None
+        return m
+
+    @staticmethod
+    def _moved(img: np.ndarray, m: np.ndarray | None) -> np.ndarray:
+        if m is None:
+            return img
+        return cv2.warpAffine(img, m.astype(np.float32), (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_REPLICATE)
+
+    def flow_at(self, u: float, v: float) -> tuple[float, float]:
+        """How far a still thing of the scene at (u, v) (full-size px, in the
+        last scanned frame) moved in the image since the frame before (a pan,
+        tilt or zoom); (0, 0) when the camera did not move."""
+        if self._motion is None:
+            return 0.0, 0.0
+        a, b = self._motion[:, :2].astype(float), self._motion[:, 2].astype(float)
+        now = np.array([u, v]) / self.ds
+        before = np.linalg.solve(a, now - b)
+        d = (now - before) * self.ds
+        return float(d[0]), float(d[1])
 
     @property
     def started(self) -> bool:
@@ -237,6 +345,7 @@ class CandidateDetector:
 
     def start(self, small: np.ndarray) -> None:
         """Make ``small`` (a reduced frame) the only past frame."""
+        self._motion = None
         self._grey = [cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)]
         self._small = [small]
 
@@ -250,18 +359,40 @@ class CandidateDetector:
         ``small``: reduced); None at a shot cut. The motion and colour masks are computed at 1 / self.ds of
         the size (speed), the centre and the colour score at full size."""
         # one frame back only on the first frame after a cut (its ball is then seen a frame sooner)
-        g1, g2 = (self._grey[-min(lag, len(self._grey))] for lag in LAGS)
+        i1, i2 = (-min(lag, len(self._grey)) for lag in LAGS)
         sgrey = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
-        if np.count_nonzero(cv2.absdiff(sgrey[::2, ::2], g1[::2, ::2]) > 40) > CUT_FRACTION * sgrey[::2, ::2].size:
+        if np.count_nonzero(cv2.absdiff(sgrey[::2, ::2], self._grey[i1][::2, ::2]) > 40) > \
+                CUT_FRACTION * sgrey[::2, ::2].size:
             return None
         # saturating subtraction: only what became brighter than both frames before counts
-        moving = cv2.min(cv2.subtract(sgrey, g1), cv2.subtract(sgrey, g2))
+        moving = cv2.min(cv2.subtract(sgrey, self._grey[i1]), cv2.subtract(sgrey, self._grey[i2]))
+        self._motion, self._panning = None, False
+        two, one = self._small[0], self._small[-1]
+        busy = cv2.connectedComponents((moving > DIFF_THRESH).astype(np.uint8))[0] - 1
+        if busy >= self.busy_blobs * sgrey.size / (640 * 360):
+            # a textured scene in a pan: the past frames shifted onto this one (the
+            # oldest's motion measured on its own), and what became brighter both in
+            # the scene and on the screen (the scoreboard and logos stay put)
+            d1 = self._shift(sgrey, self._grey[i1])
+            d2 = d1 if i2 == i1 else self._shift(sgrey, self._grey[i2])
+            if d1 is not None:
+                self._motion, self._panning = d1, True
+                # the motion is good to a few tenths of a pixel, tens of grey levels on a
+                # letter's edge: brighter than the brightest of the shifted past's 3 x 3
+                # neighbourhood (the ball moves further than that in a frame)
+                near = np.ones((3, 3), np.uint8)
+                g1 = cv2.dilate(self._moved(self._grey[i1], d1), near)
+                g2 = cv2.dilate(self._moved(self._grey[i2], d2), near)
+                moving = cv2.min(moving, cv2.min(cv2.subtract(sgrey, g1), cv2.subtract(sgrey, g2)))
+                shift_of = {len(self._grey) + i1: d1, len(self._grey) + i2: d2}   # past frame's index -> motion
+                two, one = self._moved(two, shift_of[0]), self._moved(one, shift_of[len(self._small) - 1])
+        self._aligned = (two, one)
         _, mask = cv2.threshold(moving, DIFF_THRESH, 255, cv2.THRESH_BINARY)
         hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
         coloured = cv2.inRange(hsv, (4, 120, 110), (24, 255, 255))          # loose: refined below
         coloured |= cv2.inRange(hsv, (0, 0, 150), (180, 80, 255))
         coloured |= cv2.inRange(hsv, (95, 0, 140), (130, 140, 255))
-        changed = _change_colour(small, self._small[0])
+        changed = _change_colour(small, self._aligned[0])
         moving = mask
         mask = cv2.dilate(mask & (coloured | changed), np.ones((3, 3), np.uint8))
         n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
@@ -298,7 +429,10 @@ class CandidateDetector:
             if self.table_mask is not None and not self.table_mask[min(int(round(v)), self.height - 1),
                                                                    min(int(round(u)), self.width - 1)]:
                 continue
-            out.append(Candidate(u, v, int(a), colour, weak))
+            share = float(np.mean(moving[(ys + sl[0].start) // ds, (xs + sl[1].start) // ds] > 0))
+            if self._panning and share < MIN_MOVED:
+                continue                         # a sliver of a still thing's edge, left by the pan
+            out.append(Candidate(u, v, int(a), colour, weak, moved=share))
         return Scan(out, moving, small, sgrey)
 
     def faint(self, frame, small, moving, near) -> list[Candidate]:
@@ -318,7 +452,8 @@ class CandidateDetector:
         if x1 <= x0 or y1 <= y0:
             return []
         box = (slice(y0, y1), slice(x0, x1))
-        now, two, one = small[box], self._small[0][box], self._small[-1][box]
+        two, one = self._aligned if self._aligned is not None else (self._small[0], self._small[-1])
+        now, two, one = small[box], two[box], one[box]
         # an orange streak over the floor raises red but hardly the grey level (under the motion
         # mask): the orange change since both earlier frames marks it
         white[box] = (_white_change(now, two) & moving[box]) | (_change_colour(now, two) & _change_colour(now, one))

@@ -42,7 +42,12 @@ detections reports its detection; on a change of track its recent points
 replace the previous one's. While the reported track is alive but missing
 the ball, another takes over only if it beats that track's score without
 the miss penalty: a miss is reported rather than something else that
-lines up (downstream bridges misses). A gap a track bridges is reported
+lines up (downstream bridges misses). Still things: a track that moved of
+itself (its steps between detections less the camera's image motion there,
+``CandidateDetector.flow_at``) under STILL_DIAG_S image diagonals per
+second on average over its last steps (at least STILL_STEPS) is a shoe, a
+logo or lettering a pan slides by: it is never reported and ranks after
+the moving tracks. A gap a track bridges is reported
 when it finds the ball again
 (``recovered``), the points on the chord between the two detections; a
 track that never does reports no guesses. Confidence: detected points
@@ -76,6 +81,8 @@ RESTART_HITS = 3          # detections a track needs to be restarted at a turn (
 KINK_PX = 4.0             # px: a restart's first point may miss the corner of its two straight flights by this
 KINK_SIZE = 0.4           # ... or this times the root of its blob area, if more (a close-up's big ball)
 KINK_BACK = 4             # frames: a restart's corner point lies at most this far back
+STILL_DIAG_S = 0.05       # image diagonals per second: a track slower than this in the scene is a still thing ...
+STILL_STEPS = 3           # ... once it has this many steps between detections
 MEAS_SIGMA = 1.0          # px: candidate centre noise
 ACCEL_SIGMA = 1.5         # px/frame^2: process noise (jerk integrated over a frame)
 
@@ -151,6 +158,7 @@ class BallTracker:
         # fastest image motion: a 30 m/s smash seen across the frame
         self.max_speed = float(max_speed if max_speed is not None else 0.1 * diag * 50 / fps)
         self.faint_speed = FAINT_SPEED * diag * 50 / fps
+        self.still_speed = STILL_DIAG_S * diag / fps      # px/frame
         self.reset()
 
     def reset(self) -> None:
@@ -306,6 +314,7 @@ class BallTracker:
             new = _Track(_Kalman(np.array([now - 2 * v, now - v, now])))
             new.history = [dataclasses.replace(d) for d in tr.history if d.index <= last.index]
             new.hits, new.colour = tr.hits, tr.colour
+            new.steps, new.flow_since = list(tr.steps), tr.flow_since.copy()
             step = (t - last.t) / (index - last.index)
             for i in range(last.index + 1, index + 1):
                 ti = last.t + (i - last.index) * step
@@ -342,6 +351,11 @@ class BallTracker:
             self.reset()
             self.detector.start(small)
             return None
+        # the camera's motion since the last frame at each track (a pan moves still things)
+        for tr in self._tracks:
+            last = tr.history[-1]
+            du, dv = self.detector.flow_at(last.u, last.v)
+            tr.flow_since += (du, dv)
         # a believed track that lost the ball may find it turned (a hit, a bounce);
         # first, so that what it turned near (the paddle) cannot take it over
         free = list(cands)
@@ -352,7 +366,8 @@ class BallTracker:
             free = [c for c in free if c is not new.taken]
             new.taken.owner = new
         # every live track takes the candidate nearest its prediction, best tracks first
-        for tr in sorted(self._tracks, key=lambda tr: -tr.score):
+        # still things last: a pan's lettering must not take the ball's candidate
+        for tr in sorted(self._tracks, key=self._rank):
             if tr.history and tr.history[-1].index == index:
                 continue                             # restarted on this frame
             pred = tr.kf.predict()
@@ -394,9 +409,13 @@ class BallTracker:
                 else:
                     tr.push(d)
             self._tracks.append(tr)
-        self._tracks = sorted(self._tracks, key=lambda tr: -tr.score)[:MAX_TRACKS]
+        self._tracks = sorted(self._tracks, key=self._rank)[:MAX_TRACKS]
         self._cands = (self._cands + [(index, t, free, cands)])[-3:]
         return self._report(index)
+
+    def _rank(self, tr) -> tuple[bool, float]:
+        """Sort key of the tracks, best first: moving ones before still things, then by score."""
+        return tr.still(self.still_speed), -tr.score
 
     def _report(self, index) -> Detection | None:
         """The best track's detection in this frame, if it has one. Its
@@ -405,7 +424,7 @@ class BallTracker:
         no guesses. On a change of track, the new one's recent points replace
         what the previous one reported."""
         live = [tr for tr in self._tracks if tr.missed == 0 and tr.history[-1].index == index
-                and tr.hits >= MIN_HITS]
+                and tr.hits >= MIN_HITS and not tr.still(self.still_speed)]
         shown = self._shown if self._shown in self._tracks else None
         if shown is not None and shown not in live:
             # the shown track lost the ball for now: another takes over only if
@@ -439,6 +458,8 @@ class _Track:
         self.vel = kf.x[1].copy()               # px/frame at the last detection
         self.taken: Candidate | None = None    # a restart's candidate of this frame
         self.weak_run = 0                       # weak candidates taken in a row
+        self.flow_since = np.zeros(2)           # px: the camera's image motion at the track since its last detection
+        self.steps: list[float] = []            # px/frame moved in the scene between detections (the last HISTORY)
 
     def push(self, det: Detection) -> None:
         self.history = (self.history + [det])[-HISTORY:]
@@ -453,11 +474,23 @@ class _Track:
                     b.u, b.v = d.u + s * (det.u - d.u), d.v + s * (det.v - d.v)
                 break
             gap.append(d)
+        last = next((d for d in reversed(self.history) if d.kind == "detected"), None)
+        if last is not None and det.index > last.index:
+            # what it moved of itself: in the image, less the camera's motion there
+            step = np.array([det.u - last.u, det.v - last.v]) - self.flow_since
+            self.steps = (self.steps + [float(np.hypot(*step)) / (det.index - last.index)])[-HISTORY:]
+        self.flow_since = np.zeros(2)
         self.push(det)
         self.hits += 1
         self.missed = 0
         self.vel = self.kf.x[1].copy()
         self.colour += (colour - self.colour) / min(self.hits, 10)
+
+    def still(self, speed: float) -> bool:
+        """A still thing of the scene (a shoe, a logo, lettering a pan slides
+        across the image): it moved of itself under ``speed`` px/frame on
+        average over its last steps."""
+        return len(self.steps) >= STILL_STEPS and float(np.mean(self.steps)) < speed
 
     def outranks(self, other) -> bool:
         """A candidate ``other`` (a track or None) took may be taken back by this one."""
