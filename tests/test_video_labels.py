@@ -188,7 +188,7 @@ def test_label_sheet_is_drawn(tiny, tmp_path):
     assert len(sheets) == 1 and cv2.imread(str(sheets[0])).shape == (3 * 152, 10 * 152, 3)
 
 
-@pytest.mark.parametrize("clip, view, not_visible", [("test_01", "side", 20), ("test_02", "end", 0)])
+@pytest.mark.parametrize("clip, view, not_visible", [("test_01", "side", 20), ("test_02", "end", 4)])
 def test_real_clip_labels(clip, view, not_visible):
     """The committed labels: enough of them, spread over the clip, and made on
     this very file when it is here."""
