@@ -16,6 +16,10 @@ rerun, unless --rerun) and prints, with how each was measured:
   detected (not bridged) points of shot*_track.csv (video_labels.score_ball);
 - strokes with their hit frames and demonstrations with a landing point
   (summary.json, review.csv).
+With --ball-only: the 2D ball tracker alone (ball2d.BallTracker over the
+decoded clip, one tracker for the whole clip, as ``python -m
+pipeline.video_annotation.ball2d`` runs it), its frames/s (wall and CPU) and
+its precision and recall, instead of annotate.
 A clip that is absent: one line, exit 0 (the clips are not in the repository).
 """
 from __future__ import annotations
@@ -72,6 +76,36 @@ def read_outputs(out: Path, video_path: Path, width: int, height: int) -> dict:
             "strokes": strokes}
 
 
+def ball_only(args, labels, video, fps_decode) -> int:
+    from pipeline.video_annotation.ball2d.tracker import BallTracker
+    tracker = BallTracker(video.width, video.height, video.fps)
+    detections, n = {}, 0
+    start, cpu0 = time.perf_counter(), time.process_time()
+    for frame in video:
+        det = tracker.update(frame.image, frame.time, frame.index)
+        for k in tracker.retracted:
+            detections.pop(k, None)
+        for d in tracker.recovered + ([det] if det is not None else []):
+            if d.kind == "detected":
+                detections[d.index] = (d.u, d.v)
+            else:
+                detections.pop(d.index, None)
+        n += 1
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
+    ball = video_labels.score_ball(labels, detections)
+    print(f"2D ball tracker alone (decode + track): {wall:.1f} s wall, {cpu:.1f} s CPU -> {n / wall:.1f} frames/s "
+          f"wall, {n / cpu:.1f} per CPU second (decode alone above)")
+    print(f"ball: {ball['visible_labels']} visible and {ball['not_visible_labels']} not-visible labels, "
+          f"{len(detections)} detected points: precision {ball['precision']:.3f}, recall {ball['recall']:.3f} at "
+          f"{ball['tol_px']:g} px (tp {ball['tp']}, fp {ball['fp']}, fn {ball['fn']}; targets 0.9 / 0.8)")
+    if args.json:
+        from data_schemas.base import atomic_write_bytes
+        figures = {"clip": args.video.name, "decode_fps": fps_decode, "ball_fps_wall": n / wall,
+                   "ball_fps_cpu": n / cpu, "ball": ball}
+        atomic_write_bytes(args.json, (json.dumps(figures, indent=1) + "\n").encode())
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--video", type=Path, required=True)
@@ -79,6 +113,7 @@ def main(argv=None) -> int:
     ap.add_argument("--annotate-out", type=Path, default=None,
                     help="annotate's output folder (kept); an existing output for the clip is scored without a rerun")
     ap.add_argument("--rerun", action="store_true", help="run annotate even if --annotate-out holds its output")
+    ap.add_argument("--ball-only", action="store_true", help="the 2D ball tracker alone, not annotate")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
     args = ap.parse_args(argv)
     if not args.video.is_file():
@@ -92,6 +127,8 @@ def main(argv=None) -> int:
           f"(sha256 matches {args.labels.name})")
     print(f"raw limit: decode alone {fps_decode:.1f} frames/s (video_io, one pass, wall clock)")
 
+    if args.ball_only:
+        return ball_only(args, labels, video, fps_decode)
     tmp = None
     out = args.annotate_out
     if out is None:

@@ -204,3 +204,14 @@ def test_real_clip_labels(clip, view, not_visible):
         pytest.skip(f"{path} not here")
     from pipeline.video_annotation.video_io import open_video
     video_labels.check_clip(labels, open_video(path))
+
+
+def test_bench_ball_only_on_the_tiny_clip(tiny):
+    out_json = tiny["root"] / "ball_only.json"
+    proc = _bench("--video", tiny["video"], "--labels", tiny["labels"], "--ball-only", "--json", out_json)
+    assert proc.returncode == 0, proc.stderr
+    assert "2D ball tracker alone" in proc.stdout and "raw limit: decode alone" in proc.stdout
+    fig = json.loads(out_json.read_text())
+    # the drawn ball on a flat floor: found on most labelled frames, nothing on the empty ones
+    assert fig["ball"]["recall"] >= 0.5 and fig["ball"]["fp"] == 0
+    assert fig["ball_fps_cpu"] > 0
