@@ -2,10 +2,13 @@
 
     python bench/bench_players.py SKILLS_DIR [--cases eval_cases.json] [--mode et] [--launches 64]
         [--episodes 16] [--max-hits 30] [--num-envs 16] [--seed 0] [--no-aero] [--out players.json]
+        [--motions motion_library.json]
 
 Per skill the controller can be commanded (training.skills.controllers.SkillController,
 ``--mode``: "et" per-skill ball controls by default, or "ours", "ase", "case", or "interception",
-the planned strokes of training.skills.interception, which need no checkpoints):
+the planned strokes of training.skills.interception, which need no checkpoints; they
+play each skill's whole-body style from ``--motions`` or else from the motion library
+SKILLS_DIR was trained on, when it names one: training.skills.interception.style):
 
 strokes   one ball per episode, the skill commanded, a landing target uniform on the
           far half: ``--launches`` random launches (world.launch.LaunchDistribution,
@@ -116,8 +119,8 @@ def summarise(counts: dict) -> dict:
 
 
 def measure(skills_dir: Path, mode: str, cases: Path | None, launches_n: int, episodes: int, max_hits: int,
-            num_envs: int, seed: int, aero: bool = True) -> dict:
-    ctrl = skills_eval.default_loader(seed)(skills_dir, mode)   # the loader eval-skills uses
+            num_envs: int, seed: int, aero: bool = True, motions: Path | None = None) -> dict:
+    ctrl = skills_eval.default_loader(seed, motions)(skills_dir, mode)   # the loader eval-skills uses
     if ctrl.mode != mode:
         raise ValueError(f"{skills_dir}: no {mode!r} controllers (the loader fell back to {ctrl.mode!r})")
     hc = skills_eval.HarnessConfig(episodes=max(1, episodes), num_envs=num_envs, max_hits=max_hits, aero=aero)
@@ -140,7 +143,7 @@ def measure(skills_dir: Path, mode: str, cases: Path | None, launches_n: int, ep
             m = skills_eval.rally_metrics(res)
             row["rallies"] = {"episodes": m["episodes"], "avg_hits": m["avg_hits"], "end_reasons": m["end_reasons"]}
         out[skill] = row
-    return {"mode": mode, "skills": out, "harness": {"launches": launches_n, "cases": str(cases) if cases else None,
+    return {"mode": mode, "style": getattr(ctrl, "style_note", None), "skills": out, "harness": {"launches": launches_n, "cases": str(cases) if cases else None,
                                                      "episodes": hc.episodes, "max_hits": max_hits, "aero": aero,
                                                      "ball_time_s": hc.ball_time, "fall_height_m": hc.fall_height,
                                                      "target_x": list(hc.target_x), "target_y": list(hc.target_y)}}
@@ -185,6 +188,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-aero", action="store_true", help="the paper's ball (no drag, no Magnus)")
     ap.add_argument("--out", type=Path, default=None, help="write the figures as JSON here")
+    ap.add_argument("--motions", type=Path, default=None,
+                    help="interception: the motion library of the skills' styles (default: SKILLS_DIR's)")
     a = ap.parse_args(argv)
     for flag, v in (("--launches", a.launches), ("--episodes", a.episodes), ("--max-hits", a.max_hits),
                     ("--num-envs", a.num_envs)):
@@ -197,7 +202,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     try:
         result = measure(a.skills_dir, a.mode, a.cases, a.launches, a.episodes, a.max_hits, a.num_envs, a.seed,
-                         aero=not a.no_aero)
+                         aero=not a.no_aero, motions=a.motions)
     except (FileNotFoundError, ValueError, skills_eval.EvalError) as e:   # base.SchemaError is a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -206,7 +211,8 @@ def main(argv=None) -> int:
            f"mode {a.mode!r}, seed {a.seed}: per skill {a.launches} random launches"
            + (f" and the {a.cases} cases, one ball each, then {a.episodes} rallies on the cases"
               if a.cases else " (no cases: no Avg Hits)")
-           + f"; deterministic actions; 95 % Wilson intervals (Avg Hits: normal); {wall:.0f} s.")
+           + f"; deterministic actions; 95 % Wilson intervals (Avg Hits: normal); {wall:.0f} s."
+           + (f" Played {result['style']}." if result.get("style") else ""))
     print(f"# players: {a.skills_dir}\n\n{table(result)}\n\n{how}")
     if a.out:
         doc = {"schema_version": SCHEMA_VERSION, "kind": "bench_players", "targets": TARGETS, **result,

@@ -396,11 +396,18 @@ def _table_row(name: str, m: dict | None) -> dict:
 
 
 # ----------------------------------------------------------------------------- driver
-def default_loader(seed: int):
+def default_loader(seed: int, motions: Path | None = None):
+    """``motions``: the library the interception player takes its styles from (default:
+    the one the skills folder was trained on, when it is found)."""
     def load(folder, mode):
         if mode == "interception":   # planned strokes: no weights to load
-            from training.skills.interception.controller import InterceptionController
-            return InterceptionController()
+            from training.skills.interception import style as interception_style
+            from training.skills.interception.controller import InterceptionController, StrokeTiming
+            timing = StrokeTiming()
+            style, note = interception_style.for_player(folder, motions, timing.windup, timing.follow)
+            ctrl = InterceptionController(timing=timing, style=style)
+            ctrl.style_note = note    # said in its report row
+            return ctrl
         from training.skills.controllers import SkillController
         return SkillController.load(folder, mode=mode, device="cpu", seed=seed)
     return load
@@ -431,7 +438,7 @@ def evaluate(skills_dir: Path, out: Path, cases: Path | None = None, hc: Harness
     plan = Plan(hc, seed)
     env = make_env(hc, seed)
     loader = loader or default_loader(seed)
-    results, missing = {}, {}
+    results, missing, played = {}, {}, {}
     for name in rows:
         mode = ROWS[name]
         if mode is None:
@@ -457,11 +464,14 @@ def evaluate(skills_dir: Path, out: Path, cases: Path | None = None, hc: Harness
                      rallies[src]["avg_hits"]["value"], hc.episodes, rallies[src]["returns"], dict(res.reasons))
         motion = motion_metrics(strokes, judges, hc)
         results[name] = {"mode": mode, "commanded_skills": skills, "motion": motion, "rallies": rallies}
+        if getattr(ctrl, "style_note", None):
+            results[name]["style"] = ctrl.style_note
+            played[name] = ctrl.style_note
     if not results:
         raise EvalError(f"{skills_dir}: no row could be evaluated: " +
                         "; ".join(f"{k}: {v}" for k, v in missing.items()))
     table = [_table_row(name, results.get(name)) for name in rows]
-    notes = _notes(hc, seed, sources, judges, missing)
+    notes = _notes(hc, seed, sources, judges, missing, played)
     src_list = ckpts + ([str(Path(cases).resolve())] if cases is not None else [])
     metrics = {"columns": list(COLUMNS), "rows": results, "missing": missing, "harness": dataclasses.asdict(hc),
                "seed": seed, "sources": src_list, "notes": notes}
@@ -477,7 +487,7 @@ def evaluate(skills_dir: Path, out: Path, cases: Path | None = None, hc: Harness
     return metrics
 
 
-def _notes(hc, seed, sources, judges, missing) -> str:
+def _notes(hc, seed, sources, judges, missing, played=None) -> str:
     parts = [f"Physics rollouts (TableTennisEnv, {'drag and Magnus' if hc.aero else 'no drag'}, 30 Hz control), "
              f"{hc.episodes} rally episodes per row and source, at most {hc.max_hits} consecutive returns each, "
              f"seed {seed}. Sources: " + ", ".join(f"{k} = {v.name} ({len(v)} balls)"
@@ -492,6 +502,8 @@ def _notes(hc, seed, sources, judges, missing) -> str:
              f"{hc.resample} frames, per command then averaged. Intervals: 95 % normal unless stated."]
     for name, why in missing.items():
         parts.append(f"{name}: missing, {why}.")
+    for name, how in (played or {}).items():
+        parts.append(f"{name}: played {how}.")
     return " ".join(parts)
 
 

@@ -23,6 +23,7 @@ import torch
 from data_schemas.skills import SKILLS
 from training.skills.interception import planner, reach
 from training.skills.interception.paddle_ik import CHAIN_INDEX, NORMAL_WEIGHT, PaddleIK
+from training.skills.interception.style import Style
 from training.skills.interception.tracking import PaddleTracker
 from world import humanoid, scene
 from world.referee import AGENT
@@ -44,6 +45,8 @@ class StrokeTiming:
 
 CONTACT_IK_ITERS = 20     # the two best starts, solved to the end
 SCREEN_IK_ITERS = 4       # every start, to rank them
+OFF_CHAIN = np.setdiff1d(np.arange(humanoid.NUM_JOINTS), CHAIN_INDEX)   # legs, left arm, neck
+STYLE_BLEND_IN = 0.2      # s from the ready pose into a skill's style once a ball is planned
 READY_NORMAL = np.array([1.0, 0.0, 0.0])    # the forehand face looks at the table
 # the legs of the ready pose: feet apart, knees bent (hip, knee and ankle pitch sum to
 # zero and the rolls cancel, so the feet stay flat); the balance tracker holds it
@@ -67,8 +70,14 @@ class InterceptionController:
 
     def __init__(self, skills=SKILLS, timing: StrokeTiming = StrokeTiming(), ik_iters: int = 6,
                  replan_every: int = 5, predictive: bool = True, player: int = AGENT,
-                 stance: dict | None = None):
+                 stance: dict | None = None, style: Style | None = None):
         self.skills = tuple(skills)
+        # the skills' whole-body postures around the contact (training.skills.interception.style);
+        # None: the body off the paddle chain holds the ready pose, every skill alike
+        self.style = style
+        if style is not None and (style.windup, style.follow) != (timing.windup, timing.follow):
+            raise ValueError(f"style built for a {style.windup} + {style.follow} s stroke, the timing is "
+                             f"{timing.windup} + {timing.follow} s")
         # READY_STANCE tried with the lean: no gain beyond noise in bench_players (docs/results)
         stance = {} if stance is None else stance
         self.player = player
@@ -114,6 +123,8 @@ class InterceptionController:
         self.contact_joints = np.tile(self.ready, (n, 1))   # the posture planned for the contact
         self.since_contact = np.full(n, np.inf)
         self.last_ball_vx = np.zeros(n)
+        self.style_skill = np.full(n, -1)           # the skill whose style the current stroke plays
+        self.style_clock = np.zeros(n)              # s since this ball's first plan: the style blends in
 
     def reset(self, ids) -> None:
         ids = np.asarray(ids, int)
@@ -121,6 +132,7 @@ class InterceptionController:
         self.met[ids] = False
         self.since_contact[ids] = np.inf
         self.joints[ids] = self.ready
+        self.style_skill[ids] = -1
 
     # ------------------------------------------------------------------
     def act(self, obs, skill, target_xy, deterministic: bool = True) -> torch.Tensor:
@@ -145,6 +157,7 @@ class InterceptionController:
         self.last_ball_vx = towards
         self.clock += dt
         self.since_contact += dt
+        self.style_clock += dt
         time_left = self.plan_time - self.clock
         # the model is the world's own: a plan made once holds; it is redone a few times
         # (every replan_every steps) only because the pelvis sways under the swing
@@ -165,6 +178,8 @@ class InterceptionController:
             self.face[ok] = plan.face[plan.valid]
             self.preferred_y[ok] = [planner.preference(SKILLS[k]).point[1] for k in skill[ok]]
             self.have_plan[ok] = True
+            self.style_skill[ok] = skill[ok]
+            self.style_clock[first] = 0.0
             for i in ok:
                 self.contact_joints[i] = self.contact_posture(i, root_pos[i], root_mat[i])
             if first.size:   # the swing starts from where the paddle is now
@@ -221,18 +236,23 @@ class InterceptionController:
         contact = self._to_pelvis(self.point[i], root_pos, root_mat)
         normal = root_mat.T @ self.normal[i] * self.face[i]
         starts = [self.contact_joints[i], self.joints[i]]
+        nominal = self.ready
+        styled = self._style_posture(i, 0.0, blend=False)
+        if styled is not None:    # the skill's contact posture: a start, and the null space's lean
+            nominal = styled
+            starts.append(styled)
         for chain in reach.chain_postures(contact, int(self.face[i])):
             start = self.ready.copy()
             start[CHAIN_INDEX] = chain
             starts.append(start)
         screened = []
         for start in starts:
-            q, err, angle = self.ik.solve(contact, normal, start, nominal=self.ready, iters=SCREEN_IK_ITERS)
+            q, err, angle = self.ik.solve(contact, normal, start, nominal=nominal, iters=SCREEN_IK_ITERS)
             screened.append((err + NORMAL_WEIGHT * angle, q))
         screened.sort(key=lambda item: item[0])
         best, best_score = None, np.inf
         for _, start in screened[:2]:
-            q, err, angle = self.ik.solve(contact, normal, start, nominal=self.ready, iters=CONTACT_IK_ITERS)
+            q, err, angle = self.ik.solve(contact, normal, start, nominal=nominal, iters=CONTACT_IK_ITERS)
             if err + NORMAL_WEIGHT * angle < best_score:
                 best, best_score = q, err + NORMAL_WEIGHT * angle
         return best
@@ -245,13 +265,18 @@ class InterceptionController:
         velocity = root_mat.T @ self.velocity[i]
         normal = root_mat.T @ self.normal[i] * self.face[i]
         swing_start = self.plan_time[i] - timing.windup
+        start_point = self.start_point[i]
+        if self.style is not None and (styled := self._style_paddle(i, -timing.windup)) is not None:
+            if t < swing_start:   # the skill's approach and backswing, as its reference motion moves
+                return self._style_paddle(i, t - self.plan_time[i])
+            start_point = styled[0]   # the swing starts where the skill's backswing ends
         if t < swing_start:      # wait in the ready pose, the face turning towards the stroke's
             s = np.clip(t / max(swing_start, 1e-3), 0.0, 1.0)
             goal, face = self.start_point[i], (1 - s) * READY_NORMAL + s * normal
         elif t < self.plan_time[i]:
             # the swing: a cubic from the ready point (at rest) into the contact at the
             # blade velocity; its overshoot at the start is the backswing
-            goal = hermite(self.start_point[i], contact, velocity, timing.windup, t - swing_start)
+            goal = hermite(start_point, contact, velocity, timing.windup, t - swing_start)
             face = normal
         else:
             goal = contact + velocity * min(t - self.plan_time[i], timing.follow)
@@ -263,7 +288,8 @@ class InterceptionController:
         if not self.have_plan[i]:
             # recover: blend the last targets back to the ready pose
             w = min(1.0, max(0.0, self.since_contact[i] / timing.recover)) if np.isfinite(self.since_contact[i]) else 1.0
-            self.joints[i] = (1 - w) * self.joints[i] + w * self.ready if w < 1 else self.ready
+            ready = self.ready if (styled := self._style_recovery(i)) is None else styled
+            self.joints[i] = (1 - w) * self.joints[i] + w * ready if w < 1 else ready
             return self.joints[i].copy()
         goal, face = self._goal(i, root_pos, root_mat, timing.lead)
         # through the swing the solve starts ever nearer the contact posture, and the
@@ -271,6 +297,48 @@ class InterceptionController:
         s = np.clip((self.clock[i] + timing.lead - (self.plan_time[i] - timing.windup)) / timing.windup, 0.0, 1.0)
         start = (1 - s) * self.joints[i] + s * self.contact_joints[i]
         nominal = (1 - s) * self.ready + s * self.contact_joints[i]
+        styled = self._style_posture(i, self.clock[i] + timing.lead - self.plan_time[i])
+        if styled is not None:
+            # off the chain the body takes the skill's posture at the stroke's tau; on it
+            # the null space leans towards the skill's arm and trunk instead of the ready pose
+            start[OFF_CHAIN] = styled[OFF_CHAIN]
+            if s == 0:   # before the swing the whole body plays the style (its paddle is the goal)
+                start = styled.copy()
+            nominal = (1 - s) * styled + s * self.contact_joints[i]
         q, _, _ = self.ik.solve(goal, face, start, nominal=nominal, iters=self.ik_iters)
         self.joints[i] = q
         return q
+
+    def _style_posture(self, i: int, tau: float, blend: bool = True) -> np.ndarray | None:
+        """(31,) the commanded skill's style posture at ``tau`` s from the contact (with
+        ``blend``, blended in from the ready pose over STYLE_BLEND_IN s since this ball's
+        first plan; the recovery after the stroke blends it out); None when unstyled."""
+        if self.style is None or self.style_skill[i] < 0:
+            return None
+        posture = self.style.posture(SKILLS[self.style_skill[i]], tau)
+        if posture is None:
+            return None
+        weight = min(1.0, self.style_clock[i] / STYLE_BLEND_IN) if blend else 1.0
+        return self.style.blend(self.ready, posture, weight)
+
+    def _style_recovery(self, i: int) -> np.ndarray | None:
+        """(31,) after the stroke: the skill's own recovery (its posture at follow + the
+        time since), faded back to the ready pose over ``recover`` s once the style's
+        curve ends; None when unstyled or no stroke was played."""
+        if self.style is None or self.style_skill[i] < 0 or not np.isfinite(self.since_contact[i]):
+            return None
+        skill_style = self.style.skills.get(SKILLS[self.style_skill[i]])
+        if skill_style is None:
+            return None
+        tau = self.timing.follow + self.since_contact[i]
+        fade = float(np.clip(1.0 - (tau - skill_style.tau[-1]) / self.timing.recover, 0.0, 1.0))
+        return self.style.blend(self.ready, skill_style.at(tau), fade)
+
+    def _style_paddle(self, i: int, tau: float):
+        """(paddle point, face normal) in the pelvis frame of the style posture at ``tau``,
+        or None when unstyled."""
+        posture = self._style_posture(i, tau)
+        if posture is None:
+            return None
+        point, rot = self.ik.paddle_pose(posture)
+        return point, rot[:, 2]
