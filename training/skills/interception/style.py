@@ -190,7 +190,8 @@ def build_skill(skill: str, motions: list, windup: float, follow: float, fps: fl
         raise ValueError(f"{skill}: no reference motions")
     approach = float(np.median([t.swing_start for _, _, t in motions])) / fps
     recovery = float(np.median([len(q) - 1 - t.swing_end for _, q, t in motions])) / fps
-    tau = np.arange(-windup - approach, follow + recovery + 0.5 * SAMPLE_DT, SAMPLE_DT)
+    first, last = -windup - approach, follow + recovery
+    tau = np.linspace(first, last, int(round((last - first) / SAMPLE_DT)) + 1)
     curves = np.stack([posture_curve(q, t, tau, windup, follow, fps) for _, q, t in motions])
     readies = np.stack([q[:int(t.swing_start) + 1].mean(0) for _, q, t in motions])
     mean = curves.mean(0)
