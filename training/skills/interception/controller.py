@@ -47,6 +47,7 @@ CONTACT_IK_ITERS = 20     # the two best starts, solved to the end
 SCREEN_IK_ITERS = 4       # every start, to rank them
 OFF_CHAIN = np.setdiff1d(np.arange(humanoid.NUM_JOINTS), CHAIN_INDEX)   # legs, left arm, neck
 STYLE_BLEND_IN = 0.2      # s from the ready pose into a skill's style once a ball is planned
+STYLE_SETTLE = 0.15       # s before the swing over which the styled paddle settles onto the swing's start
 READY_NORMAL = np.array([1.0, 0.0, 0.0])    # the forehand face looks at the table
 # the legs of the ready pose: feet apart, knees bent (hip, knee and ankle pitch sum to
 # zero and the rolls cancel, so the feet stay flat); the balance tracker holds it
@@ -265,18 +266,19 @@ class InterceptionController:
         velocity = root_mat.T @ self.velocity[i]
         normal = root_mat.T @ self.normal[i] * self.face[i]
         swing_start = self.plan_time[i] - timing.windup
-        start_point = self.start_point[i]
-        if self.style is not None and (styled := self._style_paddle(i, -timing.windup)) is not None:
-            if t < swing_start:   # the skill's approach and backswing, as its reference motion moves
-                return self._style_paddle(i, t - self.plan_time[i])
-            start_point = styled[0]   # the swing starts where the skill's backswing ends
         if t < swing_start:      # wait in the ready pose, the face turning towards the stroke's
             s = np.clip(t / max(swing_start, 1e-3), 0.0, 1.0)
             goal, face = self.start_point[i], (1 - s) * READY_NORMAL + s * normal
+            styled = self._style_paddle(i, t - self.plan_time[i])
+            if styled is not None:
+                # the skill's approach as its reference motion moves, settling onto the swing's
+                # start (a swing from the reference's backswing returned fewer balls)
+                settle = self._style_settle(i, t)
+                goal, face = goal + settle * (styled[0] - goal), face + settle * (styled[1] - face)
         elif t < self.plan_time[i]:
             # the swing: a cubic from the ready point (at rest) into the contact at the
             # blade velocity; its overshoot at the start is the backswing
-            goal = hermite(start_point, contact, velocity, timing.windup, t - swing_start)
+            goal = hermite(self.start_point[i], contact, velocity, timing.windup, t - swing_start)
             face = normal
         else:
             goal = contact + velocity * min(t - self.plan_time[i], timing.follow)
@@ -302,8 +304,9 @@ class InterceptionController:
             # off the chain the body takes the skill's posture at the stroke's tau; on it
             # the null space leans towards the skill's arm and trunk instead of the ready pose
             start[OFF_CHAIN] = styled[OFF_CHAIN]
-            if s == 0:   # before the swing the whole body plays the style (its paddle is the goal)
-                start = styled.copy()
+            # before the swing the arm, too, starts from the style (its paddle is the goal then)
+            settle = self._style_settle(i, self.clock[i] + timing.lead)
+            start[CHAIN_INDEX] += settle * (styled[CHAIN_INDEX] - start[CHAIN_INDEX])
             nominal = (1 - s) * styled + s * self.contact_joints[i]
         q, _, _ = self.ik.solve(goal, face, start, nominal=nominal, iters=self.ik_iters)
         self.joints[i] = q
@@ -342,3 +345,8 @@ class InterceptionController:
             return None
         point, rot = self.ik.paddle_pose(posture)
         return point, rot[:, 2]
+
+    def _style_settle(self, i: int, t: float) -> float:
+        """How much of the styled paddle path the goal follows at ``t`` on the plan's clock:
+        1 until STYLE_SETTLE s before the swing, then down to 0 at its start."""
+        return float(np.clip((self.plan_time[i] - self.timing.windup - t) / STYLE_SETTLE, 0.0, 1.0))

@@ -44,9 +44,10 @@ from world import humanoid
 
 SWING_SPEED_FRACTION = 0.2   # of the peak paddle speed: slower is before the swing or after it
 SAMPLE_DT = 1.0 / 120.0      # s between the tau samples of a style's posture curve
-# how much of the style each joint takes (1: all of it); the legs take part of it, since
-# a full-depth crouch mid-rally costs reach and balance (docs/results/2026-12-24-players.md)
-LEG_WEIGHT = 0.5
+# how much of the style each joint takes (1: all of it). The legs take none by default: with
+# half of the references' crouch, forehand drives returned 10 of 32 balls, without it 15
+# (17 unstyled; docs/results/2026-12-24-players.md, "Styled strokes")
+LEG_WEIGHT = 0.0
 READY_BLEND = 0.1            # s before the wind-up over which the ready posture turns into the swing's first
 
 
