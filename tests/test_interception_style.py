@@ -171,3 +171,25 @@ def test_controller_plays_the_style_off_the_chain(library):
     last = outputs["styled"][planned[-1]]
     assert last[3] >= interception.STYLE_BLEND_IN
     assert np.abs(last[0][free] - ready[free]).max() > 0.05
+
+
+def _style_sheet():
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "bench" / "style_sheet.py"
+    spec = importlib.util.spec_from_file_location("style_sheet", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_style_sheet_bad_input(tmp_path, capsys, library):
+    sheet = _style_sheet()
+    cases = [(["--motions", str(tmp_path / "none.json"), "--out", str(tmp_path / "s.png")], "none.json"),
+             (["--motions", str(library), "--out", str(tmp_path / "s.jpg")], "s.jpg"),
+             (["--motions", str(library), "--out", str(tmp_path / "s.png"), "--times", "a,b"], "--times")]
+    for argv, named in cases:
+        assert run_main(sheet.main, argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and named in err[0]
+    assert not list(tmp_path.iterdir())      # nothing written
