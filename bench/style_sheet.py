@@ -12,7 +12,6 @@ controller on the first skill, for comparison. Bad input exits 2 with one line.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
