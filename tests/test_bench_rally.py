@@ -1,0 +1,48 @@
+"""bench/bench_rally.py: two interception players keep a cooperative rally going in full physics."""
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+
+from data_schemas.skills import SKILLS
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_rally", REPO / "bench" / "bench_rally.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+bench_rally = _bench()
+
+
+def test_fixed_strategy_commands_one_skill_and_target():
+    strategy = bench_rally.FixedStrategy(np.array([3, 0, 1]), (0.8, -0.2))
+    c = strategy.act(np.zeros((3, 5)), None)
+    assert c.shape == (3, len(SKILLS) + 2)
+    np.testing.assert_array_equal(np.argmax(c[:, :len(SKILLS)], 1), [3, 0, 1])
+    np.testing.assert_allclose(c[:, len(SKILLS):], [[0.8, -0.2]] * 3)
+
+
+def test_two_players_return_balls_to_each_other(tmp_path, capsys):
+    out = tmp_path / "rally.json"
+    assert bench_rally.main(["--points", "2", "--num-envs", "2", "--max-time", "2.5", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    # 2.5 s hold a launch and two strokes at most; the planned backhands return most balls
+    assert len(result["rounds"]) == 2 and all(0 <= r <= 3 for r in result["rounds"])
+    assert sum(result["rounds"]) >= 2
+    assert result["falls"] == 0 and result["strokes"] == sum(result["rounds"]) + 2
+    assert result["raw_wall_per_sim_s"] > 0 and result["wall_per_sim_s"] > result["raw_wall_per_sim_s"]
+    assert "mean rounds per point" in capsys.readouterr().out
+
+
+def test_bad_arguments_exit_2_with_one_line(capsys):
+    from core.cli import run_main
+
+    assert run_main(bench_rally.main, ["--points", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--points" in err[0]
