@@ -178,3 +178,20 @@ def test_plan_tries_another_contact_when_the_first_has_no_landing(params, monkey
     np.testing.assert_array_equal(with_retries.time[same], first_only.time[same])
     changed = lands & ~lands_first
     assert (np.abs(with_retries.time[changed] - first_only.time[changed]) > planner.RETRY_GAP * planner.PREDICT_DT - 1e-9).all()
+
+
+def test_face_turn_never_passes_through_zero():
+    from training.skills.interception.controller import turn
+
+    forehand, backhand = np.array([1.0, 0.0, 0.0]), np.array([-1.0, 0.0, 0.0])
+    for s in np.linspace(0, 1, 11):
+        assert np.linalg.norm(turn(forehand, backhand, s)) > 0.49
+    np.testing.assert_allclose(turn(forehand, backhand, 0.0), forehand)
+    np.testing.assert_allclose(turn(forehand, backhand, 1.0), backhand)
+    # alike normals blend as they are
+    np.testing.assert_allclose(turn(forehand, forehand, 0.5), forehand)
+
+
+def test_ik_refuses_a_zero_normal(ik):
+    with pytest.raises(ValueError, match="non-zero normal"):
+        ik.solve([0.4, -0.3, 0.1], [0.0, 0.0, 0.0], np.array(humanoid.DEFAULT_POSE))

@@ -61,6 +61,15 @@ READY_STANCE = {"right_hip_x": -0.12, "left_hip_x": 0.12, "right_ankle_x": 0.12,
                 "right_ankle_y": -0.3, "left_ankle_y": -0.3}
 
 
+def turn(start, end, s: float) -> np.ndarray:
+    """A face normal turned from ``start`` towards ``end`` (fraction s): the straight
+    blend, lifted towards up as far as the two differ, so that opposite normals (the
+    forehand face's ready normal and a backhand's) never blend through zero."""
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    lift = s * (1 - s) * np.linalg.norm(start - end)
+    return (1 - s) * start + s * end + lift * np.array([0.0, 0.0, 1.0])
+
+
 def hermite(start, end, end_velocity, duration: float, t: float) -> np.ndarray:
     """Cubic from ``start`` at rest (t = 0) to ``end`` at ``end_velocity`` (t = duration)."""
     s = np.clip(t / duration, 0.0, 1.0)
@@ -294,13 +303,13 @@ class InterceptionController:
             s = np.clip(1.0 - (swing_start - t) / max(self.takeback[i], 1e-3), 0.0, 1.0)
             s = s * s * (3 - 2 * s)
             goal = (1 - s) * self.start_point[i] + s * back
-            face = (1 - s) * READY_NORMAL + s * normal
+            face = turn(READY_NORMAL, normal, s)
             styled = self._style_paddle(i, t - self.plan_time[i])
             if styled is not None:
                 # the skill's approach as its reference motion moves, settling onto the
                 # backswing (a swing from the reference's own backswing returned fewer balls)
                 settle = self._style_settle(i, t)
-                goal, face = goal + settle * (styled[0] - goal), face + settle * (styled[1] - face)
+                goal, face = goal + settle * (styled[0] - goal), turn(face, styled[1], settle)
         elif t < self.plan_time[i]:
             # the forward swing: a cubic from the backswing (at rest) into the contact at
             # the blade velocity

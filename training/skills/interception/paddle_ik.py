@@ -65,7 +65,10 @@ class PaddleIK:
         q = np.array(start, float)
         nominal = q.copy() if nominal is None else np.asarray(nominal, float)
         point, normal = np.asarray(point, float), np.asarray(normal, float)
-        normal = normal / np.linalg.norm(normal)
+        length = np.linalg.norm(normal)
+        if not (np.isfinite(length) and length > 1e-9) or not np.isfinite(point).all():
+            raise ValueError(f"PaddleIK.solve: a finite point and a non-zero normal are needed, got {point}, {normal}")
+        normal = normal / length
         scale = 1.0 / CHAIN_COST
         for _ in range(iters):
             pos, rot = self._forward(q)
