@@ -35,14 +35,20 @@ def test_invert_impact_round_trip(params):
     assert np.median(np.linalg.norm(v_model - v_out, axis=1)) < 0.05
 
 
-def test_plan_meets_the_ball_after_its_bounce_and_lands_on_target(params):
-    rng = np.random.default_rng(3)
-    n = 48
+def _balls(params, seed: int, n: int = 48):
+    """n random launches at a player standing at its start, landing targets on the far
+    half, the skills in turn: (pos, vel, spin, root, mat, targets, skills)."""
+    rng = np.random.default_rng(seed)
     pos, vel, spin = launch.LaunchDistribution().sample(rng, n, params)
     root = np.tile([-scene.PLAYER_DISTANCE, 0.0, 0.17], (n, 1))
     mat = np.tile(np.eye(3), (n, 1, 1))
     targets = np.stack([rng.uniform(0.35, 1.05, n), rng.uniform(-0.5, 0.5, n)], 1)
-    skills = [SKILLS[i % len(SKILLS)] for i in range(n)]
+    return pos, vel, spin, root, mat, targets, [SKILLS[i % len(SKILLS)] for i in range(n)]
+
+
+def test_plan_meets_the_ball_after_its_bounce_and_lands_on_target(params):
+    pos, vel, spin, root, mat, targets, skills = _balls(params, seed=3)
+    n = len(pos)
     plan = planner.plan(pos, vel, spin, root, mat, skills, targets, params)
     assert plan.valid.all()
     # contact after the ball's own-half bounce (the bounce is at x < 0 on the table, then it rises)
@@ -159,13 +165,7 @@ def test_ready_stance_and_lean_stay_balanced():
 
 
 def test_plan_tries_another_contact_when_the_first_has_no_landing(params, monkeypatch):
-    rng = np.random.default_rng(5)
-    n = 48
-    pos, vel, spin = launch.LaunchDistribution().sample(rng, n, params)
-    root = np.tile([-scene.PLAYER_DISTANCE, 0.0, 0.17], (n, 1))
-    mat = np.tile(np.eye(3), (n, 1, 1))
-    targets = np.stack([rng.uniform(0.35, 1.05, n), rng.uniform(-0.5, 0.5, n)], 1)
-    skills = [SKILLS[i % len(SKILLS)] for i in range(n)]
+    pos, vel, spin, root, mat, targets, skills = _balls(params, seed=5)
     # fewer speeds to fall back on, so that more first choices have no stroke that lands
     monkeypatch.setattr(planner, "SPEED_FACTORS", planner.SPEED_FACTORS[:4])
     with_retries = planner.plan(pos, vel, spin, root, mat, skills, targets, params)
