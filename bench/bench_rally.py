@@ -1,13 +1,13 @@
 """Agent against agent, cooperative: how long two interception players keep a rally going (issue #15).
 
-    python bench/bench_rally.py [--points 16] [--num-envs 16] [--skill backhand_drive|cycle]
+    python bench/bench_rally.py [--points 16] [--num-envs 16] [--skill backhand_drive]
         [--target 0.8 0.0] [--max-time 15] [--seed 0] [--out rally.json]
 
 Full physics (training.strategy.physics.PhysicsMatch: both humanoids on
 training.skills.interception's planned strokes, 30 Hz control, the world's aero
 ball). Each point starts with a ball of the world's launch distribution struck by
 the server (servers alternate); then every stroke of either player is commanded
-``--skill`` ("cycle": the five skills in turn, one per point) aimed at ``--target``
+``--skill`` aimed at ``--target``
 in the striker's own frame (x towards the other end from the net, m; the far
 half's middle by default), as two players practising together would.
 
@@ -45,15 +45,14 @@ FALLEN_PELVIS = 0.5 + scene.FLOOR_Z   # table frame: pelvis below 0.5 m over the
 
 class FixedStrategy:
     """A strategy (training.strategy's act(o, rng) -> c) that always commands one
-    skill per world at one landing point (own frame)."""
+    skill at one landing point (own frame)."""
 
-    def __init__(self, skills: np.ndarray, target):
-        self.skills, self.target = np.asarray(skills, int), np.asarray(target, float)
+    def __init__(self, skill: str, target):
+        self.skill, self.target = SKILLS.index(skill), np.asarray(target, float)
 
     def act(self, o, rng):
-        n = len(o)
-        c = np.zeros((n, len(SKILLS) + 2))
-        c[np.arange(n), self.skills[:n]] = 1.0
+        c = np.zeros((len(o), len(SKILLS) + 2))
+        c[:, self.skill] = 1.0
         c[:, len(SKILLS):] = self.target
         return c
 
@@ -62,11 +61,7 @@ def measure(points: int, num_envs: int, skill: str, target, max_time: float, see
     controllers = physics.make_players("interception")
     game = physics.PhysicsMatch(controllers, EnvConfig(num_envs=num_envs, nthread=2, seed=seed), max_time=max_time)
     env = game.env
-    if skill == "cycle":
-        per_world = np.arange(num_envs) % len(SKILLS)
-    else:
-        per_world = np.full(num_envs, SKILLS.index(skill))
-    strategies = [FixedStrategy(per_world, target), FixedStrategy(per_world, target)]
+    strategies = [FixedStrategy(skill, target), FixedStrategy(skill, target)]
     fallen = np.zeros((num_envs, 2), bool)
     falls = [0]
     steps = [0]
@@ -111,7 +106,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--points", type=int, default=16)
     ap.add_argument("--num-envs", type=int, default=16)
-    ap.add_argument("--skill", default="backhand_drive", choices=list(SKILLS) + ["cycle"])
+    ap.add_argument("--skill", default="backhand_drive", choices=SKILLS)
     ap.add_argument("--target", type=float, nargs=2, default=(0.8, 0.0), metavar=("X", "Y"))
     ap.add_argument("--max-time", type=float, default=15.0)
     ap.add_argument("--seed", type=int, default=0)

@@ -21,10 +21,10 @@ bench_rally = _bench()
 
 
 def test_fixed_strategy_commands_one_skill_and_target():
-    strategy = bench_rally.FixedStrategy(np.array([3, 0, 1]), (0.8, -0.2))
+    strategy = bench_rally.FixedStrategy("backhand_drive", (0.8, -0.2))
     c = strategy.act(np.zeros((3, 5)), None)
     assert c.shape == (3, len(SKILLS) + 2)
-    np.testing.assert_array_equal(np.argmax(c[:, :len(SKILLS)], 1), [3, 0, 1])
+    np.testing.assert_array_equal(np.argmax(c[:, :len(SKILLS)], 1), [SKILLS.index("backhand_drive")] * 3)
     np.testing.assert_allclose(c[:, len(SKILLS):], [[0.8, -0.2]] * 3)
 
 
