@@ -88,10 +88,11 @@ train-skills: setup
 	$(PY) -m training.skills.train --config $(SKILLS_CONFIG) --motions $(DATA)/motions/motion_library.json --out $(DATA)/checkpoints/skills --seed $(SEED)
 # Table 1 shape: ASE / ET-like / Ours rows of the skill controllers on random launches and the ball-log cases.
 EPISODES ?=
+MAX_HITS ?=
 eval-skills: setup
 	@test -e $(DATA)/checkpoints/skills/resolved_config.yaml || $(MAKE) --no-print-directory train-skills
 	@test -e $(DATA)/eval_cases/eval_cases.json || $(MAKE) --no-print-directory ball-cases
-	$(PY) -m training.skills.eval --skills $(DATA)/checkpoints/skills --cases $(DATA)/eval_cases/eval_cases.json --out $(DATA)/reports/skills --seed $(SEED) $(if $(EPISODES),--episodes $(EPISODES))
+	$(PY) -m training.skills.eval --skills $(DATA)/checkpoints/skills --cases $(DATA)/eval_cases/eval_cases.json --out $(DATA)/reports/skills --seed $(SEED) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(MAX_HITS),--max-hits $(MAX_HITS))
 # Strategy: trained on the stroke model; evaluated there and, when skill controllers
 # exist ($(SKILLS)), also in the full physics, plus a match video.
 STRATEGY_CONFIG ?= configs/strategy_tiny.yaml
@@ -126,7 +127,9 @@ view: setup
 
 demo: fixtures
 	$(PY) -m world.scene --summary --render $(DATA)/sample/scene.png
-	$(MAKE) --no-print-directory segment retarget ball-cases annotate render train-skills eval-skills
+	$(MAKE) --no-print-directory segment retarget ball-cases annotate render train-skills
+# the demo's Table 1: 16 rallies of at most 10 returns per row (the interception player's rallies are long)
+	$(MAKE) --no-print-directory eval-skills EPISODES=16 MAX_HITS=10
 	$(MAKE) --no-print-directory train-strategy STROKE_MODEL=physics
 	$(MAKE) --no-print-directory eval-strategy match-video
 	@echo
