@@ -266,17 +266,12 @@ class InterceptionController:
             start = self.ready.copy()
             start[CHAIN_INDEX] = chain
             starts.append(start)
-        screened = []
-        for start in starts:
-            q, err, angle = self.ik.solve(contact, normal, start, nominal=nominal, iters=SCREEN_IK_ITERS)
-            screened.append((err + NORMAL_WEIGHT * angle, q))
-        screened.sort(key=lambda item: item[0])
-        best, best_score = None, np.inf
-        for _, start in screened[:2]:
-            q, err, angle = self.ik.solve(contact, normal, start, nominal=nominal, iters=CONTACT_IK_ITERS)
-            if err + NORMAL_WEIGHT * angle < best_score:
-                best, best_score = q, err + NORMAL_WEIGHT * angle
-        return best
+        def solved(start, iters):    # (score, posture): position error plus weighted face error
+            q, err, angle = self.ik.solve(contact, normal, start, nominal=nominal, iters=iters)
+            return err + NORMAL_WEIGHT * angle, q
+
+        screened = sorted((solved(start, SCREEN_IK_ITERS) for start in starts), key=lambda item: item[0])
+        return min((solved(q, CONTACT_IK_ITERS) for _, q in screened[:2]), key=lambda item: item[0])[1]
 
     def _swing(self, i: int):
         """(duration s, length m) of the forward swing: the backswing lies behind the

@@ -148,10 +148,10 @@ def plan(ball_pos, ball_vel, ball_spin, root_pos, root_mat, skills, targets, par
         for i in todo:
             cost[max(k[i] - RETRY_GAP, 0):k[i] + RETRY_GAP + 1, i] = np.inf
         alternative = np.argmin(cost[:, todo], axis=0)
-        todo = todo[np.isfinite(cost[alternative, todo])]
+        left = np.isfinite(cost[alternative, todo])
+        todo, alternative = todo[left], alternative[left]
         if todo.size == 0:
             break
-        alternative = np.argmin(cost[:, todo], axis=0)
         found = _strokes_at(alternative, todo, positions, velocities, ball_pos, ball_vel, ball_spin, target,
                             [skills[i] for i in todo], params, dt)
         better = ~np.isnan(found[6][:, 0])
