@@ -196,11 +196,9 @@ class InterceptionController:
         # (every replan_every steps) only because the pelvis sways under the swing
         due = (np.round(self.clock / dt).astype(int) % self.replan_every) == 0
         replan = incoming & ~self.met & (~self.have_plan | (due & (time_left > self.timing.freeze)))
-        ids = np.flatnonzero(replan)
+        ids, plan = self._plans(np.flatnonzero(replan), ball_pos, ball_vel, ball_spin, root_pos, root_mat, skill,
+                                target)
         if ids.size:
-            names = [SKILLS[k] for k in skill[ids]]
-            plan = planner.plan(ball_pos[ids], ball_vel[ids], ball_spin[ids], root_pos[ids], root_mat[ids], names,
-                                target[ids], env.ball.params, side=self.side)
             ok = ids[plan.valid]
             first = ok[~self.have_plan[ok]]
             self.clock[ok] = 0.0
@@ -258,6 +256,16 @@ class InterceptionController:
             else:   # between strokes: balance only
                 out[i], _ = self.tracker.correct(body[0][i], body[1][i], body[2][i], body[3][i], out[i])
         return torch.as_tensor(out, dtype=torch.float32)
+
+    def _plans(self, ids, ball_pos, ball_vel, ball_spin, root_pos, root_mat, skill, target):
+        """(ids, planner.Interception) of the worlds ``ids`` that want a plan now: here
+        planned at once; a subclass may hand back plans made earlier (their contact
+        times counted from now)."""
+        if ids.size == 0:
+            return ids, None
+        names = [SKILLS[k] for k in skill[ids]]
+        return ids, planner.plan(ball_pos[ids], ball_vel[ids], ball_spin[ids], root_pos[ids], root_mat[ids], names,
+                                 target[ids], self.env.ball.params, side=self.side)
 
     # ------------------------------------------------------------------
     def _plan_turn(self, ids, state, root_pos, skill) -> None:

@@ -189,40 +189,54 @@ def _solve_stroke(bp, bv, bw, target, skills, params: BallParams):
     """The outgoing ball (aimed with the skill's speed and spin, the spin the
     rubber really gives fed back once) and the paddle that makes it. A shot
     too fast to clear the net from this contact height is slowed down (the
-    skill's speed is a nominal one, as a player would loop a low ball)."""
+    skill's speed is a nominal one, as a player would loop a low ball): the
+    fastest of SPEED_FACTORS that lands and clears the net is kept, the slowest
+    whatever it gives. The first factor is tried alone (most balls take it); the
+    rest in one batch, as one factor at a time costs a flight's per-step overhead
+    per factor (a plan for one ball is mostly that overhead). Each row is flown on
+    its own, so the batch gives what trying them in turn gives."""
     priors = [SKILL_REGISTRY.get(s).prior for s in skills]
     nominal = np.array([p.speed for p in priors])
     topspin = np.array([p.topspin for p in priors])
     n = len(bp)
-
-    def spin_of(v):
-        topspin_now = topspin[sub]
-        horizontal = v * [1.0, 1.0, 0.0]
-        axis = np.cross(UP, horizontal) / np.maximum(np.linalg.norm(horizontal, axis=1, keepdims=True), 1e-9)
-        return axis * topspin_now[:, None]
-
     normal, paddle_vel, v_out = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     landing = np.full((n, 3), np.nan)
     todo = np.arange(n)
-    for attempt, factor in enumerate(SPEED_FACTORS):
-        spin, v_aim = spin_of, None
-        sub = todo
-        # aim with the skill's spin, then once more from there with the spin the rubber gives
-        for iters in (2, 1):
-            v_aim, _, _ = ballistics.aim(bp[sub], target[sub], spin, params, speed=nominal[sub] * factor, iters=iters,
-                                         v0=v_aim, point="landing", dt=AIM_DT, until=("landing", "net", "floor", "out"))
-            nrm, pv, v_model, w_model = invert_impact(bv[sub], bw[sub], v_aim, params)
-            spin = w_model
-        flight = ballistics.fly(bp[sub], v_model, w_model, params, dt=AIM_DT, t_max=2.0,
-                                until=("landing", "net", "floor", "out"))
-        clears = flight.cross.happened & (flight.cross.pos[:, 2] > scene.NET_HEIGHT + NET_MARGIN)
-        good = (flight.kind == "landing") & clears
-        # the slowest try is kept whatever it gives: the best the planner has
-        take = good | (attempt == len(SPEED_FACTORS) - 1)
-        rows = sub[take]
-        normal[rows], paddle_vel[rows], v_out[rows] = nrm[take], pv[take], v_model[take]
-        landing[rows] = np.where((flight.kind[take] == "landing")[:, None], flight.pos[take], np.nan)
-        todo = sub[~take]
+    groups = (SPEED_FACTORS[:1], SPEED_FACTORS[1:])
+    for last, factors in zip((False, True), groups):
         if todo.size == 0:
             break
+        rows = np.repeat(todo, len(factors))      # every row with every factor of the group
+        speed = nominal[rows] * np.tile(factors, len(todo))
+        nrm, pv, v_model, flight = _aimed_strokes(bp[rows], bv[rows], bw[rows], target[rows], topspin[rows],
+                                                  speed, params)
+        clears = flight.cross.happened & (flight.cross.pos[:, 2] > scene.NET_HEIGHT + NET_MARGIN)
+        good = ((flight.kind == "landing") & clears).reshape(len(todo), len(factors))
+        # the first good factor; in the last group, the slowest try whatever it gives
+        take = good.any(1) | last
+        choice = np.where(good.any(1), good.argmax(1), len(factors) - 1)
+        pick = np.flatnonzero(take) * len(factors) + choice[take]
+        done = todo[take]
+        normal[done], paddle_vel[done], v_out[done] = nrm[pick], pv[pick], v_model[pick]
+        landing[done] = np.where((flight.kind[pick] == "landing")[:, None], flight.pos[pick], np.nan)
+        todo = todo[~take]
     return normal, paddle_vel, v_out, landing
+
+
+def _aimed_strokes(bp, bv, bw, target, topspin, speed, params: BallParams):
+    """Strokes aimed at ``target`` at horizontal ``speed`` (N rows): aimed with the
+    skill's topspin, then once more from there with the spin the rubber gives.
+    Returns (normal, paddle_vel, v_model, the flight of the outgoing ball)."""
+    def skill_spin(v):
+        horizontal = v * [1.0, 1.0, 0.0]
+        axis = np.cross(UP, horizontal) / np.maximum(np.linalg.norm(horizontal, axis=1, keepdims=True), 1e-9)
+        return axis * topspin[:, None]
+
+    spin, v_aim = skill_spin, None
+    for iters in (2, 1):
+        v_aim, _, _ = ballistics.aim(bp, target, spin, params, speed=speed, iters=iters, v0=v_aim, point="landing",
+                                     dt=AIM_DT, until=("landing", "net", "floor", "out"))
+        normal, paddle_vel, v_model, w_model = invert_impact(bv, bw, v_aim, params)
+        spin = w_model
+    flight = ballistics.fly(bp, v_model, w_model, params, dt=AIM_DT, t_max=2.0, until=("landing", "net", "floor", "out"))
+    return normal, paddle_vel, v_model, flight
