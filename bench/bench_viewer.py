@@ -5,7 +5,9 @@
 Live loop (no browser): ``LiveSession.step`` (one 30 Hz control step: four 120 Hz
 physics steps of world.env, the analytic ball against the person's blade, the
 referee, the agent's action) over --steps steps of scripted play (a person that
-follows the ball; a new serve whenever a point ends), beside the raw limit measured
+follows the ball; a new serve whenever a point ends), paced at one step per 33 ms of
+the wall clock as the server paces them (the interception agent's plans are made in
+a worker process meanwhile: its CPU is printed apart), beside the raw limit measured
 in the same run: ``TableTennisEnv.step`` alone on the same one-world env holding the
 default pose, a launch every 90 steps. The budget is 33.3 ms per step (real time).
 
@@ -42,9 +44,12 @@ from world import humanoid  # noqa: E402
 from world.env import TableTennisEnv  # noqa: E402
 
 
-def scripted_play(session: live.LiveSession, steps: int) -> list[float]:
-    """Step times (s) of ``steps`` steps of a person following the ball."""
+def scripted_play(session: live.LiveSession, steps: int, real_time: bool = False) -> list[float]:
+    """Step times (s) of ``steps`` steps of a person following the ball; with
+    ``real_time`` one step per control period of the wall clock, as the server
+    runs them (the interception agent plans in a worker process meanwhile)."""
     times = []
+    next_time = time.perf_counter()
     for _ in range(steps):
         if not session.in_play:
             session.serve()
@@ -54,14 +59,27 @@ def scripted_play(session: live.LiveSession, steps: int) -> list[float]:
         t = time.perf_counter()
         session.step()
         times.append(time.perf_counter() - t)
+        if real_time:
+            next_time += session.env.control_dt
+            time.sleep(max(0.0, next_time - time.perf_counter()))
     return times
+
+
+def worker_cpu_seconds(session: live.LiveSession) -> float:
+    """CPU seconds of the agent's planning worker processes so far (Linux /proc), 0 without one."""
+    pool = getattr(session.controller, "pool", None)
+    total = 0.0
+    for pid in (getattr(pool, "_processes", None) or {}):
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
 
 
 def bench_live(steps: int, skills, agent: str = "still") -> tuple[live.LiveSession, dict]:
     session = live.LiveSession(skills=skills, seed=0, agent=agent)
-    cpu = time.process_time()
-    play = np.array(scripted_play(session, steps))
-    cpu = time.process_time() - cpu
+    cpu, worker = time.process_time(), worker_cpu_seconds(session)
+    play = np.array(scripted_play(session, steps, real_time=True))
+    cpu, worker = time.process_time() - cpu, worker_cpu_seconds(session) - worker
     env = TableTennisEnv(session.env.cfg)   # the same world without the viewer: physics, ball, referee
     hold = torch.tensor(humanoid.DEFAULT_POSE, dtype=torch.float32)[None]
     raw = []
@@ -72,8 +90,11 @@ def bench_live(steps: int, skills, agent: str = "still") -> tuple[live.LiveSessi
         env.step(hold)
         raw.append(time.perf_counter() - t)
     raw = np.array(raw)
+    session.close()
     return session, {"steps": steps, "agent": session.controller_name, "step_ms_median": 1e3 * np.median(play),
                      "step_ms_p99": 1e3 * np.percentile(play, 99), "cpu_ms_per_step": 1e3 * cpu / steps,
+                              "planner_cpu_ms_per_step": 1e3 * worker / steps,
+                              "steps_over_budget": int((play > env.control_dt).sum()),
                      "raw_env_step_ms_median": 1e3 * np.median(raw), "budget_ms": 1e3 * env.control_dt,
                      "points": sum(session.score),
                      "valid_returns": int(sum(max(0, b["returns"] - a["returns"])

@@ -386,7 +386,9 @@ def test_cli_help_and_one_line_errors(tmp_path, capsys):
 
 
 def test_live_session_with_the_interception_agent_returns_a_feed():
-    """The agent of live play on planned strokes: serves from the person's side come back."""
+    """The agent of live play on planned strokes: serves from the person's side come back.
+    Its plans come from a worker process; waited for after each step here (they arrive
+    one step late), so that the test does not depend on the machine's load."""
     import torch  # noqa: F401  (the controller's tensors)
 
     session = live.LiveSession(seed=3, agent="interception")
@@ -398,10 +400,13 @@ def test_live_session_with_the_interception_agent_returns_a_feed():
         session.serve()
         for _ in range(60):
             frame = session.step()
+            for future, _, _ in list(session.controller.pending.values()):
+                future.result(timeout=60)
             if not session.in_play:
                 break
         returned += int(frame["returns"] >= 1)
-    assert returned >= 2      # 3 of these 8 (the default pose returns none)
+    session.controller.close()
+    assert returned >= 2      # the default pose returns none
     with pytest.raises(ValueError, match="unknown agent"):
         live.LiveSession(seed=3, agent="nobody")
 

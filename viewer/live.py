@@ -137,9 +137,10 @@ class LiveSession:
             self.controller = SkillController.load(skills, mode="ours", seed=seed)
             self.controller_name = str(skills)
         elif agent == "interception":
-            from training.skills.interception.controller import InterceptionController
-            # one plan per ball and one after its bounce: a plan costs more than a 33 ms step
-            self.controller = InterceptionController(replan_every=12).bind(self.env)
+            from training.skills.interception.background import BackgroundPlanningController
+            # a plan costs several 33 ms steps: it is made in a worker process while the
+            # world goes on (one per ball and a few more as the pelvis sways)
+            self.controller = BackgroundPlanningController(replan_every=12).bind(self.env)
             self.controller_name = "interception (planned strokes)"
         elif agent != "still":
             raise ValueError(f"unknown agent {agent!r} (interception, still, or a skills folder)")
@@ -260,6 +261,11 @@ class LiveSession:
                 "ball_vel": self.env.ball.vel[0].copy(),
                 "paddle": self.paddle.pos.copy(), "score": tuple(self.score),
                 "returns": int(self.env.referee.returns[0]), "seq": self.paddle.seq}
+
+    def close(self) -> None:
+        """Stop the agent's planning worker, if it has one."""
+        if hasattr(self.controller, "close"):
+            self.controller.close()
 
     # ------------------------------------------------------------------ recording
     def save(self, path: Path, inputs=()) -> Path:

@@ -251,6 +251,8 @@ class ViewerServer:
         if self.server is not None:
             self.server.close()
             await self.server.wait_closed()
+        if self.session is not None:
+            self.session.close()
 
 
 def _number(value) -> float:

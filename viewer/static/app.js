@@ -104,11 +104,16 @@ window.addEventListener("keyup", (e) => { if (mode === "live") live.key(e, false
 window.addEventListener("resize", () => world.resize());
 
 // Resolution: ?scale=0.5 draws at half the pixels per side; by default (auto) the page
-// halves it by itself when it draws under 30 frames/s (a software GL on a busy CPU).
+// lowers it by itself, a quarter at a time down to half, while it draws under 55 frames/s
+// (a software GL, or a busy CPU: the pixels are most of a frame's cost there), and
+// never raises it again (going back and forth would flicker).
 const scaleParam = new URLSearchParams(location.search).get("scale");
 function adaptResolution() {
   const ratio = world.renderer.getPixelRatio();
-  if (scaleParam === null && stats.fps < 30 && ratio > 0.5) { world.renderer.setPixelRatio(0.5); world.resize(); }
+  if (scaleParam === null && stats.fps < 55 && ratio > 0.5) {
+    world.renderer.setPixelRatio(Math.max(0.5, ratio - 0.25));
+    world.resize();
+  }
 }
 if (scaleParam !== null) world.renderer.setPixelRatio(Math.min(1, Math.max(0.25, Number(scaleParam) || 1)));
 

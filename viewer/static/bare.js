@@ -3,7 +3,7 @@
 import * as THREE from "three";
 
 const canvas = document.getElementById("view");
-const renderer = new THREE.WebGLRenderer({ canvas, antialias: false, preserveDrawingBuffer: true });
+const renderer = new THREE.WebGLRenderer({ canvas, antialias: false });
 renderer.setSize(canvas.clientWidth, canvas.clientHeight, false);
 const camera = new THREE.PerspectiveCamera(45, canvas.clientWidth / canvas.clientHeight, 0.05, 60);
 const scene = new THREE.Scene();

@@ -36,7 +36,7 @@ export class World {
   constructor(canvas, doc) {
     this.doc = doc;
     // no antialiasing: with a software GL (SwiftShader, no GPU) it costs more than the scene
-    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: false, preserveDrawingBuffer: true });
+    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: false });
     this.renderer.setPixelRatio(1);
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(0x2b3038);
