@@ -712,3 +712,65 @@ def test_real_tennis_serve_within_5_cm_of_the_capture():
     q = motions[0].quality
     assert src.map_name == "plug_in_gait" and q["mean_capture_error_cm"] < 4.5, q
     assert q["joint_limit_violations"] == 0 and q["max_floor_penetration_cm"] < 0.5, q
+
+
+def test_body_scales_are_one_uniform_scale(synth, sim, bvh_result):
+    """RetargetConfig.body_scale: the rest-pose similarity fit recovers a known scale of the
+    sim's own T-pose (turned, moved); the segment fit a known scale of its segments; every
+    choice scales with the subject (a capture 1.25 times larger gets 1/1.25 of the scale);
+    the targets and the error against the capture use the chosen scale, and the same motion
+    is also measured against the leg-scaled capture for comparison."""
+    from pipeline.mocap.retarget.source import map_source
+    from pipeline.mocap.retarget.targets import build_targets, rest_scale, segments_scale
+
+    turn = Rotation.from_euler("zyx", [40, 10, -5], degrees=True).as_matrix()
+    moved = (sim.rest_keypoints / 0.8) @ turn.T + [0.3, -1.0, 2.0]
+    assert rest_scale(moved, sim) == pytest.approx(0.8, rel=1e-9)
+    assert segments_scale(sim.rest_keypoints[None] / 0.8, sim) == pytest.approx(0.8, rel=1e-9)
+
+    skel, motion, segs = synth
+    clip = bvh_clip(skel, motion)
+    big = base.Artifact("mocap_clip", clip.meta, {**clip.arrays,
+                                                   "joint_positions": clip.arrays["joint_positions"] * 1.25})
+    for how in ("legs", "height", "segments", "rest"):
+        cfg = RetargetConfig(body_scale=how)
+        tg = build_targets(map_source(clip, sim, cfg=cfg), sim, cfg)
+        tg_big = build_targets(map_source(big, sim, cfg=cfg), sim, cfg)
+        assert 0.9 < tg.scale["body"] < 1.05, (how, tg.scale)      # a 1.75 m player, a 1.70 m sim
+        assert tg_big.scale["body"] == pytest.approx(tg.scale["body"] / 1.25, rel=1e-3), how
+        assert tg.scale["body_scale"] == how and (tg.raw_leg is None) == (how == "legs")
+        # the capture the error is measured against is scaled by the chosen scale about its floor
+        np.testing.assert_allclose(tg_big.raw[..., 2], tg.raw[..., 2], atol=2e-3)
+    with pytest.raises(ValueError, match="unknown body scale"):
+        build_targets(map_source(clip, sim), sim, RetargetConfig(body_scale="arms"))
+
+    legs = bvh_result[0][0].quality
+    assert legs["mean_capture_error_legs_cm"] == legs["mean_capture_error_cm"]
+    other = retarget_clip(clip, segs[:1], RetargetConfig(body_scale="height"), sim=sim)[0][0].quality
+    # retargeted against the height-scaled capture, the motion is closer to it than to the leg-scaled one
+    assert other["mean_capture_error_cm"] < 3.0 < other["mean_capture_error_legs_cm"] < 5.0, other
+
+
+def test_real_cmu_walk_under_the_whole_body_scales():
+    """The CMU walk with the least-squares whole-body scales instead of the legs' (fourth
+    pass of docs/results/2026-12-24-mocap-real.md): a larger scale (the short trunk pulls
+    it up), 0.1 cm closer to that capture, 2-3 cm further from the leg-scaled one, no capped
+    frame; the clip stays above the issue's 5 cm whatever the uniform scale."""
+    import os
+    from pathlib import Path
+
+    path = Path(os.environ.get("TT_MOCAP_REAL", "/work/data/mocap_real")) / "pybvh_cmu_12_01_walk.bvh"
+    if not path.is_file():
+        pytest.skip(f"real capture not found at {path} (set TT_MOCAP_REAL)")
+    from pipeline.mocap.ingest import read_capture
+    from pipeline.mocap.retarget.cli import _whole_segment
+
+    clip = read_capture(path)
+    art = base.Artifact("mocap_clip", clip.meta, clip.arrays)
+    sim = SimHumanoid()
+    for how in ("segments", "rest"):
+        motions, tg, _ = retarget_clip(art, [_whole_segment(art)], RetargetConfig(body_scale=how), sim=sim)
+        q = motions[0].quality
+        assert 1.02 < tg.scale["body"] / tg.scale["leg"] < 1.06, tg.scale
+        assert 6.0 < q["mean_capture_error_cm"] < 6.6 and q["speed_capped_frames"] == 0, (how, q)
+        assert q["mean_capture_error_legs_cm"] > q["mean_capture_error_cm"] + 1.5, (how, q)

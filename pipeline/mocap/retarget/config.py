@@ -49,5 +49,9 @@ class RetargetConfig:
                                     # the shoulder target (0 = off): no elbow chatter on long arms
     pelvis_from_hips: bool = True   # the pelvis keypoint at the sim pelvis origin's place above
                                     # the source hip joints, not at the source root joint
+    body_scale: str = "legs"        # the one uniform scale of the capture (targets and measure):
+                                    # "legs" (sim leg length / capture's), "height" (legs + trunk),
+                                    # "segments" (least squares over the segment lengths),
+                                    # "rest" (similarity fit of the rest pose; C3D: "segments")
     contact_height: float = 0.03    # m above the flat-foot height: a foot below it and
     contact_speed: float = 0.3      # slower than this (m/s, horizontal) is in contact

@@ -31,6 +31,8 @@ def quality(sim: SimHumanoid, arrays: dict, tg: Targets, frames: range, fps: flo
     err = np.linalg.norm(arrays["body_pos"][:, order] - tg.pos[sel], axis=-1)
     raw = np.linalg.norm(arrays["body_pos"][:, order] - tg.raw[sel], axis=-1)
     paddle = np.linalg.norm(arrays["paddle_pos"] - tg.paddle_pos[sel], axis=-1)
+    # against the leg-scaled capture too, where another body scale was chosen (for comparison)
+    legs = raw if tg.raw_leg is None else np.linalg.norm(arrays["body_pos"][:, order] - tg.raw_leg[sel], axis=-1)
     skate = []
     for f, b in enumerate(FEET):
         c = tg.contact[sel, f]
@@ -51,6 +53,7 @@ def quality(sim: SimHumanoid, arrays: dict, tg: Targets, frames: range, fps: flo
         "n_frames": int(len(sel)),
         "mean_capture_error_cm": float(raw.mean() * 100), "max_capture_error_cm": float(raw.max() * 100),
         "capture_error_cm_by_body": {b: round(float(v * 100), 3) for b, v in zip(KEY_BODIES, raw.mean(axis=0))},
+        "mean_capture_error_legs_cm": float(legs.mean() * 100),
         "acc_bound": acc_bound,
         "acc_at_bound_frames": int((acc >= 0.98 * acc_bound).any(axis=1).sum()) if len(q) > 2 else 0,
         "mean_keypoint_error_cm": float(err.mean() * 100), "max_keypoint_error_cm": float(err.max() * 100),
@@ -110,6 +113,7 @@ def clip_report(motions: list[Motion], tg: Targets, src: Source, seconds: float)
             "frames_per_s": frames / seconds if seconds > 0 else 0.0, "scale": tg.scale,
             "mean_capture_error_cm": mean("mean_capture_error_cm"),
             "max_capture_error_cm": worst("max_capture_error_cm"),
+            "mean_capture_error_legs_cm": mean("mean_capture_error_legs_cm"),
             "capture_error_cm_by_body": by_body, "flags": flags,
             "speed_capped_frames": int(sum(q.get("speed_capped_frames", 0) for q in qs)),
             "acc_at_bound_frames": int(sum(q["acc_at_bound_frames"] for q in qs)),

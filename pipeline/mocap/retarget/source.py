@@ -35,6 +35,7 @@ class Source:
     filled_frames: int = 0     # frames with some keypoint interpolated over a marker gap
     joints: dict | None = None  # bvh: {"pos"|"rot": {sim body: source joint}} as mapped
     gaps: dict | None = None    # c3d: {marker: frames missing} for the markers the map uses
+    rest: np.ndarray | None = None  # bvh: (15, 3) keypoints in the skeleton's rest pose (all rotations zero)
 
 
 def _rest_positions(meta: dict, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
@@ -111,7 +112,7 @@ def source_from_bvh(clip: base.Artifact, doc: dict, sim: SimHumanoid) -> Source:
     joints = {"pos": {b: meta["joint_names"][jp[b]] for b in KEY_BODIES},
               "rot": {b: meta["joint_names"][jr[b]] for b in ROT_BODIES}}
     return Source(meta["clip"], float(meta["fps"]), pos[:, [jp[b] for b in KEY_BODIES]], rot, None, doc["name"],
-                  joints=joints)
+                  joints=joints, rest=rest[[jp[b] for b in KEY_BODIES]])
 
 
 def _fill_nan(x: np.ndarray) -> np.ndarray:

@@ -1,7 +1,8 @@
 """Scaled targets: the source keypoints rebuilt with the sim's proportions.
 
 The root path is scaled about the clip's mean root position (so the stroke keeps its
-place at the table) and the source floor by the leg-length ratio; every limb is then
+place at the table) and the source floor by one uniform scale (the leg-length ratio by
+default; RetargetConfig.body_scale picks a whole-body least-squares one instead); every limb is then
 rebuilt from the source bone directions with the sim's own bone lengths, and the parts
 that are rigid in the sim (hips, shoulders, neck) hang off the target pelvis and chest
 orientations. Elbows, hands, knees (and the ankles across the floor) are then pulled to
@@ -48,10 +49,11 @@ class Targets:
     rot: np.ndarray            # (N, 7, 3, 3)
     paddle_pos: np.ndarray     # (N, 3)
     paddle_rot: np.ndarray     # (N, 3, 3)
-    raw: np.ndarray            # (N, 15, 3) source keypoints uniformly scaled (height ratio)
+    raw: np.ndarray            # (N, 15, 3) source keypoints uniformly scaled (RetargetConfig.body_scale)
     contact: np.ndarray        # (N, 2) bool, source feet in floor contact (right, left)
     scale: dict
     fps: float
+    raw_leg: np.ndarray | None = None   # (N, 15, 3) the capture scaled by the legs, where ``raw`` is not
 
 
 def _leg_length(p: np.ndarray) -> float:
@@ -68,7 +70,7 @@ def _trunk_length(p: np.ndarray) -> float:
     return float(np.median(np.linalg.norm(p[:, KEY_INDEX["head"]] - mid, axis=-1)))
 
 
-def pelvis_from_hips(p: np.ndarray, pelvis_rot: np.ndarray, sim: SimHumanoid, s_leg: float) -> np.ndarray:
+def pelvis_from_hips(p: np.ndarray, pelvis_rot: np.ndarray, sim: SimHumanoid, scale: float) -> np.ndarray:
     """The sim pelvis origin's place on the source: the source hip joints' midpoint plus the
     sim's own offset from that midpoint (turned with the source pelvis, scaled to the
     source). Exporters put the root joint where they like (the CMU conversion's above and
@@ -76,7 +78,7 @@ def pelvis_from_hips(p: np.ndarray, pelvis_rot: np.ndarray, sim: SimHumanoid, s_
     sim's thighs hang rigidly off its pelvis."""
     mid_src = 0.5 * (p[:, KEY_INDEX["right_thigh"]] + p[:, KEY_INDEX["left_thigh"]])
     mid_sim = 0.5 * (sim.offset["right_thigh"] + sim.offset["left_thigh"])   # in the pelvis frame
-    return mid_src + pelvis_rot @ (-mid_sim / s_leg)
+    return mid_src + pelvis_rot @ (-mid_sim / scale)
 
 
 # Segments compared in ``proportions``: (name, from, to) keypoints, both sides averaged
@@ -104,13 +106,13 @@ def _segment_lengths(p: np.ndarray) -> dict:
     return out
 
 
-def proportions(p: np.ndarray, sim: SimHumanoid, s_leg: float) -> dict:
-    """Each segment of the capture scaled like the root path, as a fraction of the sim's.
+def proportions(p: np.ndarray, sim: SimHumanoid, scale: float) -> dict:
+    """Each segment of the capture scaled like the root path (``scale``), as a fraction of the sim's.
     Far from 1 (a trunk shorter than the sim's, say) no pose of the sim can sit on the
     capture: the error against the capture has that floor."""
     rest = sim.rest_keypoints[None]
     src, ref = _segment_lengths(p), _segment_lengths(rest)
-    return {k: round(s_leg * src[k] / ref[k], 3) for k in ref}
+    return {k: round(scale * src[k] / ref[k], 3) for k in ref}
 
 
 def _within_reach(T: np.ndarray, sim: SimHumanoid, root: str, mid: str, end: str, margin: float) -> None:
@@ -127,24 +129,81 @@ def _within_reach(T: np.ndarray, sim: SimHumanoid, root: str, mid: str, end: str
     T[:, e] = np.where(dist > reach, T[:, r] + d * (reach / np.maximum(dist, 1e-12)), T[:, e])
 
 
-def build_targets(src: Source, sim: SimHumanoid, cfg: RetargetConfig) -> Targets:
+# Segments of the least-squares body scale: each compared segment, both sides where the
+# segment has two (they count twice), plus the neck (shoulders' midpoint to the head keypoint).
+_SCALE_WEIGHTS = {"trunk": 1.0, "hip_width": 1.0, "shoulder_width": 1.0, "thigh": 2.0, "shin": 2.0,
+                  "upper_arm": 2.0, "forearm": 2.0, "neck": 1.0}
+
+
+def _scale_segments(p: np.ndarray) -> dict:
+    out = _segment_lengths(p)
+    shoulders = 0.5 * (p[:, KEY_INDEX["right_upper_arm"]] + p[:, KEY_INDEX["left_upper_arm"]])
+    out["neck"] = float(np.median(np.linalg.norm(p[:, KEY_INDEX["head"]] - shoulders, axis=-1)))
+    return out
+
+
+def segments_scale(p: np.ndarray, sim: SimHumanoid) -> float:
+    """One scale for the whole body: the least-squares fit of the capture's segment lengths
+    (median over the frames, so any pose) to the sim's, s = sum w l_sim l_src / sum w l_src^2."""
+    src, ref = _scale_segments(p), _scale_segments(sim.rest_keypoints[None])
+    num = sum(w * src[k] * ref[k] for k, w in _SCALE_WEIGHTS.items())
+    den = sum(w * src[k] ** 2 for k, w in _SCALE_WEIGHTS.items())
+    return float(num / den)
+
+
+def rest_scale(rest: np.ndarray, sim: SimHumanoid) -> float:
+    """One scale for the whole body: the least-squares similarity (rotation, translation and
+    scale; Umeyama) of the capture's rest-pose keypoints onto the sim's T-pose keypoints,
+    every mapped body but the pelvis (the exporters' root joints sit where they like)."""
+    keep = [i for i, b in enumerate(KEY_INDEX) if b != "pelvis"]
+    x, y = rest[keep] - rest[keep].mean(axis=0), sim.rest_keypoints[keep] - sim.rest_keypoints[keep].mean(axis=0)
+    u, sv, vt = np.linalg.svd(y.T @ x)
+    sign = np.ones(3)
+    sign[-1] = np.sign(np.linalg.det(u @ vt)) or 1.0
+    return float((sv * sign).sum() / (x ** 2).sum())
+
+
+def body_scale(src: Source, p: np.ndarray, sim: SimHumanoid, how: str, s_leg: float, s_height: float) -> float:
+    """The one uniform scale of the capture, for the targets and the measure alike (see RetargetConfig.body_scale)."""
+    if how == "legs":
+        return s_leg
+    if how == "height":
+        return s_height
+    if how == "segments" or (how == "rest" and src.rest is None):
+        return segments_scale(p, sim)
+    if how == "rest":
+        return rest_scale(src.rest, sim)
+    raise ValueError(f"unknown body scale {how!r} (legs, height, segments, rest)")
+
+
+def _scaled_capture(src: Source, sim: SimHumanoid, cfg: RetargetConfig, scale: float):
+    """The capture's keypoints (pelvis from the hips), its flat-foot ankle levels, floor and
+    anchor for one uniform ``scale``, and the capture scaled with it (N, 15, 3)."""
     p = src.pos
-    n = len(p)
-    # Height = leg + trunk (ankle to neck base), the part of the stature joint centres span.
-    s_leg = sim.leg_length / _leg_length(p)
     if cfg.pelvis_from_hips:
         p = p.copy()
-        p[:, KEY_INDEX["pelvis"]] = pelvis_from_hips(p, src.rot[:, ROT_INDEX["pelvis"]], sim, s_leg)
-    s_height = (sim.leg_length + sim.trunk_length) / (_leg_length(p) + _trunk_length(p))
+        p[:, KEY_INDEX["pelvis"]] = pelvis_from_hips(p, src.rot[:, ROT_INDEX["pelvis"]], sim, scale)
     # Source floor: a flat foot's ankle (its lowest level in the clip) sits at the sim's ankle
     # height scaled back to the source, so captures need not have their floor at z = 0.
     flat = np.array([np.percentile(p[:, KEY_INDEX[b], 2], 5) for b in FEET])
-    floor = float(flat.mean() - sim.ankle_height / s_leg)
+    floor = float(flat.mean() - sim.ankle_height / scale)
     anchor = np.array([*p[:, KEY_INDEX["pelvis"], :2].mean(axis=0), floor])
+    return p, flat, floor, anchor, scale * (p - anchor) + anchor * [1, 1, 0]
+
+
+def build_targets(src: Source, sim: SimHumanoid, cfg: RetargetConfig) -> Targets:
+    n = len(src.pos)
+    s_leg = sim.leg_length / _leg_length(src.pos)
+    p_leg, *_, raw_leg = _scaled_capture(src, sim, cfg, s_leg)
+    # Height = leg + trunk (ankle to neck base), the part of the stature joint centres span.
+    s_height = (sim.leg_length + sim.trunk_length) / (_leg_length(p_leg) + _trunk_length(p_leg))
+    # The one uniform scale of the capture, for the targets and the error against the capture alike
+    s = body_scale(src, p_leg, sim, cfg.body_scale, s_leg, s_height)
+    p, flat, floor, anchor, scaled = _scaled_capture(src, sim, cfg, s)
 
     T = np.zeros_like(p)
     R = src.rot
-    T[:, KEY_INDEX["pelvis"]] = s_leg * (p[:, KEY_INDEX["pelvis"]] - anchor) + anchor * [1, 1, 0]
+    T[:, KEY_INDEX["pelvis"]] = s * (p[:, KEY_INDEX["pelvis"]] - anchor) + anchor * [1, 1, 0]
     for body, (parent, how) in CHAIN.items():   # parents come first in CHAIN's order
         i, k = KEY_INDEX[body], KEY_INDEX[parent]
         if how == "rigid":
@@ -156,12 +215,10 @@ def build_targets(src: Source, sim: SimHumanoid, cfg: RetargetConfig) -> Targets
     # elbows and hands where the subject's are not; pull them part way to the scaled
     # capture (the shoulders stay rigid on the torso; the IK finds the reachable compromise).
     if cfg.arm_capture_blend > 0:
-        scaled = s_leg * (p - anchor) + anchor * [1, 1, 0]
         for body in ARM_BODIES:
             i = KEY_INDEX[body]
             T[:, i] += cfg.arm_capture_blend * (scaled[:, i] - T[:, i])
     if cfg.knee_capture_blend > 0:
-        scaled = s_leg * (p - anchor) + anchor * [1, 1, 0]
         for body in LEG_BODIES:
             i = KEY_INDEX[body]
             T[:, i] += cfg.knee_capture_blend * (scaled[:, i] - T[:, i])
@@ -171,7 +228,6 @@ def build_targets(src: Source, sim: SimHumanoid, cfg: RetargetConfig) -> Targets
             _within_reach(T, sim, f"{side}_upper_arm", f"{side}_lower_arm", f"{side}_hand", cfg.reach_margin)
 
     if cfg.foot_capture_blend > 0:   # across the floor only: the height is mapped below
-        scaled = s_leg * (p - anchor) + anchor * [1, 1, 0]
         for body in FEET:
             i = KEY_INDEX[body]
             T[:, i, :2] += cfg.foot_capture_blend * (scaled[:, i, :2] - T[:, i, :2])
@@ -180,7 +236,7 @@ def build_targets(src: Source, sim: SimHumanoid, cfg: RetargetConfig) -> Targets
     contact = np.zeros((n, 2), bool)
     for f, b in enumerate(FEET):
         z = p[:, KEY_INDEX[b], 2]
-        T[:, KEY_INDEX[b], 2] = sim.ankle_height + s_leg * (z - flat[f])
+        T[:, KEY_INDEX[b], 2] = sim.ankle_height + s * (z - flat[f])
         speed = np.linalg.norm(np.gradient(p[:, KEY_INDEX[b], :2], 1.0 / src.fps, axis=0), axis=-1)
         contact[:, f] = (z - flat[f] < cfg.contact_height) & (speed < cfg.contact_speed)
 
@@ -197,9 +253,12 @@ def build_targets(src: Source, sim: SimHumanoid, cfg: RetargetConfig) -> Targets
         paddle_pos = T[:, hand] + s_arm * (src.paddle[0] - p[:, hand])
         paddle_rot = src.paddle[1]
     # The capture as the sim should follow it ("error against the capture"): the same
-    # uniform scale and anchor as the root path, so the pelvis sits on its target and every
+    # uniform scale (the one chosen, whatever it is) and anchor as the root path, so the pelvis sits on its target and every
     # difference in proportions (a short trunk, long arms) shows as error, not as scale.
-    raw = s_leg * (p - anchor) + anchor * [1, 1, 0]
-    scale = {"leg": s_leg, "height": s_height, "proportions": proportions(p, sim, s_leg),
+    raw = scaled
+    scale = {"leg": s_leg, "height": s_height, "body": s, "body_scale": cfg.body_scale,
+             "proportions": proportions(p, sim, s),
              "anchor_xy": anchor[:2].tolist(), "source_floor_z": floor, "subject_height_m": humanoid.HEIGHT / s_height}
-    return Targets(T, R.copy(), paddle_pos, paddle_rot, raw, contact, scale, src.fps)
+    # the same motion against the leg-scaled capture too, when another scale was chosen (a check)
+    return Targets(T, R.copy(), paddle_pos, paddle_rot, raw, contact, scale, src.fps,
+                   raw_leg if s != s_leg else None)
