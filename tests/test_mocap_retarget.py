@@ -743,6 +743,13 @@ def test_body_scales_are_one_uniform_scale(synth, sim, bvh_result):
         np.testing.assert_allclose(tg_big.raw[..., 2], tg.raw[..., 2], atol=2e-3)
     with pytest.raises(ValueError, match="unknown body scale"):
         build_targets(map_source(clip, sim), sim, RetargetConfig(body_scale="arms"))
+    # markers have no rest pose: "rest" is the segment fit there, near the joints' one
+    markers = c3d_clip(skel, motion)
+    by_markers = {how: build_targets(map_source(markers, sim, cfg=RetargetConfig(body_scale=how)), sim,
+                                     RetargetConfig(body_scale=how)).scale["body"] for how in ("rest", "segments")}
+    assert by_markers["rest"] == by_markers["segments"]
+    joints = build_targets(map_source(clip, sim), sim, RetargetConfig(body_scale="segments")).scale["body"]
+    assert by_markers["segments"] == pytest.approx(joints, rel=0.05)
 
     legs = bvh_result[0][0].quality
     assert legs["mean_capture_error_legs_cm"] == legs["mean_capture_error_cm"]
