@@ -155,7 +155,7 @@ def rest_scale(rest: np.ndarray, sim: SimHumanoid) -> float:
     """One scale for the whole body: the least-squares similarity (rotation, translation and
     scale; Umeyama) of the capture's rest-pose keypoints onto the sim's T-pose keypoints,
     every mapped body but the pelvis (the exporters' root joints sit where they like)."""
-    keep = [i for i, b in enumerate(KEY_INDEX) if b != "pelvis"]
+    keep = [i for b, i in KEY_INDEX.items() if b != "pelvis"]
     x, y = rest[keep] - rest[keep].mean(axis=0), sim.rest_keypoints[keep] - sim.rest_keypoints[keep].mean(axis=0)
     u, sv, vt = np.linalg.svd(y.T @ x)
     sign = np.ones(3)
