@@ -781,3 +781,31 @@ def test_real_cmu_walk_under_the_whole_body_scales():
         assert 1.02 < tg.scale["body"] / tg.scale["leg"] < 1.06, tg.scale
         assert 6.0 < q["mean_capture_error_cm"] < 6.6 and q["speed_capped_frames"] == 0, (how, q)
         assert q["mean_capture_error_legs_cm"] > q["mean_capture_error_cm"] + 1.5, (how, q)
+
+
+def test_body_scale_bench_prints_every_scale(synth, tmp_path, capsys, monkeypatch):
+    """bench/retarget_body_scale.py on a `make segment`-style folder: one row per clip and
+    scale (and per sweep step), the legs' row at 1.000 x legs with the same error against
+    both captures, a larger scale's motion further from the leg-scaled capture."""
+    import importlib.util
+    from pathlib import Path
+
+    skel, motion, segs = synth
+    clip = bvh_clip(skel, motion)
+    path = mocap_clip.save(tmp_path / "clips" / "take.json", clip.meta, clip.arrays)
+    segments_schema.save(tmp_path / "take.segments.json",
+                         {"clip": "take", "clip_sha256": base.sha256_file(path), "fps": FPS,
+                          "n_frames": clip.meta["n_frames"], "segments": segs[:1]})
+    spec = importlib.util.spec_from_file_location(
+        "retarget_body_scale", Path(__file__).resolve().parent.parent / "bench" / "retarget_body_scale.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    monkeypatch.setattr("sys.argv", ["retarget_body_scale.py", "--segments", str(tmp_path),
+                                     "--scales", "legs,segments", "--sweep", "1.05", "--clips", "take"])
+    bench.main()
+    rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith("take")]
+    assert [r[1] for r in rows] == ["legs", "segments", "1.05xlegs"], rows
+    assert rows[0][2] == "1.000" and rows[0][3] == rows[0][4] and float(rows[0][3]) < 3.0, rows
+    assert float(rows[2][2]) == pytest.approx(1.05) and float(rows[2][4]) > float(rows[2][3]), rows
+    from pipeline.mocap.retarget import targets
+    assert targets.body_scale.__name__ == "body_scale"     # the sweep put the scale back
