@@ -1,6 +1,7 @@
 """Why the interception player misses, and what its pieces cost (docs/results/2026-12-24-players.md).
 
     python bench/bench_interception.py [--launches 32] [--skill forehand_drive] [--seed 1] [--plans 20] [--no-footwork]
+        [--step-reach M]
 
 Full physics (TableTennisEnv, 30 Hz control), one random launch per world, the
 skill commanded, landing targets uniform on the far half. Printed:
@@ -14,6 +15,8 @@ misses     each ball not hit, by its contact at the frozen plan: none planned (n
            in front of the body after the bounce), out of reach to the left or right
            of the pelvis (residual over 3 cm), or in reach (the swing missed it); with the
            time from the first plan to the contact.
+steps      with --step-reach: the worlds that side-stepped (StrokeTiming.step_reach,
+           training.skills.interception.stepping), their hits and falls.
 feet       falls (pelvis under 0.5 m), each world's highest foot lift (foot body above
            its start) and farthest foot slide over the 3 s: the footwork must keep the
            feet on the floor.
@@ -52,6 +55,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--plans", type=int, default=20, help="single-ball plans timed")
     ap.add_argument("--no-footwork", action="store_true", help="the pelvis does not turn (StrokeTiming.turn_limit 0)")
+    ap.add_argument("--step-reach", type=float, default=float("inf"),
+                    help="side-step for forehand contacts further than this left of the pelvis, m (default: never)")
     args = ap.parse_args(argv)
     n = args.launches
     env = TableTennisEnv(EnvConfig(num_envs=n, opponent=False, max_time=3.0, launch_pool=4))
@@ -59,6 +64,7 @@ def main(argv=None) -> int:
     pos, vel, spin = launch.LaunchDistribution().sample(rng, n, env.ball.params)
     targets = np.stack([rng.uniform(0.35, 1.05, n), rng.uniform(-0.5, 0.5, n)], 1)
     timing = dataclasses.replace(StrokeTiming(), turn_limit=0.0) if args.no_footwork else StrokeTiming()
+    timing = dataclasses.replace(timing, step_reach=args.step_reach)
     ctrl = InterceptionController(timing=timing).bind(env)
     env.reset(None, ball_state=(pos, vel, spin))
     ctrl.reset(np.arange(n))
@@ -71,6 +77,7 @@ def main(argv=None) -> int:
     feet = [humanoid.BODY_NAMES.index(f"{side}_foot") for side in ("right", "left")]
     feet_start = env.state()[0]["pos"][:, feet].copy()
     lift, slide, lowest = np.zeros(n), np.zeros(n), np.full(n, np.inf)
+    stepped = np.zeros(n, bool)
     steps, step_s = int(np.ceil(3.0 / env.control_dt)), 0.0
     for _ in range(steps):
         state = env.state()[0]
@@ -94,12 +101,14 @@ def main(argv=None) -> int:
         lift = np.maximum(lift, (after["pos"][:, feet, 2] - feet_start[:, :, 2]).max(1))
         slide = np.maximum(slide, np.linalg.norm(after["pos"][:, feet, :2] - feet_start[:, :, :2], axis=2).max(1))
         lowest = np.minimum(lowest, after["pos"][:, 0, 2] - scene.FLOOR_Z)
+        stepped |= ctrl.step_state > 0
         hit |= result.events["paddle"].numpy() == AGENT
         ref = env.referee
         returned |= (ref.striker == AGENT) & (ref.phase == BOUNCED) & (ref.winner != OPP)
     reach = residual < REACHED
     print(f"{args.skill}, {n} random launches (seed {args.seed}), full physics, 30 Hz control, "
-          f"footwork {'off' if args.no_footwork else 'on'}")
+          f"footwork {'off' if args.no_footwork else 'on'}, side steps "
+          f"{'beyond ' + str(args.step_reach) + ' m' if np.isfinite(args.step_reach) else 'off'}")
     print(f"paddle hits {hit.sum()}/{n}, legal returns {returned.sum()}/{n}")
     print(f"reachable at the frozen plan (IK residual < {100 * REACHED:.0f} cm): {reach.sum()}/{n}; "
           f"hits among them {hit[reach].sum()}/{reach.sum()}, among the others {hit[~reach].sum()}/{(~reach).sum()}")
@@ -119,6 +128,9 @@ def main(argv=None) -> int:
     if lead.size:
         print(f"  time from the first plan to the contact, missed balls: median {np.median(lead):.2f} s "
               f"(all balls {np.nanmedian(first_lead):.2f} s)")
+    if np.isfinite(args.step_reach):
+        print(f"steps (contacts beyond {args.step_reach} m left): {stepped.sum()}/{n} worlds stepped; hits among them "
+              f"{hit[stepped].sum()}, returns {returned[stepped].sum()}, falls {(lowest[stepped] < 0.5).sum()}")
     print(f"feet: falls {(lowest < 0.5).sum()}/{n}; highest foot lift per world median {100 * np.median(lift):.1f} cm, "
           f"over 3 cm in {(lift > 0.03).sum()}/{n}, max {100 * lift.max():.1f} cm; farthest foot slide median "
           f"{100 * np.median(slide):.1f} cm, max {100 * slide.max():.1f} cm (fallen worlds included)")

@@ -52,10 +52,10 @@ def test_side_step_moves_the_pelvis_over_with_the_feet_flat(distance):
     assert lift > 0.015
     last = record[-1]
     assert 0.2 <= np.sign(distance) * last["feet"][swing, 1] <= 0.35
-    # the stance foot stays put (no lift over 2 cm, no slide over 8 cm) and both end on the floor, flat within 10 degrees
+    # the stance foot stays put (no lift over 2 cm, no slide over 8 cm) and both end flat on the floor (within 0.1 rad)
     assert max(r["feet"][stance, 2] for r in record) < 0.02
     assert max(np.linalg.norm(r["feet"][stance, :2]) for r in record) < 0.08
-    assert np.all(np.abs(last["feet"][:, 2]) < 0.015) and np.all(last["up"] > np.cos(0.175))   # the trailing foot rolls 6-8 degrees onto its inner edge
+    assert np.all(np.abs(last["feet"][:, 2]) < 0.015) and np.all(last["up"] > np.cos(0.1))
 
 
 def test_feed_forward_holds_the_floating_base_in_equilibrium():
@@ -79,3 +79,39 @@ def test_feed_forward_holds_the_floating_base_in_equilibrium():
             left = stepping.LEG_OF[1]
             assert np.allclose(tau[left], gravity[left], atol=1e-6)
             assert np.abs(tau[left]).max() > 0.1
+
+
+def test_interception_player_steps_only_when_asked():
+    """StrokeTiming.step_reach: off by default (the player never steps); on, a forehand
+    contact far across the body (bench_interception's launch 37 of seed 1, 0.74 m left of
+    the pelvis) starts a step of the left foot, which lifts and swings 0.2 m or more to the
+    left (under the arm's stroke it then slides back: docs/results, "Fifth session")."""
+    import dataclasses
+
+    from data_schemas.skills import SKILLS
+    from training.skills.interception.controller import InterceptionController, StrokeTiming
+    from world import launch
+
+    rng = np.random.default_rng(1)
+    params = TableTennisEnv(EnvConfig(num_envs=1, opponent=False, launch_pool=4)).ball.params
+    pos, vel, spin = launch.LaunchDistribution().sample(rng, 64, params)
+    targets = np.stack([rng.uniform(0.35, 1.05, 64), rng.uniform(-0.5, 0.5, 64)], 1)[37:38]
+    ball_state = (pos[37:38], vel[37:38], spin[37:38])
+    for reach in (float("inf"), 0.5):
+        env = TableTennisEnv(EnvConfig(num_envs=1, opponent=False, max_time=3.0, launch_pool=4))
+        ctrl = InterceptionController(timing=dataclasses.replace(StrokeTiming(), step_reach=reach)).bind(env)
+        env.reset(None, ball_state=ball_state)
+        ctrl.reset([0])
+        env.set_targets(0, targets)
+        feet0 = env.state()[0]["pos"][0, FEET].copy()
+        lift, out = 0.0, 0.0
+        for _ in range(27):    # 0.9 s: the step's swing is over by 0.5 s
+            env.step(ctrl.act(env.observe()[0], torch.tensor([SKILLS.index("forehand_drive")]),
+                              torch.as_tensor(targets, dtype=torch.float32)))
+            left = env.state()[0]["pos"][0, FEET[1]] - feet0[1]
+            lift, out = max(lift, left[2]), max(out, abs(left[1]))
+        if np.isinf(reach):
+            assert ctrl.steppers == [None] and lift < 0.02 and out < 0.05
+        else:
+            assert ctrl.step_state[0] == 1 and ctrl.steppers[0].plan["swing"] == stepping.LEFT
+            assert lift > 0.015 and out > 0.2

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from data_schemas.skills import SKILLS
-from training.skills.interception import footwork, planner, reach
+from training.skills.interception import footwork, planner, reach, stepping
 from training.skills.interception.paddle_ik import CHAIN_INDEX, NORMAL_WEIGHT, PaddleIK
 from training.skills.interception.style import Style
 from training.skills.interception.tracking import PaddleTracker
@@ -56,6 +56,17 @@ class StrokeTiming:
     # backhands turn too (off: on 64 launches 4 more hits, 2 more returns, 1 more fall, and a fall
     # in bench_rally's backhand exchange, where forehands gain 6-7 hits and 6 returns)
     turn_backhand: bool = False
+    # side steps (stepping.py): a forehand contact planned further than step_reach left
+    # of the pelvis (feet frame), with at least step_min_time s to go, gets a step of
+    # step_distance to the left first; the stance is brought back after the stroke
+    step_reach: float = float("inf")   # m (inf: no steps; 0.5 tried: every stepping world fell, docs/results)
+    step_distance: float = 0.3       # m
+    step_min_time: float = 0.7       # s
+    step_share: float = 0.6          # where the weight ends between the trailing foot (0) and the stepping one (1)
+    step_back_after: float = 0.5     # s after the contact the stance is brought back
+    step_arm_waits: bool = False     # the arm holds the ready pose until the stepping foot is down
+    step_hold_lean: bool = True      # the tracker holds the weight where the step put it (else the feet's middle)
+    step_blend: float = 0.4          # s from the stepper's legs back to the ready legs after the step back
 
 
 BACKSWING_RANGE = (0.1, 0.45)   # m behind the contact
@@ -97,7 +108,8 @@ class InterceptionController:
 
     def __init__(self, skills=SKILLS, timing: StrokeTiming = StrokeTiming(), ik_iters: int = 6,
                  replan_every: int = 5, predictive: bool = True, player: int = AGENT,
-                 stance: dict | None = None, style: Style | None = None):
+                 stance: dict | None = None, style: Style | None = None,
+                 step_timing: stepping.StepTiming = stepping.StepTiming()):
         self.skills = tuple(skills)
         # the skills' whole-body postures around the contact (training.skills.interception.style);
         # None: the body off the paddle chain holds the ready pose, every skill alike
@@ -114,6 +126,7 @@ class InterceptionController:
         self.tracker_time = (self.tracker.horizon_steps * scene.TIMESTEP) if predictive else 0.0
         self.replan_every = replan_every
         self.timing = timing
+        self.step_timing = step_timing     # the side steps' (StrokeTiming.step_reach turns them on)
         self.ik_iters = ik_iters
         self.ik = PaddleIK()
         self.env = None
@@ -156,6 +169,12 @@ class InterceptionController:
         self.style_clock = np.zeros(n)              # s since this ball's first plan: the style blends in
         self.turn = np.zeros(n)                     # rad the pelvis is turned over the feet now (footwork)
         self.turn_target = np.zeros(n)              # rad it turns towards while a stroke is planned
+        # side steps: 0 none, 1 stepping out (or holding the wide stance), 2 stepping back
+        self.step_state = np.zeros(n, int)
+        self.step_clock = np.zeros(n)               # s since the current step began
+        self.step_since = np.full(n, np.inf)        # s since the last step back ended (legs blend to ready)
+        self.step_legs = np.zeros((n, len(footwork.LEG_INDEX)))   # the stepper's last leg targets
+        self.steppers = [None] * n
 
     def reset(self, ids) -> None:
         ids = np.asarray(ids, int)
@@ -166,6 +185,8 @@ class InterceptionController:
         self.style_skill[ids] = -1
         self.turn[ids] = 0.0
         self.turn_target[ids] = 0.0
+        self.step_state[ids] = 0
+        self.step_since[ids] = np.inf
 
     # ------------------------------------------------------------------
     def act(self, obs, skill, target_xy, deterministic: bool = True) -> torch.Tensor:
@@ -191,6 +212,8 @@ class InterceptionController:
         self.clock += dt
         self.since_contact += dt
         self.style_clock += dt
+        self.step_clock += dt
+        self.step_since += dt
         time_left = self.plan_time - self.clock
         # the model is the world's own: a plan made once holds; it is redone a few times
         # (every replan_every steps) only because the pelvis sways under the swing
@@ -216,6 +239,8 @@ class InterceptionController:
             for i in ok:
                 self.contact_joints[i] = self.contact_posture(i, root_pos[i], root_mat[i])
             self._plan_turn(ok, state, root_pos, skill)
+            if np.isfinite(self.timing.step_reach):
+                self._plan_step(ok, state, root_pos, body_state=env.player_state(self.player))
             if first.size:   # the swing starts from where the paddle is now
                 self.start_point[first] = self._to_pelvis(state["paddle"][first], root_pos[first], root_mat[first])
                 # the take-back fits in the time before the forward swing (none when the plan comes late)
@@ -235,15 +260,34 @@ class InterceptionController:
         rate = np.where(self.have_plan, self.timing.turn_rate, self.timing.turn_back_rate) * dt
         self.turn += np.clip(goal_turn - self.turn, -rate, rate)
         out = np.empty((n, humanoid.NUM_JOINTS))
-        body = env.player_state(self.player) if self.tracker is not None else None
+        body = env.player_state(self.player)
+        self._step_back(body)
         for i in range(n):
             out[i] = self._targets(i, root_pos[i], root_mat[i])
             if self.turn[i] != 0.0:
                 drop = self.timing.turn_drop * abs(self.turn[i]) / max(self.timing.turn_limit, 1e-9)
                 out[i, footwork.LEG_INDEX] += footwork.leg_offsets(self.turn[i], drop)
-            if body is None:
+            # the legs are the stepper's while a step is under way (its balance, not the
+            # tracker's); once it has landed and the weight is over, the tracker balances
+            # the wide stance the stepper's legs hold
+            stepping_now = self.step_state[i] > 0 and self.step_clock[i] <= self.steppers[i].timing.duration
+            lean = None
+            arm_waits = (self.step_state[i] == 1 and self.timing.step_arm_waits
+                         and self.steppers[i].phase(self.step_clock[i]) != "transfer")
+            if arm_waits:   # the arm holds the ready pose until the stepping foot is down
+                out[i] = self.ready
+            if self.step_state[i] > 0:
+                legs = self.steppers[i].targets(self.step_clock[i], *(part[i] for part in body), out[i])
+                out[i, footwork.LEG_INDEX] = self.step_legs[i] = legs[footwork.LEG_INDEX]
+                if not stepping_now and self.timing.step_hold_lean:
+                    ankles = self.steppers[i].body(*(part[i] for part in body))[2]
+                    lean = self.steppers[i].plan["end"] - ankles[:, :2].mean(0)
+            elif self.step_since[i] < self.timing.step_blend:
+                w = self.step_since[i] / self.timing.step_blend
+                out[i, footwork.LEG_INDEX] = (1 - w) * self.step_legs[i] + w * out[i, footwork.LEG_INDEX]
+            if self.tracker is None:
                 continue
-            if self.have_plan[i]:
+            if self.have_plan[i] and not arm_waits:
                 ahead = self.tracker_time
                 goal, face = self._goal(i, root_pos[i], root_mat[i], ahead)
                 velocity = None
@@ -254,9 +298,11 @@ class InterceptionController:
                                               - self._goal(i, root_pos[i], root_mat[i], ahead - h)[0]) / (2 * h)
                 out[i], _ = self.tracker.correct(body[0][i], body[1][i], body[2][i], body[3][i], out[i],
                                                  root_pos[i] + root_mat[i] @ goal, root_mat[i] @ face, velocity,
-                                                 self._lean(i, root_pos[i], root_mat[i]))
-            else:   # between strokes: balance only
-                out[i], _ = self.tracker.correct(body[0][i], body[1][i], body[2][i], body[3][i], out[i])
+                                                 self._lean(i, root_pos[i], root_mat[i]) if lean is None else lean,
+                                                 balance=False if stepping_now else None)
+            elif not stepping_now:   # between strokes: balance only
+                out[i], _ = self.tracker.correct(body[0][i], body[1][i], body[2][i], body[3][i], out[i],
+                                                 lean=(0.0, 0.0) if lean is None else lean)
         return torch.as_tensor(out, dtype=torch.float32)
 
     # ------------------------------------------------------------------
@@ -278,6 +324,57 @@ class InterceptionController:
             preferred = planner.preference(SKILLS[skill[i]]).point
             self.turn_target[i] = footwork.turn_target(bearing[row], np.arctan2(preferred[1], preferred[0]),
                                                        self.timing.turn_deadband, self.timing.turn_limit)
+
+    def _stepper(self, i: int) -> stepping.SideStepper:
+        if self.steppers[i] is None:
+            self.steppers[i] = stepping.SideStepper(self.step_timing)
+        return self.steppers[i]
+
+    def _plan_step(self, ids, state, root_pos, body_state) -> None:
+        """A side step for these worlds' new plans: a forehand contact far across the
+        body (beyond step_reach left of the pelvis, in the feet's frame), with time for
+        the step, while the player stands in its own stance (no step under way)."""
+        timing = self.timing
+        if not np.isfinite(timing.step_reach) or len(ids) == 0:
+            return
+        feet = [humanoid.BODY_NAMES.index(f"{side}_foot") for side in footwork.SIDES]
+        heading = state["mat"][ids][:, feet][:, :, :2, 0].sum(1)
+        heading /= np.linalg.norm(heading, axis=1, keepdims=True)
+        towards = self.point[ids, :2] - root_pos[ids, :2]
+        lateral = heading[:, 0] * towards[:, 1] - heading[:, 1] * towards[:, 0]
+        for row, i in enumerate(ids):
+            if (self.step_state[i] != 0 or self.step_since[i] < timing.step_blend or self.face[i] < 0
+                    or lateral[row] < timing.step_reach or self.plan_time[i] < timing.step_min_time):
+                continue
+            stepper = self._stepper(i)
+            com, _, ankles = stepper.body(*(part[i] for part in body_state))
+            stepper.start(ankles, float(np.arctan2(heading[row, 1], heading[row, 0])), com, body_state[0][i][2],
+                          timing.step_distance, end_share=timing.step_share)
+            self.step_state[i] = 1
+            self.step_clock[i] = 0.0
+            self.turn_target[i] = 0.0       # the planted turn assumes the ready stance's feet
+
+    def _step_back(self, body_state) -> None:
+        """The wide stance brought back once the stroke is over: the foot that stepped
+        out steps back (the weight first onto the trailing foot), ending between the
+        feet; then the legs blend back to the ready stance."""
+        timing = self.timing
+        for i in np.flatnonzero(self.step_state > 0):
+            stepper = self.steppers[i]
+            if self.step_state[i] == 1 and not self.have_plan[i] and self.since_contact[i] > timing.step_back_after \
+                    and self.step_clock[i] > stepper.timing.duration:
+                plan = stepper.plan
+                com, _, ankles = stepper.body(*(part[i] for part in body_state))
+                back = float((plan["ankles"][plan["swing"]] - ankles[plan["swing"]])[:2]
+                             @ np.array([-np.sin(plan["heading"]), np.cos(plan["heading"])]))
+                height = float(body_state[0][i][2])
+                stepper.start(ankles, plan["heading"], com, height, back, swing=plan["swing"], end_share=0.5,
+                              height=height)
+                self.step_state[i] = 2
+                self.step_clock[i] = 0.0
+            elif self.step_state[i] == 2 and self.step_clock[i] > stepper.timing.duration:
+                self.step_state[i] = 0
+                self.step_since[i] = 0.0
 
     @staticmethod
     def _to_pelvis(points, root_pos, root_mat):

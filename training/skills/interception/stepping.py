@@ -46,20 +46,20 @@ def smooth(s):
 
 @dataclasses.dataclass(frozen=True)
 class StepTiming:
-    shift: float = 0.35       # s: the weight onto the stance foot, both feet down
-    swing: float = 0.30       # s: the swing foot in the air
-    transfer: float = 0.60    # s: the weight to the step's end, both feet down
+    shift: float = 0.25       # s: the weight onto the stance foot, both feet down
+    swing: float = 0.25       # s: the swing foot in the air
+    transfer: float = 0.50    # s: the weight to the step's end, both feet down
     lift: float = 0.05        # m the swing foot rises
-    drop: float = 0.14        # m the pelvis sinks from its standing height (bent knees)
+    drop: float = 0.10        # m the pelvis sinks from its standing height (bent knees)
     com_gain: float = 1.5     # pelvis displacement per m of centre-of-mass error
-    com_damping: float = 0.25  # s: per m/s of centre-of-mass velocity error
+    com_damping: float = 0.4  # s: per m/s of centre-of-mass velocity error
     max_shift: float = 0.12   # m: the most the pelvis target leads the pelvis (the legs must reach it)
     press: float = 0.01       # m below the floor the landed foot is aimed (it lands, and stays loaded)
-    inside: float = 0.025     # m: the weight goes this far inside the stance ankle (towards the swing foot)
+    inside: float = 0.045     # m: the weight goes this far inside the stance ankle (towards the swing foot)
     # m the weight drifts towards the landing while the swing foot is up (a step falls
     # into its landing: from rest over the stance foot the transfer is slow, the centre of
     # pressure cannot get far enough behind the centre of mass)
-    drift: float = 0.10
+    drift: float = 0.15
     # where the weight ends between the feet (0 the trailing foot, 1 the stepping one)
     end_share: float = 0.85
 
@@ -86,12 +86,16 @@ class SideStepper:
         self.plan = None
 
     # -- the plan ------------------------------------------------------
-    def start(self, ankles, heading: float, com, pelvis_z: float, distance: float, swing: int | None = None) -> None:
+    def start(self, ankles, heading: float, com, pelvis_z: float, distance: float, swing: int | None = None,
+              end_share: float | None = None, height: float | None = None) -> None:
         """Plan a side step: ``ankles`` (2, 3) world positions of the right and left
         ankle now, ``heading`` the pelvis yaw (rad), ``com`` (3,) the centre of mass,
         ``pelvis_z`` the pelvis height now, ``distance`` m sideways (positive: to the
         pelvis's left). ``swing``: the foot that steps (RIGHT or LEFT); by default the
-        one on the side of the step (a step out; the other foot brings a wide stance back)."""
+        one on the side of the step (a step out; the other foot brings a wide stance back).
+        ``end_share``: where the weight ends between the stance foot (0) and the landed
+        one (1); StepTiming.end_share by default. ``height``: the pelvis height the
+        step sinks to (by default StepTiming.drop below ``pelvis_z``)."""
         t = self.timing
         left_axis = np.array([-np.sin(heading), np.cos(heading), 0.0])
         if swing is None:
@@ -99,14 +103,16 @@ class SideStepper:
         stance = 1 - swing
         ankles = np.asarray(ankles, float)
         landing = ankles[swing] + distance * left_axis
-        end = ankles[stance] + t.end_share * (landing - ankles[stance])
+        share = t.end_share if end_share is None else end_share
+        end = ankles[stance] + share * (landing - ankles[stance])
         # the weight goes over the stance foot, a little inside it towards the landing
         towards = np.sign((landing - ankles[stance])[:2] @ left_axis[:2]) * left_axis[:2]
         over = ankles[stance, :2] + t.inside * towards
         drifted = over + t.drift * towards
         self.plan = dict(ankles=ankles.copy(), landing=landing, drifted=drifted, swing=swing, stance=stance,
                          heading=heading, com0=np.asarray(com, float)[:2].copy(), end=end[:2], over=over,
-                         pelvis_z=pelvis_z - t.drop, pelvis_z0=pelvis_z)
+                         pelvis_z=pelvis_z - t.drop if height is None else height, pelvis_z0=pelvis_z,
+                         share=share)
 
     def phase(self, time: float) -> str:
         t = self.timing
@@ -163,23 +169,29 @@ class SideStepper:
             swing, stance = plan["swing"], plan["stance"]
             plan["landed"] = True
             plan["landing"] = np.append(measured[swing, :2], plan["landing"][2])
-            plan["end"] = (plan["ankles"][stance] + t.end_share * (plan["landing"] - plan["ankles"][stance]))[:2]
+            plan["end"] = (plan["ankles"][stance] + plan["share"] * (plan["landing"] - plan["ankles"][stance]))[:2]
         com_ref, ankles, down = self.references(time)
         dt = 1e-3
         com_ref_vel = (self.references(time + dt)[0] - com_ref) / dt
         pelvis = np.asarray(root_qpos[:3], float)
         # the centre of mass steered by moving the pelvis (the legs are stiff servos)
         shift = t.com_gain * (com_ref - com[:2]) + t.com_damping * (com_ref_vel - com_vel[:2])
-        shift *= min(1.0, t.max_shift / max(float(np.linalg.norm(shift)), 1e-9))
+        # capped along each axis of the heading apart: a large sideways error (the weight
+        # held back by the arm's reach) must not starve the fore-aft correction
+        axes = np.array([[np.cos(plan["heading"]), np.sin(plan["heading"])],
+                         [-np.sin(plan["heading"]), np.cos(plan["heading"])]])
+        shift = axes.T @ np.clip(axes @ shift, -t.max_shift, t.max_shift)
         height = plan["pelvis_z0"] + smooth(time / t.shift) * (plan["pelvis_z"] - plan["pelvis_z0"])
         pelvis_goal = np.array([pelvis[0] + shift[0], pelvis[1] + shift[1], height])
-        heading = plan["heading"]
-        rot = np.array([[np.cos(heading), -np.sin(heading), 0.0], [np.sin(heading), np.cos(heading), 0.0],
-                        [0.0, 0.0, 1.0]])
+        # the legs are solved in the pelvis's actual heading (the arm's swing twists it):
+        # the feet keep the plan's heading on the floor, the hips' yaw takes the difference
+        quat = np.asarray(root_qpos[3:7], float)
+        yaw = float(np.arctan2(2 * (quat[0] * quat[3] + quat[1] * quat[2]), 1 - 2 * (quat[2] ** 2 + quat[3] ** 2)))
+        rot = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
         out = np.array(upper, float).copy()
         for side, name in enumerate(footwork.SIDES):
             local = rot.T @ (ankles[side] - pelvis_goal)
-            out[LEG_OF[side]] = footwork.leg_angles(name, local)
+            out[LEG_OF[side]] = footwork.leg_angles(name, local, yaw=plan["heading"] - yaw)
         tau = self.feedforward(root_qpos, joints, com, down)
         out[LEG_INDEX] += tau[LEG_INDEX] / humanoid.KP[LEG_INDEX]
         return out

@@ -86,7 +86,7 @@ class PaddleTracker:
                           com + shift, (com - com0) / h, support)
 
     def correct(self, root_qpos, root_qvel, joints, joint_vel, targets, goal=None, normal=None,
-                goal_velocity=None, lean=(0.0, 0.0)):
+                goal_velocity=None, lean=(0.0, 0.0), balance: bool | None = None):
         """Targets (31,) corrected so that, after the horizon, the predicted paddle is
         at ``goal`` (table frame) with its +z along ``normal`` (and moving at
         ``goal_velocity`` when given); then (with balance) the legs' targets so
@@ -107,7 +107,7 @@ class PaddleTracker:
             targets, base = self._step(state, targets, [np.array([j]) for j in CHAIN_INDEX], residual,
                                        self.horizon_steps, self.damping, face_rows=True)
             before = float(np.linalg.norm(goal - base.paddle))
-        if self.balance:
+        if self.balance if balance is None else balance:
             def balance_residual(p: Prediction):
                 return np.concatenate([COM_WEIGHT * (p.support + lean - p.com[:2]),
                                        -COM_VELOCITY_WEIGHT * p.com_velocity[:2]])
