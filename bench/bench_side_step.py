@@ -1,7 +1,7 @@
 """The side step alone (training.skills.interception.stepping), no ball: how far the
 pelvis gets and when, and what the feet do (docs/results/2026-12-24-players.md).
 
-    python bench/bench_side_step.py [--distance 0.3] [--seconds 2.0] [--upper ready|default]
+    python bench/bench_side_step.py [--distance 0.3] [--seconds 2.0] [--upper ready|default] [--no-feedforward]
 
 Full physics (TableTennisEnv, one world, 30 Hz control), the humanoid settled 0.3 s in
 its default pose, then a step of ``--distance`` m to the left and one to the right,
@@ -31,12 +31,12 @@ from world.env import EnvConfig, TableTennisEnv  # noqa: E402
 FEET = [humanoid.BODY_NAMES.index(f"{side}_foot") for side in ("right", "left")]
 
 
-def side_step(distance: float, seconds: float, upper: np.ndarray):
+def side_step(distance: float, seconds: float, upper: np.ndarray, timing: stepping.StepTiming):
     env = TableTennisEnv(EnvConfig(num_envs=1, opponent=False, max_time=100.0, launch_pool=4))
     env.reset(None, ball_state=(np.array([[3.0, 2.0, 1.0]]), np.zeros((1, 3)), np.zeros((1, 3))))
     for _ in range(9):
         env.step(torch.as_tensor(upper[None], dtype=torch.float32))
-    stepper = stepping.SideStepper()
+    stepper = stepping.SideStepper(timing)
     body = [a[0] for a in env.player_state(0)]
     com, _, ankles = stepper.body(*body)
     start = env.state()[0]
@@ -65,6 +65,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=2.0)
     ap.add_argument("--upper", choices=("default", "ready"), default="default",
                     help="the body off the legs: the default pose, or the interception player's ready pose")
+    ap.add_argument("--no-feedforward", action="store_true", help="the legs' PD targets without the feed-forward torques")
     args = ap.parse_args(argv)
     if args.upper == "ready":
         from training.skills.interception.controller import InterceptionController
@@ -72,11 +73,12 @@ def main(argv=None) -> int:
         upper = InterceptionController().ready.copy()
     else:
         upper = np.array(humanoid.DEFAULT_POSE)
-    timing = stepping.StepTiming()
+    timing = stepping.StepTiming(feedforward=not args.no_feedforward)
     print(f"side step {args.distance} m, {args.seconds} s, full physics, 30 Hz control, upper body {args.upper}; "
-          f"shift {timing.shift} s, swing {timing.swing} s, transfer {timing.transfer} s")
+          f"shift {timing.shift} s, swing {timing.swing} s, transfer {timing.transfer} s, "
+          f"feed-forward {'on' if timing.feedforward else 'off'}")
     for distance in (args.distance, -args.distance):
-        stepper, rows, call_ms, step_ms = side_step(distance, args.seconds, upper)
+        stepper, rows, call_ms, step_ms = side_step(distance, args.seconds, upper, timing)
         swing, stance = stepper.plan["swing"], stepper.plan["stance"]
         sign = np.sign(distance)
 

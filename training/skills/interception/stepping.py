@@ -60,6 +60,7 @@ class StepTiming:
     # into its landing: from rest over the stance foot the transfer is slow, the centre of
     # pressure cannot get far enough behind the centre of mass)
     drift: float = 0.15
+    feedforward: bool = True  # the static inverse dynamics' torques on the legs (off: it falls, bench_side_step)
     # where the weight ends between the feet (0 the trailing foot, 1 the stepping one)
     end_share: float = 0.85
 
@@ -192,8 +193,9 @@ class SideStepper:
         for side, name in enumerate(footwork.SIDES):
             local = rot.T @ (ankles[side] - pelvis_goal)
             out[LEG_OF[side]] = footwork.leg_angles(name, local, yaw=plan["heading"] - yaw)
-        tau = self.feedforward(root_qpos, joints, com, down)
-        out[LEG_INDEX] += tau[LEG_INDEX] / humanoid.KP[LEG_INDEX]
+        if t.feedforward:
+            tau = self.feedforward(root_qpos, joints, com, down)
+            out[LEG_INDEX] += tau[LEG_INDEX] / humanoid.KP[LEG_INDEX]
         return out
 
     def feedforward(self, root_qpos, joints, com, down) -> np.ndarray:
