@@ -65,7 +65,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=2.0)
     ap.add_argument("--upper", choices=("default", "ready"), default="default",
                     help="the body off the legs: the default pose, or the interception player's ready pose")
-    ap.add_argument("--no-feedforward", action="store_true", help="the legs' PD targets without the feed-forward torques")
+    ap.add_argument("--no-feedforward", action="store_true",
+                    help="the legs' PD targets without the feed-forward torques")
     args = ap.parse_args(argv)
     if args.upper == "ready":
         from training.skills.interception.controller import InterceptionController
@@ -88,13 +89,16 @@ def main(argv=None) -> int:
         last = rows[-1]
         tilt = np.degrees(np.arccos(np.clip(last["up"], -1.0, 1.0)))
         lift = max(r["feet"][swing, 2] for r in rows)
-        print(f"{'left' if distance > 0 else 'right'}: pelvis over {at(0.6):.3f} / {at(0.9):.3f} / {at(1.2):.3f} / "
-              f"{at(1.5):.3f} m at 0.6 / 0.9 / 1.2 / 1.5 s, {sign * last['pelvis'][1]:.3f} m at {last['t']:.1f} s")
+        times = [when for when in (0.6, 0.9, 1.2, 1.5) if when <= args.seconds + 1e-9]
+        print(f"{'left' if distance > 0 else 'right'}: pelvis over "
+              f"{' / '.join(f'{at(when):.3f}' for when in times)} m at {' / '.join(map(str, times))} s, "
+              f"{sign * last['pelvis'][1]:.3f} m at {last['t']:.1f} s")
         print(f"  swing foot: lifted {100 * lift:.1f} cm, ended {sign * last['feet'][swing, 1]:.3f} m over; "
               f"stance foot: lift max {100 * max(r['feet'][stance, 2] for r in rows):.1f} cm, slide max "
               f"{100 * max(np.linalg.norm(r['feet'][stance, :2]) for r in rows):.1f} cm")
+        lowest = min(r["height"] for r in rows)
         print(f"  feet tilt at the end (right, left) {tilt[0]:.1f}, {tilt[1]:.1f} deg; lowest pelvis "
-              f"{min(r['height'] for r in rows):.3f} m ({'fell' if min(r['height'] for r in rows) < 0.5 else 'standing'})")
+              f"{lowest:.3f} m ({'fell' if lowest < 0.5 else 'standing'})")
         print(f"  cost: stepper {call_ms:.2f} ms per control step (raw limit: one env step of the world "
               f"{step_ms:.2f} ms)")
     return 0

@@ -9,7 +9,8 @@ after), reached from the ready pose and left back to it; inverse kinematics
 into the chain's joint targets, the rest of the body holds the ready posture (or,
 with a style, plays the commanded skill's reference posture: ``style``). For a
 forehand the legs turn the pelvis on its feet towards a contact off the skill's
-side (``footwork``).
+side (``footwork``); with ``StrokeTiming.step_reach`` set (off by default), a forehand
+contact far across the body first gets a side step (``stepping``).
 
 It reads the ball's state (position, velocity, spin) and the pelvis from the
 environment it is bound to (``bind(env)``), as a player who sees the ball and
@@ -59,7 +60,7 @@ class StrokeTiming:
     # side steps (stepping.py): a forehand contact planned further than step_reach left
     # of the pelvis (feet frame), with at least step_min_time s to go, gets a step of
     # step_distance to the left first; the stance is brought back after the stroke
-    step_reach: float = float("inf")   # m (inf: no steps; 0.5 tried: every stepping world fell, docs/results)
+    step_reach: float = float("inf")   # m (inf: no steps; 0.5 tried: most stepping worlds fell, docs/results)
     step_distance: float = 0.3       # m
     step_min_time: float = 0.7       # s
     step_share: float = 0.6          # where the weight ends between the trailing foot (0) and the stepping one (1)

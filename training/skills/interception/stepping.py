@@ -9,14 +9,17 @@ step rolled the pelvis onto the foot meant to lift (docs/results, "Fourth sessio
 
 Per control step, from the body's state:
 
-* the phase of the step plan (``SideStep``): both feet down while the weight goes
-  onto the stance foot, the swing foot lifted and carried sideways, both down while
-  the weight goes to where the step ends;
-* the pelvis target: upright, its heading held, at a fixed height, and moved so that
+* the phase of the step plan (``SideStepper.start``, ``StepTiming``): both feet down
+  while the weight goes onto the stance foot, the swing foot lifted and carried
+  sideways while the weight drifts towards its landing, both down while the weight
+  goes to where the step ends (between the feet, by where the swing foot came down);
+* the pelvis target: upright, at a fixed height (lower than standing: the swing leg must
+  reach its landing), and moved so that
   the centre of mass follows its planned path (a PD on the centre of mass, whose
   output is the pelvis displacement the stiff legs then make);
-* the legs' joint angles from an analytic leg inverse kinematics (footwork.leg_angles):
-  stance ankles where they are on the floor, the swing ankle on its path, feet flat;
+* the legs' joint angles from an analytic leg inverse kinematics (footwork.leg_angles)
+  in the pelvis's actual heading: stance ankles where they are on the floor, the swing
+  ankle on its path, feet flat and at the plan's heading;
 * feed-forward torques: static inverse dynamics at the current posture (gravity from
   MuJoCo's bias forces), the contact wrench under the stance feet solved so that the
   floating base is in equilibrium (shared by the feet as the centre of mass lies
