@@ -178,13 +178,19 @@ def test_pointer_moves_the_paddle_and_a_return_is_scored(served, tmp_path):
     page.wait_for("window.viewer.live.shown === window.viewer.live.seq")
     blade = page.evaluate("window.viewer.world.paddle.position.toArray()")
     assert blade == pytest.approx(live.pointer_to_paddle(0.0, 0.0), abs=2e-3)
+    # the page puts the blade where the server will, at once (before the server's answer)
+    for u, v in ((0.5, -0.3), (-0.8, 0.9)):
+        drawn = page.evaluate(f"(() => {{ window.viewer.live.movePointer({u}, {v}, performance.now());"
+                              " return window.viewer.world.paddle.position.toArray(); })()")
+        assert drawn == pytest.approx(live.pointer_to_paddle(u, v), abs=1e-6)
+    page.mouse("mouseMoved", 480, 270)
+    page.wait_for("window.viewer.live.shown === window.viewer.live.seq")
     latencies = page.evaluate("window.viewer.live.latencies")
     frame_ms = np.median(page.evaluate("window.viewer.stats.intervals"))
-    # The target is 50 ms (bench/bench_viewer.py measures it); here the paddle must
-    # appear within a few frames drawn (the server's answer, then its drawing) and 100 ms:
-    # on a shared 2-core machine SwiftShader's frames and the server's steps come late
-    # (a CI run at load 4 measured a 60 ms median at 60 frames/s)
-    assert len(latencies) >= 5 and np.median(latencies) < max(100, 4 * frame_ms), (latencies, frame_ms)
+    # The target is 50 ms (bench/bench_viewer.py measures it): the blade is drawn
+    # on the next frame after the event, so the latency is within a frame interval or two
+    # (SwiftShader on a shared 2-core machine may draw slower than 20 frames/s)
+    assert len(latencies) >= 5 and np.median(latencies) < max(50, 2.5 * frame_ms), (latencies, frame_ms)
     # serve (Enter), then follow the ball with the pointer and swing (button down) once it is near
     page.key("keyDown", "Enter")
     page.key("keyUp", "Enter")

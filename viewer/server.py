@@ -35,7 +35,7 @@ from core.safe_paths import safe_name
 from data_schemas import base
 from world.referee import AGENT, OPP
 from viewer import artifacts, world_view
-from viewer.live import LiveSession
+from viewer.live import PLANE_X, REACH_Y, REACH_Z, LiveSession
 
 log = logging.getLogger("viewer.server")
 STATIC = Path(__file__).resolve().parent / "static"
@@ -158,7 +158,11 @@ class ViewerServer:
                 self.live_task = asyncio.create_task(self._live_loop())
             await socket.send(json.dumps({"type": "live", "controller": self.session.controller_name,
                                           "fps": 1.0 / self.session.env.control_dt,
-                                          "paddle_quat": world_view.flat(world_view.quat_of(self.session.paddle.rotation))}))
+                                          "paddle_quat": world_view.flat(world_view.quat_of(self.session.paddle.rotation)),
+                                          # the pointer's map onto the blade's plane: the page draws
+                                          # the blade there at once, before the server's answer
+                                          "pointer_map": {"plane_x": PLANE_X, "reach_y": REACH_Y,
+                                                          "reach_z": list(REACH_Z)}}))
             return
         session = self.session
         if session is None:

@@ -24,7 +24,7 @@ export class Live {
       this.socket.onopen = () => this.send({ type: "live" });
       this.socket.onmessage = (event) => {
         const m = JSON.parse(event.data);
-        if (m.type === "live") { this.paddleQuat = m.paddle_quat; resolve(m); }
+        if (m.type === "live") { this.paddleQuat = m.paddle_quat; this.map = m.pointer_map; resolve(m); }
         else this.receive(m);
       };
     });
@@ -37,11 +37,14 @@ export class Live {
   receive(m) {
     const w = this.world;
     if (m.type === "paddle") {
-      w.setPaddle(m.pos, this.paddleQuat);
-      this.shown = m.seq;
+      this.paddleX = m.pos[0];
+      // the server's blade (with the swing's push) for the latest pointer; an older answer
+      // would pull the blade drawn for a newer one back
+      if (m.seq === this.seq) { w.setPaddle(m.pos, this.paddleQuat); this.shown = m.seq; }
       if (this.pending.has(m.seq)) this.acks.push(performance.now() - this.pending.get(m.seq));
     } else if (m.type === "frame") {
       this.last = m;
+      this.paddleX = m.paddle[0];
       w.setPoses(m.poses, 0);
       const b = 7 * w.doc.ball_body;
       this.trail.push(m.poses.slice(b, b + 3));
@@ -67,6 +70,15 @@ export class Live {
     this.seq += 1;
     this.pending.set(this.seq, time);
     this.send({ type: "pointer", u: this.pointer[0], v: this.pointer[1], seq: this.seq });
+    // drawn at once where the server's map puts it (across and up; the distance from the
+    // net is the swing's, the server's last): the next frame shows it, with no round trip
+    const map = this.map;
+    if (map) {
+      const [u1, v1] = this.pointer;
+      const z = map.reach_z[0] + (v1 + 1) / 2 * (map.reach_z[1] - map.reach_z[0]);
+      this.world.setPaddle([this.paddleX ?? map.plane_x, -u1 * map.reach_y, z], this.paddleQuat);
+      this.shown = this.seq;
+    }
   }
 
   bind(canvas) {
