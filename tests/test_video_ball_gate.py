@@ -225,3 +225,49 @@ def test_a_flight_goes_on_through_a_few_unballistic_detections():
     never = _Track(_Kalman(np.array([[0.0, 0.0], [5.0, 0.0], [10.0, 0.0]])))
     never.ballistic, never.hits, never.colour = False, 10, 1.0
     assert sorted([never, grace, now], key=tracker._rank) == [now, grace, never]
+
+
+def test_the_floor_beside_the_table_is_in_the_gate():
+    """A ball bouncing on the floor after the rally, 3.5 m beside the table, is in the floor zone (not in the
+    play box); a point over the table is in both; one high beside the table in neither."""
+    cam = Camera.look_at((-40.0, 0.0, 12.0), (0.0, 0.0, 0.0), 6000.0, 1280, 720)     # a long end view
+    floor_ball = np.array([6.0, -3.5, gate_mod.FLOOR_Z + 0.1])
+    uv = cam.project(floor_ball)
+    play_only = CameraGate(cam, FPS, volume=gate_mod.PLAY_VOLUME)
+    both = CameraGate(cam, FPS)
+    assert not np.isfinite(play_only.depths([uv])[0][0])
+    near, far = both.depths([uv])
+    depth = float(cam.to_camera(floor_ball)[2])
+    assert near[0] < depth < far[0]
+    assert both.admits(uv[0], uv[1], 3.0) and not play_only.admits(uv[0], uv[1], 3.0)
+    # the union's span along a ray through the table's centre is the play box's (the floor zone lies inside it there)
+    centre = cam.project(np.zeros(3))
+    assert np.allclose(both.depths([centre]), play_only.depths([centre]), rtol=0.05)
+    high = cam.project(np.array([0.0, -4.0, 3.0]))          # above the floor zone, beside the play box
+    assert not np.isfinite(CameraGate(cam, FPS, volume=gate_mod.FLOOR_VOLUME).depths([high])[0][0])
+    with pytest.raises(ValueError, match="volume"):
+        CameraGate(cam, FPS, volume=((0.0, 1.0), (0.0, 1.0)))
+
+
+def test_the_long_fit_finds_the_acceleration_through_a_bounce():
+    cam = side_camera()
+    g = CameraGate(cam, FPS)
+    bounced = _flight(cam, (-1.4, 0.0, 0.45), (6.0, 0.3, 0.5), 12, bounce_at=6)
+    acc, rms, _ = g.long_fit(bounced)
+    assert rms < 0.3                                              # one kink: the fit takes it
+    mid = np.array(bounced)[6, 1:]
+    depth = float(cam.to_camera(np.array([-1.4 + 6.0 * 6 / FPS, 0.3 * 6 / FPS, 0.0]))[2])
+    assert acc == pytest.approx(g.gravity_px([mid], [depth])[0], abs=0.25)
+    assert g.long_flight(bounced) is True
+    rng = np.random.default_rng(5)
+    noisy = [(f, u + rng.normal(0, 1.0), v + rng.normal(0, 1.0)) for f, u, v in bounced]
+    assert g.long_flight(noisy) is True
+    assert g.long_fit(bounced[:gate_mod.MIN_LONG_POINTS - 1]) is None
+    # a logo on a walking player: steady across the view, bobbing 4 px (3-4 cm) with the gait (2 steps a
+    # second); its last 7 points fall as a ball would, the 12 do not
+    gait = [(k, 500.0 + 9.0 * k, 300.0 + 4.0 * np.sin(2 * np.pi * 2.0 * k / FPS)) for k in range(12)]
+    assert g.fall(gait[-7:]) > gate_mod.MIN_FALL and g.ballistic(gait[-7:]) is True
+    assert g.long_flight(gait) is False and g.ballistic(gait) is False
+    # two kinks (a bounce and a hit in 12 frames) fit badly: no verdict from the long window
+    twice = [(k, 400.0 + 15.0 * k, 300.0 + 25.0 * abs(k - 4) - 20.0 * max(0, k - 8)) for k in range(12)]
+    assert g.long_fit(twice)[1] > gate_mod.LONG_RMS_PX and g.long_flight(twice) is None

@@ -1,10 +1,12 @@
 """The camera gate of the 2D ball tracker: what a calibrated camera says a ball can look like.
 
 With the frame's camera known (annotate calibrates a shot before it tracks its
-ball), a pixel's ray crosses the play volume (PLAY_VOLUME: the box over and
-round the table where a ball in play flies, table frame, m) between two
-depths; there a 40 mm ball is between ``diameter_px`` at the far and at the
-near depth wide, and gravity pulls its image by between ``gravity_px`` at the
+ball), a pixel's ray crosses the gate's volume (GATE_VOLUMES: PLAY_VOLUME, the
+box over and round the table where a ball in play flies, and FLOOR_VOLUME, the
+floor round it low down, where a ball that left play bounces; table frame, m)
+between two depths (the nearest and the farthest of the boxes it crosses);
+there a 40 mm ball is between ``diameter_px`` at the far and at the near depth
+wide, and gravity pulls its image by between ``gravity_px`` at the
 far and at the near depth (px per frame squared, along the image of -z).
 
 - ``CameraGate.admits(u, v, width)``: a candidate whose ray misses the volume,
@@ -22,7 +24,11 @@ far and at the near depth (px per frame squared, along the image of -z).
   at least MIN_FALL of gravity's image pull at the far depth, SLOW_FALL for a track
   slower than MIN_FLIGHT_MS across the view: a logo on a walking player's shirt
   moves steadily and does not fall). None while a track has fewer than
-  MIN_BALLISTIC_POINTS points.
+  MIN_BALLISTIC_POINTS points. Not contradicted by ``long_flight``: a least-
+  squares fit of the last LONG_POINTS detections (one shared image acceleration,
+  at most one kink) must pass the same acceleration and fall tests, with a
+  tolerance (LONG_ACC_TOL) matched to the fit's much smaller noise; a window that
+  fits badly (two kinks: a bounce and a hit) gives no verdict.
 A camera that is not ``upright`` (rolled over: a bad calibration) must not gate:
 the tracker then runs as without a camera.
 """
@@ -40,6 +46,10 @@ from world.scene import FLOOR_Z, TABLE_LENGTH, TABLE_WIDTH
 # x along the table, y across, z up from the playing surface (docs/reference.md §2)
 PLAY_VOLUME = ((-TABLE_LENGTH / 2 - 3.5, TABLE_LENGTH / 2 + 3.5), (-TABLE_WIDTH / 2 - 1.5, TABLE_WIDTH / 2 + 1.5),
                (FLOOR_Z + RADIUS, 3.5))
+# the floor round the table out to a big event's court (ITTF's minimum playing space is 14 x 7 m): a ball
+# that left play bounces there, beside the table, low (from table height it rebounds about half way)
+FLOOR_VOLUME = ((-8.0, 8.0), (-4.5, 4.5), (FLOOR_Z + RADIUS, FLOOR_Z + 1.5))
+GATE_VOLUMES = (PLAY_VOLUME, FLOOR_VOLUME)
 SIZE_TOL = 1.0            # a candidate's blob may be this many times the nearest ball's diameter wide ...
 SIZE_PX = 2.0             # ... plus this (px: the bright patch's threshold, blur across a curved path)
 DRAG_G = 2.0              # drag and lift pull a ball by at most this many g (drag alone: 1.4 g at 10 m/s; more in a smash)
@@ -49,6 +59,11 @@ MIN_FLIGHT_MS = 1.5       # m/s: slower across the view than this (a player's pa
 SLOW_FALL = 0.7           # ... a flight must fall at least this share of gravity's image acceleration at the far depth
 BALLISTIC_POINTS = 7      # the last detected points of a track the ballistic test looks at ...
 MIN_BALLISTIC_POINTS = 6  # ... and the fewest it judges (4 triples: a kink in 2 of them moves the median half way)
+LONG_POINTS = 12          # the longer window of the least-squares flight test ...
+MIN_LONG_POINTS = 9       # ... judged from this many detections
+LONG_RMS_PX = 3.0         # px: a window fitted worse than this (two kinks: a bounce and a hit) is not judged
+                          # (a fast ball's centre is off by 2-2.5 px RMS along its streak)
+LONG_ACC_TOL = 0.8        # px/frame^2: the fitted acceleration's own noise (about 0.15 px/frame^2 per px over 9-12 points)
 
 
 def _box_depths(origin: np.ndarray, dirs: np.ndarray, box) -> tuple[np.ndarray, np.ndarray]:
@@ -72,12 +87,16 @@ def _box_depths(origin: np.ndarray, dirs: np.ndarray, box) -> tuple[np.ndarray, 
 class CameraGate:
     """A frame's camera and what it allows a ball candidate and track (see the module doc)."""
 
-    def __init__(self, camera: Camera, fps: float, volume=PLAY_VOLUME):
+    def __init__(self, camera: Camera, fps: float, volume=GATE_VOLUMES):
         if not isinstance(camera, Camera):
             raise ValueError(f"camera must be a Camera, got {type(camera).__name__}")
         if not (math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be a positive number, got {fps!r}")
-        self.camera, self.fps, self.volume = camera, float(fps), volume
+        # one box ((lo, hi) per axis) or several (their union)
+        boxes = (volume,) if np.ndim(volume[0]) == 1 else tuple(volume)
+        if not boxes or any(np.shape(box) != (3, 2) or not all(lo < hi for lo, hi in box) for box in boxes):
+            raise ValueError(f"volume must be a box ((lo, hi) for x, y, z, lo < hi) or a sequence of them, got {volume!r}")
+        self.camera, self.fps, self.volume = camera, float(fps), boxes
         self._down = camera.R @ np.array([0.0, 0.0, -1.0])     # world -z in the camera frame
 
     @property
@@ -94,7 +113,11 @@ class CameraGate:
         uv = np.atleast_2d(np.asarray(uv, float))
         ray = np.c_[rays(self.camera, uv), np.ones(len(uv))]   # camera frame, depth 1 (undistorted)
         world = ray @ self.camera.R                              # R^T ray: table-frame directions
-        near, far = _box_depths(self.camera.centre, world, self.volume)
+        near, far = np.full(len(uv), np.inf), np.full(len(uv), -np.inf)
+        for box in self.volume:             # the union's span along each ray (a gap between boxes counts in)
+            n, f = _box_depths(self.camera.centre, world, box)
+            hit = (f > n) & np.isfinite(f)
+            near, far = np.where(hit, np.minimum(near, n), near), np.where(hit, np.maximum(far, f), far)
         miss = ~(far > near) | ~np.isfinite(far)
         return np.where(miss, np.nan, near), np.where(miss, np.nan, far)
 
@@ -178,12 +201,68 @@ class CameraGate:
         norm = np.maximum(np.linalg.norm(g_far, axis=1), 1e-9)
         return float(np.median(np.einsum("ij,ij->i", acc, g_far) / norm ** 2))
 
+    def long_fit(self, points) -> tuple[np.ndarray, float, float] | None:
+        """A least-squares fit of a track's last LONG_POINTS detections ((frame,
+        u, v), oldest first): one image acceleration shared by the whole window
+        and at most one kink (a velocity step between two detections: a bounce
+        or a hit), the kink where the residual is least. (acceleration (2,)
+        px/frame^2, RMS px, the middle frame) or None with fewer than
+        MIN_LONG_POINTS points. Over 9-12 points the fitted acceleration is
+        about ten times steadier than a second difference of three: a shirt's
+        logo bobbing with a player's gait does not fit a fall there."""
+        pts = np.asarray(points, float)[-LONG_POINTS:]
+        if len(pts) < MIN_LONG_POINTS:
+            return None
+        t = pts[:, 0] - pts[len(pts) // 2, 0]
+        y = pts[:, 1:]                                           # (n, 2)
+        base = np.c_[np.ones_like(t), t, 0.5 * t * t]
+        pinv = np.linalg.pinv(base)                              # (3, n)
+        coef = pinv @ y                                          # (3, 2): the fit without a kink
+        resid = y - base @ coef
+        # a kink after detection k-1 (3 or more points either side): the hinge column
+        # max(t - t[k-1], 0) added, each fitted at once on what the base fit leaves
+        ks = np.arange(3, len(pts) - 2)
+        hinge = np.maximum(t[None] - t[ks - 1, None], 0.0)      # (K, n)
+        h_coef = hinge @ pinv.T                                  # (K, 3)
+        h_res = hinge - h_coef @ base.T                          # (K, n)
+        step = (h_res @ resid) / np.maximum(np.einsum("kn,kn->k", h_res, h_res), 1e-12)[:, None]   # (K, 2)
+        sse = np.r_[np.sum(resid ** 2), np.sum((resid[None] - h_res[:, :, None] * step[:, None]) ** 2, axis=(1, 2))]
+        acc = np.r_[coef[2][None], coef[2][None] - h_coef[:, 2:3] * step]   # (K + 1, 2)
+        best = int(np.argmin(sse))
+        return acc[best], float(np.sqrt(sse[best] / len(pts))), float(pts[len(pts) // 2, 0])
+
+    def long_flight(self, points) -> bool | None:
+        """Whether ``long_fit`` of a track's last detections is a ball's flight:
+        its acceleration within drag and lift's reach (DRAG_G g at the nearest
+        depth, plus LONG_ACC_TOL) of gravity's image at some depth in the
+        volume, and falling at least MIN_FALL of gravity's image pull at the far
+        depth; None with too few points, a fit worse than LONG_RMS_PX (two kinks
+        in the window: a bounce and a hit; the short test judges alone) or the
+        middle point's ray off the volume."""
+        fit = self.long_fit(points)
+        if fit is None or fit[1] > LONG_RMS_PX:
+            return None
+        acc = fit[0]
+        pts = np.asarray(points, float)[-LONG_POINTS:]
+        mid = pts[len(pts) // 2, 1:][None]
+        near, far = self.depths(mid)
+        if not np.isfinite(near[0]):
+            return None
+        g_near, g_far = self.gravity_px(mid, np.maximum(near, 0.1))[0], self.gravity_px(mid, far)[0]
+        seg = g_near - g_far
+        s = float(np.clip((acc - g_far) @ seg / max(float(seg @ seg), 1e-12), 0, 1))
+        off = float(np.linalg.norm(acc - (g_far + s * seg))) - DRAG_G * float(np.linalg.norm(g_near)) - LONG_ACC_TOL
+        fall = float(acc @ g_far) / max(float(g_far @ g_far), 1e-18)
+        return bool(off <= 0.0 and fall >= MIN_FALL)
+
     def ballistic(self, points, speed_px: float | None = None) -> bool | None:
         """Whether a track's last detected points ((frame, u, v), oldest first)
-        are a ball's flight with at most one kink (``flight_off`` at most 0) and,
-        if ``speed_px`` (its speed in the scene, px/frame: the image's less the
-        camera's motion) is given, at least MIN_FLIGHT_MS at the nearest depth
-        (a player's part drifts slower); None with fewer than MIN_BALLISTIC_POINTS points."""
+        are a ball's flight with at most one kink (``flight_off`` at most 0,
+        falling: ``fall``; not contradicted by ``long_flight``) and, if
+        ``speed_px`` (its speed in the scene, px/frame: the image's less the
+        camera's motion) is given and under MIN_FLIGHT_MS at the nearest depth,
+        falling at least SLOW_FALL (a player's part drifts slower); None with
+        fewer than MIN_BALLISTIC_POINTS points."""
         off = self.flight_off(points)
         if off is None:
             return None
@@ -191,4 +270,5 @@ class CameraGate:
         fall = self.fall(points)
         slow = speed_px is not None and self.speed_ms(last[1], last[2], speed_px) < MIN_FLIGHT_MS
         # a slow ball (a serve's toss, a lob's top) falls clearly; a drifting player's part does not
-        return bool(off <= 0.0 and fall is not None and fall >= (SLOW_FALL if slow else MIN_FALL))
+        short = off <= 0.0 and fall is not None and fall >= (SLOW_FALL if slow else MIN_FALL)
+        return bool(short and self.long_flight(points) is not False)

@@ -75,7 +75,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from pipeline.video_annotation.ball2d.candidates import TRACK_COLOUR, Candidate, CandidateDetector
-from pipeline.video_annotation.ball2d.gate import BALLISTIC_POINTS, CameraGate
+from pipeline.video_annotation.ball2d.gate import BALLISTIC_POINTS, LONG_POINTS, CameraGate
 from pipeline.video_annotation.ball2d.track import BallTrack
 from pipeline.video_annotation.camera import Camera
 
@@ -516,7 +516,7 @@ class _Track:
         self.flow_since = np.zeros(2)           # px: the camera's image motion at the track since its last detection
         self.steps: list[float] = []            # px/frame moved in the scene between detections (the last HISTORY)
         self.ballistic: bool | None = None      # the camera gate's verdict on its last points (None: not judged)
-        self.points: list[tuple[int, float, float]] = []   # its last BALLISTIC_POINTS detections (frame, u, v)
+        self.points: list[tuple[int, float, float]] = []   # its last LONG_POINTS detections (frame, u, v)
         self.flew = False                       # judged ballistic FLEW_RUN times in a row: what it reported stands
         self.ballistic_run = 0                  # verdicts for it in a row
         self.unballistic_run = 0                # verdicts against it in a row
@@ -541,7 +541,7 @@ class _Track:
             self.steps = (self.steps + [float(np.hypot(*step)) / (det.index - last.index)])[-HISTORY:]
         self.flow_since = np.zeros(2)
         self.push(det)
-        self.points = (self.points + [(det.index, det.u, det.v)])[-BALLISTIC_POINTS:]
+        self.points = (self.points + [(det.index, det.u, det.v)])[-LONG_POINTS:]
         self.hits += 1
         self.missed = 0
         self.vel = self.kf.x[1].copy()
