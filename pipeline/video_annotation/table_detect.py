@@ -644,6 +644,30 @@ def detect_table(image_bgr, prev: TableDetection | None = None, camera: Camera |
     return _detect(image, (0, 0, w, h), camera, view)
 
 
+_REGION_MEMO: list = []     # [image, box, result or TableNotFound]: the last contrast_region
+
+
+def _contrast_region_of(image, box):
+    """``contrast_region`` of ``image``'s crop ``box``, computed once per image
+    and box: a key frame that tracking does not fit is searched again, and a
+    first calibration detects twice (its second pass along the first camera's
+    vertical), the same frame each time; k-means is most of the search. One
+    entry (the last image), so memory stays flat."""
+    if _REGION_MEMO and _REGION_MEMO[0] is image and _REGION_MEMO[1] == box:
+        found = _REGION_MEMO[2]
+    else:
+        x0, y0, x1, y1 = box
+        try:
+            found = contrast_region(image[y0:y1, x0:x1], image.shape[0] * image.shape[1])
+        except TableNotFound as exc:
+            found = exc
+        _REGION_MEMO[:] = [image, box, found]
+    if isinstance(found, TableNotFound):
+        raise TableNotFound(str(found))
+    top, med, floor = found
+    return top.copy(), med, floor
+
+
 def _detect(image, box, camera, view, prev_quad=None) -> TableDetection:
     x0, y0, x1, y1 = box
     h, w = image.shape[:2]
@@ -665,7 +689,7 @@ def _detect(image, box, camera, view, prev_quad=None) -> TableDetection:
     except TableNotFound as not_blue:
         # not a blue table (or a blue floor): one of any colour that contrasts with its surround
         try:
-            top, med, floor = contrast_region(crop, h * w)
+            top, med, floor = _contrast_region_of(image, box)
             quad = framed(_quad_from_mask(top, inscribed=True) if prev_quad is None else prev_quad - off)
         except TableNotFound as other:
             raise TableNotFound(f"{not_blue}; {other}") from None
