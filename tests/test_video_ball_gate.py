@@ -271,3 +271,24 @@ def test_the_long_fit_finds_the_acceleration_through_a_bounce():
     # two kinks (a bounce and a hit in 12 frames) fit badly: no verdict from the long window
     twice = [(k, 400.0 + 15.0 * k, 300.0 + 25.0 * abs(k - 4) - 20.0 * max(0, k - 8)) for k in range(12)]
     assert g.long_fit(twice)[1] > gate_mod.LONG_RMS_PX and g.long_flight(twice) is None
+
+
+def test_with_a_camera_speed_counts_less_in_a_tracks_standing():
+    """The gate's flight test, not the image speed, tells the ball from a player's part: with a camera a
+    track's standing gains GATED_SPEED_STANDING per px/frame, without one SPEED_STANDING."""
+    from pipeline.video_annotation.ball2d import tracker as tracker_mod
+    cam = Camera.look_at((0.0, -9.0, 4.0), (0.0, 0.0, 0.0), 650.0, 640, 360)
+    flight = _flight(cam, (-1.3, 0.0, 0.35), (6.5, 0.3, 1.2), 14)
+    frames = _frames(flight, [(120 + 4.0 * k, 260 - 1.0 * k) for k in range(12)], 12, 2)
+    standings = {}
+    for camera in (None, cam):
+        tracker = BallTracker(640, 360, FPS)
+        for k, img in enumerate(frames):
+            tracker.update(img, k / FPS, k, camera=camera)
+        assert tracker._tracks
+        standings[camera is None] = [(tr.standing, min(tr.hits, 10) * tr.colour, min(tr.kf.speed, 15.0))
+                                     for tr in tracker._tracks]
+    for plain, weight in ((True, tracker_mod.SPEED_STANDING), (False, tracker_mod.GATED_SPEED_STANDING)):
+        for standing, seen, speed in standings[plain]:
+            assert standing == pytest.approx(seen + weight * speed)
+    assert tracker_mod.GATED_SPEED_STANDING < tracker_mod.SPEED_STANDING

@@ -64,7 +64,10 @@ the others); one called a flight FLEW_RUN times in a row goes on being
 reported through up to BALLISTIC_POINTS detections it is not (a bounce or a
 hit bends the image path for a few frames), and what it reported is not
 replaced when another track takes over (that one's points after its last
-detection only).
+detection only). A track's speed counts half as much in its standing then
+(GATED_SPEED_STANDING): the flight test, not the image speed, tells the ball
+from a player's part, and a fast young false track otherwise outranked the
+ball's own young track and took its candidates.
 """
 from __future__ import annotations
 
@@ -97,6 +100,8 @@ KINK_SIZE = 0.4           # ... or this times the root of its blob area, if more
 KINK_BACK = 4             # frames: a restart's corner point lies at most this far back
 STILL_DIAG_S = 0.05       # image diagonals per second: a track slower than this in the scene is a still thing ...
 STILL_STEPS = 3           # ... once it has this many steps between detections
+SPEED_STANDING = 0.3      # a track's standing gains this per px/frame of speed (up to 15): a ball flies ...
+GATED_SPEED_STANDING = 0.15   # ... this with a camera, whose flight test tells the ball from a player's part
 FLEW_RUN = 3              # verdicts in a row the camera gate must call a track ballistic before it counts as a flight
 MEAS_SIGMA = 1.0          # px: candidate centre noise
 ACCEL_SIGMA = 1.5         # px/frame^2: process noise (jerk integrated over a frame)
@@ -188,6 +193,7 @@ class BallTracker:
         self.retracted: list[int] = []
         self.candidates: list[Candidate] = []
         self._gate: CameraGate | None = None        # this frame's camera gate (update's camera)
+        self._speed_standing = SPEED_STANDING       # the tracks' standing per px/frame (see update)
 
     def _candidates(self, frame, small) -> list[Candidate] | None:
         """This frame's candidates (``candidates.CandidateDetector``), faint ones
@@ -335,7 +341,7 @@ class BallTracker:
             _, ib, tb, c1, c2, v, frac = best
             used |= {id(c1), id(c2)}
             now = np.array([c2.u, c2.v])
-            new = _Track(_Kalman(np.array([now - 2 * v, now - v, now])))
+            new = _Track(_Kalman(np.array([now - 2 * v, now - v, now])), self._speed_standing)
             new.history = [dataclasses.replace(d) for d in tr.history if d.index <= last.index]
             new.hits, new.colour = tr.hits, tr.colour
             new.steps, new.flow_since = list(tr.steps), tr.flow_since.copy()
@@ -376,6 +382,10 @@ class BallTracker:
         if self._gate is not None and not self._gate.upright:
             self._gate = None                         # a rolled-over camera is a bad calibration: not used
         self.gated_frames += self._gate is not None
+        # with a camera a fast young false track must not outrank the ball's own and take its candidates
+        self._speed_standing = GATED_SPEED_STANDING if self._gate is not None else SPEED_STANDING
+        for tr in self._tracks:
+            tr.speed_standing = self._speed_standing
         self.recovered, self.retracted, self.candidates = [], [], []
         small = self.detector.reduce(frame)
         if not self.detector.started:
@@ -437,7 +447,7 @@ class BallTracker:
         self._tracks = [tr for tr in self._tracks if tr.missed <= self.max_bridge]
         # new tracks from the candidates no track took
         for p3, pts, colours in self._starts(free, index, t):
-            tr = _Track(_Kalman(p3))
+            tr = _Track(_Kalman(p3), self._speed_standing)
             colours = iter(colours)
             for d in pts:
                 if d.kind == "detected":
@@ -504,8 +514,9 @@ class BallTracker:
 class _Track:
     """One hypothesis: its filter, its recent points and how ball-like it is."""
 
-    def __init__(self, kf: _Kalman):
+    def __init__(self, kf: _Kalman, speed_standing: float = SPEED_STANDING):
         self.kf = kf
+        self.speed_standing = speed_standing    # standing per px/frame of speed (SPEED_STANDING, GATED_SPEED_STANDING)
         self.history: list[Detection] = []      # the last HISTORY points (detected or bridged)
         self.hits = 0
         self.colour = 0.0                       # running mean of the candidates' colour
@@ -568,7 +579,7 @@ class _Track:
     @property
     def standing(self) -> float:
         # a ball is ball coloured, flies (a player's highlight drifts) and is seen
-        return min(self.hits, 10) * self.colour + 0.3 * min(self.kf.speed, 15.0)
+        return min(self.hits, 10) * self.colour + self.speed_standing * min(self.kf.speed, 15.0)
 
     @property
     def score(self) -> float:
