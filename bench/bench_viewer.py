@@ -116,7 +116,7 @@ def page_figures(address: str, rounds: int, figures: Path | None, scale: str = "
                                    ".findIndex(a => a.kind === 'rally_recording'))()")
             page.evaluate(f"window.viewer.openArtifact({number}).then(() => true)")
             page.evaluate("window.viewer.world.setView('broadcast'), true")
-            time.sleep(2.5)
+            time.sleep(3.5)     # auto resolution may step down twice, once a second
             out["replay_fps"].append(page.evaluate("window.viewer.stats.fps"))
             out["render_ms"].append(page.evaluate("window.viewer.stats.renderMs"))
             if figures and r == 0:

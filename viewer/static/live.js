@@ -8,7 +8,8 @@ export class Live {
     this.onStatus = onStatus;
     this.socket = null;
     this.seq = 0;
-    this.pending = new Map();   // seq -> input time (performance.now clock)
+    this.pending = new Map();   // seq -> input time (performance.now clock), until drawn
+    this.unanswered = new Map(); // seq -> input time, until the server's answer
     this.latencies = [];        // ms from a pointer event to the frame that draws its paddle
     this.acks = [];             // ms from a pointer event to the server's answer (the network part)
     this.shown = null;          // seq of the paddle pose waiting to be drawn
@@ -41,7 +42,10 @@ export class Live {
       // the server's blade (with the swing's push) for the latest pointer; an older answer
       // would pull the blade drawn for a newer one back
       if (m.seq === this.seq) { w.setPaddle(m.pos, this.paddleQuat); this.shown = m.seq; }
-      if (this.pending.has(m.seq)) this.acks.push(performance.now() - this.pending.get(m.seq));
+      if (this.unanswered.has(m.seq)) {
+        this.acks.push(performance.now() - this.unanswered.get(m.seq));
+        for (const seq of this.unanswered.keys()) if (seq <= m.seq) this.unanswered.delete(seq);
+      }
     } else if (m.type === "frame") {
       this.last = m;
       this.paddleX = m.paddle[0];
@@ -69,6 +73,7 @@ export class Live {
     this.pointer = [Math.max(-1, Math.min(1, u)), Math.max(-1, Math.min(1, v))];
     this.seq += 1;
     this.pending.set(this.seq, time);
+    this.unanswered.set(this.seq, time);
     this.send({ type: "pointer", u: this.pointer[0], v: this.pointer[1], seq: this.seq });
     // drawn at once where the server's map puts it (across and up; the distance from the
     // net is the swing's, the server's last): the next frame shows it, with no round trip
