@@ -330,3 +330,49 @@ def test_match_video_names_the_missing_strategy_of_a_mode(tmp_path, capsys):
     # self-play plays our strategy trained against the video op on both sides
     assert code == 2 and "cooperation_vs_video_iter2" in err and "cooperation against video op" in err
     assert not (tmp_path / "m.mp4").exists()
+
+
+def test_decision_obs_takes_the_ball_where_the_stroke_model_does():
+    """The physics o of a launched ball is the stroke model's o of the same ball:
+    the contact state of stroke_model.incoming_contacts, the kinematic stand
+    point, the other player at home (the strategies are trained on that o)."""
+    from world.launch import LaunchDistribution
+    from training.strategy import match
+
+    dist = LaunchDistribution()
+    pos, vel, spin = dist.sample(np.random.default_rng(3), 12)
+    c_pos, c_vel, _, _ = stroke_model.incoming_contacts(np.random.default_rng(3), 12, dist)
+    env_o = np.random.default_rng(4).normal(size=(12, 18))
+    o = physics.decision_obs(env_o, pos, vel, spin)
+    assert np.allclose(o[:, 12:15], c_pos) and np.allclose(o[:, 15:18], c_vel)
+    assert np.allclose(o[:, 3:6], c_pos)
+    assert np.allclose(o[:, 0:2], c_pos[:, :2] - match.PADDLE_OFFSET[:2]) and np.allclose(o[:, 2], stroke_model.PELVIS_Z)
+    assert np.allclose(o[:, 6:9], [2.0, 0.0, stroke_model.PELVIS_Z])
+    assert np.allclose(o[:, 9:12], o[:, 6:9] - match.PADDLE_OFFSET * [1, 1, -1])
+    # the contact is on the receiver's half, behind the bounce, the ball coming at it
+    assert (o[:, 12] < 0).all() and (o[:, 12] > -ball.HALF_L - 0.35).all() and (o[:, 15] < 0).all()
+    # and the stroke model's own matches build the same o for a serve's ball
+    m = match.Match(stroke_model.StrokeModel.fit(stroke_model.prior_rollouts(400, np.random.default_rng(0))))
+    rec = Recorder()
+    m.play((rec, opponents.RandomOpponent()), 1, np.random.default_rng(5), first_server=OPP)
+    seen = rec.seen[0][0]
+    assert np.allclose(seen[6:12], o[0, 6:12], atol=1e-9)     # the other player at home, paddle at rest
+
+
+def test_decision_obs_keeps_the_env_ball_of_a_ball_that_misses_the_table():
+    env_o = np.arange(18.0)[None].repeat(2, 0)
+    pos = np.array([[1.5, 0.0, 0.3], [1.5, 0.0, 0.3]])
+    vel = np.array([[-6.0, 0.0, 1.0], [-12.0, 0.0, 3.0]])       # a ball that lands, one that flies long
+    o = physics.decision_obs(env_o, pos, vel, np.zeros((2, 3)))
+    assert not np.allclose(o[0, 12:18], env_o[0, 12:18])
+    assert np.allclose(o[1, 12:18], env_o[1, 12:18]) and np.allclose(o[1, 0:6], env_o[1, 0:6])
+
+
+def test_physics_players_see_the_predicted_contact():
+    agent, opp = Recorder(), Recorder()
+    game = physics.PhysicsMatch((HoldController(), HoldController()), ENV, max_time=4.0)
+    res = game.play((agent, opp), 4, np.random.default_rng(0))
+    o = res.records["o"]
+    # the ball at the contact on the receiver's own half (the env's o has it at the server's end)
+    assert (o[:, 12] < 0).all() and (o[:, 12] > -ball.HALF_L - 0.35).all()
+    assert np.allclose(o[:, 3:6], o[:, 12:15])

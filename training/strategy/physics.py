@@ -10,7 +10,8 @@ interface: ``reset(ids)``, ``act(obs, skill, target_xy) -> (N, 31)``, the
 target in the player's own frame (that of its o, where it plays from x < 0). The
 strategy acts once per incoming ball: when a player becomes the receiver (the
 serve, or the other player's valid hit) it sees its o in R^18 (its own frame,
-the env's Observation.o) and commands c = (skill one-hot, landing point); the
+the env's Observation.o, with the incoming ball taken where the stroke model
+takes it: ``decision_obs``) and commands c = (skill one-hot, landing point); the
 controller then plays that skill towards that target until the
 next decision. A planning controller (one with ``bind(env)``, e.g.
 training.skills.interception) is bound to the world it plays in. The env's referee (world.referee) decides every point.
@@ -55,6 +56,35 @@ VOID = -1     # a decision whose incoming ball was never good (dropped from the 
 
 def _failure(hit: np.ndarray, net: np.ndarray) -> np.ndarray:
     return np.where(~hit, stroke_model.MISS, np.where(net, stroke_model.NET, stroke_model.OUT))
+
+
+def decision_obs(o: np.ndarray, pos: np.ndarray, vel: np.ndarray, spin: np.ndarray) -> np.ndarray:
+    """The receiver's o (N, 18, own frame) in the stroke model's convention
+    (training.strategy.match), the one the strategies are trained on: the ball
+    (and the own paddle) at the predicted contact (stroke_model.fly: after the
+    bounce, at the apex or behind the end line), not the ball just struck at the
+    other end; the own root where the kinematic player stands to hit (the contact
+    minus match.PADDLE_OFFSET, at match's pelvis height); the other player at
+    match.HOME with its paddle at rest (the physical one is still in its
+    follow-through). pos, vel, spin: the ball now, in the receiver's own frame.
+    Why: the stroke model's o holds the other player at one place (spread 1 cm);
+    fed the physical paddle (20-40 cm off, tens of normaliser units) and the ball at
+    the far end, the strategies commanded backhand pushes to the end line
+    whatever came. A ball the flight says misses the receiver's half keeps the
+    env's o (its decision is void anyway)."""
+    flight = stroke_model.fly(mirror(pos), mirror(vel), mirror(spin))   # fly() wants balls going to +x
+    out = np.array(o, float, copy=True)
+    landed = flight["landed"]
+    contact, contact_vel = mirror(flight["pos"][landed]), mirror(flight["vel"][landed])
+    stand = contact - match.PADDLE_OFFSET
+    stand[:, 2] = stroke_model.PELVIS_Z
+    out[landed, 0:3] = stand
+    out[landed, 3:6] = contact
+    out[landed, 12:15] = contact
+    out[landed, 15:18] = contact_vel
+    out[:, 6:9] = mirror(match.HOME)                  # the stroke model's other player is back home (spread 1 cm)
+    out[:, 9:12] = mirror(match.HOME + match.PADDLE_OFFSET)
+    return out
 
 
 def skill_map(controller, registry: SkillRegistry = SKILL_REGISTRY) -> np.ndarray:
@@ -211,7 +241,10 @@ class PhysicsMatch:
                 ws = np.flatnonzero(new & (recv == p))
                 if ws.size == 0:
                     continue
-                o = obs[p].o[ws].double().numpy()
+                ball_now = [env.ball.pos[ws], env.ball.vel[ws], env.ball.spin[ws]]
+                if p == OPP:
+                    ball_now = [mirror(a) for a in ball_now]
+                o = decision_obs(obs[p].o[ws].double().numpy(), *ball_now)
                 c = np.asarray(strategies[p].act(o, rng), float)
                 nskill = len(self.registry)
                 own = match.clip_target(c[:, nskill:])
