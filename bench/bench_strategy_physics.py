@@ -1,6 +1,8 @@
-"""A strategy run's competition cells against random op in full physics, one cell at a time (issue #21).
+"""A strategy run's competition or cooperation cells in full physics, one cell at a time (issue #21).
 
-    python bench/bench_strategy_physics.py RUN [--points 32] [--seed 123] [--rows iteration_0 iteration_5 PPO Ours_vs_PPO]
+    python bench/bench_strategy_physics.py RUN [--points 32] [--seed 123] [--rows iteration_0 iteration_N PPO Ours_vs_PPO]
+    python bench/bench_strategy_physics.py RUN --mode cooperation [--rows iteration_0 iteration_N self_0 self_N]
+        [--max-time 15]
 
 Both humanoids on the interception players (training.skills.interception), 16
 worlds (training.strategy.physics.PhysicsMatch, 15 s per point at most, servers
@@ -12,6 +14,16 @@ landed, and its wall seconds (a cell lasts as long as its longest point). The sa
 matches as ``python -m training.strategy.eval --players interception
 --physics-cells competition_vs_random``, with the landed share added and no table
 written.
+
+``--mode cooperation``: iteration 0 and the last, trained in cooperation
+against random op, play random op ("iteration_0", "iteration_N"); "self_0" and
+"self_N" are agent against agent, that iteration of our cooperation strategy
+trained against the video op on both sides (each side samples its own latent).
+Each cell prints the mean rounds per point (valid returns after the serve)
+with a 95 % normal interval, their distribution, the share of points still
+going at ``--max-time`` (the mean is then a lower bound), the share of our
+strokes that landed and of the agent's first strokes (the launched ball) that
+did.
 """
 from __future__ import annotations
 
@@ -30,10 +42,24 @@ from core.cli import InputError, run_main  # noqa: E402
 from world.env import EnvConfig  # noqa: E402
 from training.strategy import config as strategy_config  # noqa: E402
 from training.strategy import opponents, physics, stroke_model  # noqa: E402
-from training.strategy.eval import wilson  # noqa: E402
+from training.strategy.eval import mean_ci, wilson  # noqa: E402
 from training.strategy.train import load_policy, read_run  # noqa: E402
 
 ROWS = ("iteration_0", "iteration_N", "PPO", "Ours_vs_PPO")
+COOPERATION_ROWS = ("iteration_0", "iteration_N", "self_0", "self_N")
+
+
+def cooperation_keys(rows, n_it: int) -> dict:
+    """Row -> (our checkpoint key, the opponent's key or None for random op)."""
+    out = {}
+    for row in rows:
+        it = n_it if row.endswith("_N") else 0
+        if row.startswith("self"):
+            key = f"cooperation_vs_video_iter{it}"
+            out[row] = (key, key)
+        else:
+            out[row] = (f"cooperation_vs_random_iter{it}", None)
+    return out
 
 
 def main(argv=None) -> int:
@@ -41,9 +67,18 @@ def main(argv=None) -> int:
     ap.add_argument("run", type=Path, help="a training.strategy.train output folder")
     ap.add_argument("--points", type=int, default=32)
     ap.add_argument("--seed", type=int, default=123)
-    ap.add_argument("--rows", nargs="+", default=list(ROWS), choices=ROWS,
-                    help="iteration_N is the run's last iteration")
+    ap.add_argument("--mode", choices=("competition", "cooperation"), default="competition")
+    ap.add_argument("--rows", nargs="+", choices=sorted(set(ROWS) | set(COOPERATION_ROWS)),
+                    help="iteration_N is the run's last iteration; default: every row of --mode")
+    ap.add_argument("--max-time", type=float, default=15.0, help="s per point before it is called undecided")
     args = ap.parse_args(argv)
+    allowed = ROWS if args.mode == "competition" else COOPERATION_ROWS
+    args.rows = args.rows or list(allowed)
+    if set(args.rows) - set(allowed):
+        raise InputError(f"--rows {' '.join(sorted(set(args.rows) - set(allowed)))}: not a row of --mode {args.mode} "
+                         f"({', '.join(allowed)})")
+    if args.points < 1 or args.max_time <= 0:
+        raise InputError("--points and --max-time must be positive")
     try:
         info = read_run(args.run)
         cfg = strategy_config.from_mapping(info["config"], str(args.run / "run.json"))
@@ -51,6 +86,8 @@ def main(argv=None) -> int:
         raise InputError(str(exc)) from None
     ck = {k: args.run / v for k, v in info["checkpoints"].items()}
     n_it = cfg.iterate.iterations
+    if args.mode == "cooperation":
+        return cooperation(args, cfg, ck, n_it)
     keys = {"iteration_0": "competition_vs_random_iter0", "iteration_N": f"competition_vs_random_iter{n_it}",
             "PPO": "competition_vs_random_ppo", "Ours_vs_PPO": f"competition_vs_random_iter{n_it}"}
     missing = sorted({keys[r] for r in args.rows} - set(ck) | ({"competition_vs_random_ppo"} - set(ck)
@@ -72,6 +109,38 @@ def main(argv=None) -> int:
                           "decided": decided, "win_rate": won / max(decided, 1), "ci": wilson(won, decided),
                           "rounds_mean": float(res.rounds.mean()),
                           "our_strokes_landed": float(np.mean(res.records["outcome"][mine] == stroke_model.SUCCESS)),
+                          "wall_s": round(time.time() - t, 1)}), flush=True)
+    return 0
+
+
+def cooperation(args, cfg, ck: dict, n_it: int) -> int:
+    keys = cooperation_keys(args.rows, n_it)
+    missing = sorted({k for pair in keys.values() for k in pair if k is not None} - set(ck))
+    if missing:
+        raise InputError(f"{args.run}: no checkpoint {', '.join(missing)} (train cooperation against that op)")
+    torch.set_num_threads(1)
+    game = physics.PhysicsMatch(physics.make_players("interception"), EnvConfig(num_envs=16, nthread=1, seed=args.seed),
+                                max_time=args.max_time)
+    rng = np.random.default_rng(args.seed)
+    print(f"# {args.run}: cooperation, {args.points} points per cell, seed {args.seed}, interception players, "
+          f"16 worlds, {args.max_time:g} s per point at most")
+    for row in args.rows:
+        t = time.time()
+        ours_key, theirs_key = keys[row]
+        theirs = opponents.RandomOpponent() if theirs_key is None else load_policy(ck[theirs_key], cfg)
+        res = game.play((load_policy(ck[ours_key], cfg), theirs), args.points, rng)
+        m, lo, hi = mean_ci(res.rounds)
+        rec = res.records
+        mine = rec["player"] == 0
+        first = mine & (rec["stroke"] == 0)
+        name = row.replace("N", str(n_it)) if row.endswith("_N") else row
+        print(json.dumps({"row": name, "checkpoint": ours_key, "opponent": theirs_key or "random op",
+                          "points": args.points, "rounds_mean": m, "ci": [lo, hi],
+                          "rounds": res.returns.astype(int).tolist(),
+                          "undecided_share": float(np.mean(res.winner < 0)),
+                          "our_strokes_landed": float(np.mean(rec["outcome"][mine] == stroke_model.SUCCESS)),
+                          "our_first_strokes_landed": float(np.mean(rec["outcome"][first] == stroke_model.SUCCESS))
+                          if first.any() else None,
                           "wall_s": round(time.time() - t, 1)}), flush=True)
     return 0
 

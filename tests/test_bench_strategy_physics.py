@@ -20,3 +20,30 @@ def test_bad_runs_are_one_line(tmp_path, capsys):
     assert bench.run_main(bench.main, [str(tmp_path), "--rows", "iteration_0", "Ours_vs_PPO"]) == 2
     err = capsys.readouterr().err
     assert "competition_vs_random_iter0" in err and "competition_vs_random_ppo" in err
+
+
+def test_cooperation_rows_and_their_checkpoints(tmp_path, capsys):
+    cfg = yaml.safe_load(open(ROOT / "configs/strategy_tiny.yaml"))
+    (tmp_path / "run.json").write_text(json.dumps({"config": cfg, "stroke_model": "s.json",
+                                                   "checkpoints": {"cooperation_vs_random_iter0": "c.json"}}))
+    # a competition row with --mode cooperation, and the reverse, are refused with the mode's rows named
+    assert bench.run_main(bench.main, [str(tmp_path), "--mode", "cooperation", "--rows", "PPO"]) == 2
+    err = capsys.readouterr().err
+    assert "PPO" in err and "self_N" in err and len(err.strip().splitlines()) == 1
+    assert bench.run_main(bench.main, [str(tmp_path), "--rows", "self_0"]) == 2
+    assert "self_0" in capsys.readouterr().err
+    assert bench.run_main(bench.main, [str(tmp_path), "--mode", "cooperation", "--max-time", "0"]) == 2
+    assert "--max-time" in capsys.readouterr().err
+    # every missing checkpoint of the rows asked for is named
+    assert bench.run_main(bench.main, [str(tmp_path), "--mode", "cooperation"]) == 2
+    err = capsys.readouterr().err
+    assert "cooperation_vs_random_iter2" in err and "cooperation_vs_video_iter0" in err
+    assert "cooperation_vs_video_iter2" in err and "cooperation_vs_random_iter0," not in err
+
+
+def test_cooperation_keys():
+    keys = bench.cooperation_keys(["iteration_0", "iteration_N", "self_0", "self_N"], 5)
+    assert keys == {"iteration_0": ("cooperation_vs_random_iter0", None),
+                    "iteration_N": ("cooperation_vs_random_iter5", None),
+                    "self_0": ("cooperation_vs_video_iter0", "cooperation_vs_video_iter0"),
+                    "self_N": ("cooperation_vs_video_iter5", "cooperation_vs_video_iter5")}
