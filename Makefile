@@ -121,11 +121,14 @@ eval-strategy: setup
 MATCH_MODE ?= competition
 MATCH_OPPONENT ?= random
 MATCH_POINTS ?= 3
+# MATCH_MIN_ROUNDS: show points of at least that many rounds, the first found among MATCH_TRIES played unrendered
+MATCH_MIN_ROUNDS ?= 0
+MATCH_TRIES ?= 12
 match-video: setup
 	@test -e $(DATA)/checkpoints/strategy/run.json || $(MAKE) --no-print-directory train-strategy
 	@test "$(PLAYERS)" != ours || test -e $(SKILLS)/resolved_config.yaml || $(MAKE) --no-print-directory train-skills
 	$(PY) -m training.strategy.match_video --run $(DATA)/checkpoints/strategy --players $(PLAYERS) $(if $(filter ours,$(PLAYERS)),--skills $(SKILLS)) --out $(DATA)/reports/strategy/match.mp4 --seed $(SEED) \
-		--mode $(MATCH_MODE) --opponent $(MATCH_OPPONENT) --points $(MATCH_POINTS)
+		--mode $(MATCH_MODE) --opponent $(MATCH_OPPONENT) --points $(MATCH_POINTS) --min-rounds $(MATCH_MIN_ROUNDS) --tries $(MATCH_TRIES)
 
 # The browser viewer (docs/viewer.md): replays DATA's artifacts, live play against the agent
 # ($(SKILLS)'s controllers when trained, else the default pose). three.js comes from npm once.

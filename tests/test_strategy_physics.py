@@ -376,3 +376,43 @@ def test_physics_players_see_the_predicted_contact():
     # the ball at the contact on the receiver's own half (the env's o has it at the server's end)
     assert (o[:, 12] < 0).all() and (o[:, 12] > -ball.HALF_L - 0.35).all()
     assert np.allclose(o[:, 3:6], o[:, 12:15])
+
+
+def test_pick_points_prefers_long_points_in_play_order():
+    from training.strategy.match_video import pick_points
+
+    assert pick_points([0, 6, 1, 7, 9], 2, 5) == [1, 3]          # the first two of at least 5
+    assert pick_points([0, 6, 1, 3, 2], 3, 5) == [1, 3, 4]        # one reaches 5: the two longest others
+    assert pick_points([2, 0, 2], 2, 5) == [0, 2]                 # ties: the earlier
+    assert pick_points([1], 3, 5) == [0]                          # fewer tries than points: all of them
+
+
+def test_a_point_replayed_from_its_random_state_is_the_same_point():
+    """match_video renders the points it searched by replaying them from the
+    random state before each: the same world must give the same point."""
+    import copy
+
+    from training.strategy.match_video import search_points
+
+    game = physics.PhysicsMatch((HoldController(), HoldController()), ENV, max_time=2.5)
+    strategies = (opponents.RandomOpponent(), opponents.RandomOpponent())
+    rng = np.random.default_rng(11)
+    game.play(strategies, 1, rng)
+    state = copy.deepcopy(rng.bit_generator.state)
+    first = game.play(strategies, 1, rng, first_server=OPP)
+    rng.bit_generator.state = state
+    again = game.play(strategies, 1, rng, first_server=OPP)
+    assert np.array_equal(first.records["o"], again.records["o"]) and np.array_equal(first.records["c"], again.records["c"])
+    assert first.winner.tolist() == again.winner.tolist()
+    plan = search_points(game, strategies, np.random.default_rng(2), points=2, min_rounds=1, tries=3)
+    # nobody returns against still players: three tries, the first two shown, servers alternating
+    assert [server for server, _ in plan] == [AGENT, OPP] and all(isinstance(s, dict) for _, s in plan)
+
+
+def test_match_video_bad_numbers_are_one_line(tmp_path, capsys):
+    from training.strategy import match_video
+
+    (tmp_path / "run.json").write_text("{}")
+    assert match_video.main(["--run", str(tmp_path), "--out", str(tmp_path / "m.mp4"), "--tries", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--tries" in err and len(err.splitlines()) == 1 and not (tmp_path / "m.mp4").exists()
