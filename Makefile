@@ -147,9 +147,10 @@ demo: fixtures
 	$(MAKE) --no-print-directory train-strategy STROKE_MODEL=physics
 # the demo's full-physics table: competition vs random op, 8 points per cell (one batch of worlds per cell)
 	$(MAKE) --no-print-directory eval-strategy PHYSICS_CELLS=competition_vs_random PHYSICS_POINTS=8
-	$(MAKE) --no-print-directory match-video
+# the demo's match video: the first cooperative rally of at least 5 rounds between two of our agents (of 8 tries)
+	$(MAKE) --no-print-directory match-video MATCH_MODE=cooperation MATCH_OPPONENT=self MATCH_POINTS=1 MATCH_MIN_ROUNDS=5 MATCH_TRIES=8
 	@echo
-	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions), ball-cases ($(DATA)/eval_cases), annotate (the sample broadcast clip to demonstrations: $(DATA)/demos), render ($(DATA)/reports/sim_preview.mp4), train-skills and eval-skills (tiny: $(DATA)/reports/skills), train-strategy (tiny, stroke model fitted on physics rollouts of the interception players), eval-strategy (stroke model, and full physics for competition against random op: $(DATA)/reports/strategy) and match-video ($(DATA)/reports/strategy/match.mp4)."
+	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions), ball-cases ($(DATA)/eval_cases), annotate (the sample broadcast clip to demonstrations: $(DATA)/demos), render ($(DATA)/reports/sim_preview.mp4), train-skills and eval-skills (tiny: $(DATA)/reports/skills), train-strategy (tiny, stroke model fitted on physics rollouts of the interception players), eval-strategy (stroke model, and full physics for competition against random op: $(DATA)/reports/strategy) and match-video (a cooperative rally between two of our agents: $(DATA)/reports/strategy/match.mp4)."
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache
