@@ -376,6 +376,7 @@ def test_physics_players_see_the_predicted_contact():
     # the ball at the contact on the receiver's own half (the env's o has it at the server's end)
     assert (o[:, 12] < 0).all() and (o[:, 12] > -ball.HALF_L - 0.35).all()
     assert np.allclose(o[:, 3:6], o[:, 12:15])
+    assert game.returns.tolist() == res.returns.tolist()      # the running count match_video writes on the frames
 
 
 def test_pick_points_prefers_long_points_in_play_order():

@@ -117,7 +117,7 @@ def render_match(controllers, strategies, out: Path, points: int = 3, seed: int 
                 def on_step(e, k=k):
                     names = [SKILLS[int(game.skill[0, p])] for p in (AGENT, OPP)]
                     video.write(_label(view.capture(), [
-                        f"point {k + 1}/{points}  agent {score[0]} : {score[1]} opponent",
+                        f"point {k + 1}/{len(plan)}  agent {score[0]} : {score[1]} opponent   rounds {int(game.returns[0])}",
                         f"agent: {names[0]}   opponent: {names[1]}"]))
 
                 res = game.play(strategies, 1, rng, first_server=server, on_step=on_step)

@@ -221,7 +221,7 @@ class PhysicsMatch:
         net = np.zeros(N, bool)               # net touched since the last decision
         rec = {k: [] for k in ("rally", "player", "stroke", "o", "c", "outcome")}
         strokes_in_rally = np.zeros(N, int)
-        returns = np.zeros(N, int)
+        returns = self.returns = np.zeros(N, int)   # valid returns per world so far (match_video labels them)
         obs = env.observe()
 
         def close(ws, player, outcome):
