@@ -121,11 +121,14 @@ eval-strategy: setup
 MATCH_MODE ?= competition
 MATCH_OPPONENT ?= random
 MATCH_POINTS ?= 3
+# MATCH_MIN_ROUNDS: show points of at least that many rounds, the first found among MATCH_TRIES played unrendered
+MATCH_MIN_ROUNDS ?= 0
+MATCH_TRIES ?= 12
 match-video: setup
 	@test -e $(DATA)/checkpoints/strategy/run.json || $(MAKE) --no-print-directory train-strategy
 	@test "$(PLAYERS)" != ours || test -e $(SKILLS)/resolved_config.yaml || $(MAKE) --no-print-directory train-skills
 	$(PY) -m training.strategy.match_video --run $(DATA)/checkpoints/strategy --players $(PLAYERS) $(if $(filter ours,$(PLAYERS)),--skills $(SKILLS)) --out $(DATA)/reports/strategy/match.mp4 --seed $(SEED) \
-		--mode $(MATCH_MODE) --opponent $(MATCH_OPPONENT) --points $(MATCH_POINTS)
+		--mode $(MATCH_MODE) --opponent $(MATCH_OPPONENT) --points $(MATCH_POINTS) --min-rounds $(MATCH_MIN_ROUNDS) --tries $(MATCH_TRIES)
 
 # The browser viewer (docs/viewer.md): replays DATA's artifacts, live play against the agent
 # ($(SKILLS)'s controllers when trained, else the default pose). three.js comes from npm once.
@@ -144,9 +147,10 @@ demo: fixtures
 	$(MAKE) --no-print-directory train-strategy STROKE_MODEL=physics
 # the demo's full-physics table: competition vs random op, 8 points per cell (one batch of worlds per cell)
 	$(MAKE) --no-print-directory eval-strategy PHYSICS_CELLS=competition_vs_random PHYSICS_POINTS=8
-	$(MAKE) --no-print-directory match-video
+# the demo's match video: the first cooperative rally of at least 5 rounds between two of our agents (of 8 tries)
+	$(MAKE) --no-print-directory match-video MATCH_MODE=cooperation MATCH_OPPONENT=self MATCH_POINTS=1 MATCH_MIN_ROUNDS=5 MATCH_TRIES=8
 	@echo
-	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions), ball-cases ($(DATA)/eval_cases), annotate (the sample broadcast clip to demonstrations: $(DATA)/demos), render ($(DATA)/reports/sim_preview.mp4), train-skills and eval-skills (tiny: $(DATA)/reports/skills), train-strategy (tiny, stroke model fitted on physics rollouts of the interception players), eval-strategy (stroke model, and full physics for competition against random op: $(DATA)/reports/strategy) and match-video ($(DATA)/reports/strategy/match.mp4)."
+	@echo "demo: ran fixtures (sample captures in $(SAMPLE_MOCAP)), the sim world summary, segment ($(DATA)/segments), retarget ($(DATA)/motions), ball-cases ($(DATA)/eval_cases), annotate (the sample broadcast clip to demonstrations: $(DATA)/demos), render ($(DATA)/reports/sim_preview.mp4), train-skills and eval-skills (tiny: $(DATA)/reports/skills), train-strategy (tiny, stroke model fitted on physics rollouts of the interception players), eval-strategy (stroke model, and full physics for competition against random op: $(DATA)/reports/strategy) and match-video (a cooperative rally between two of our agents: $(DATA)/reports/strategy/match.mp4)."
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache
