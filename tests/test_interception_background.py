@@ -1,4 +1,6 @@
 """Plans made in a worker process (live play), and the planner's batched speed factors."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -89,3 +91,37 @@ def test_a_plan_for_the_previous_ball_is_dropped(controller):
     _wait_for_plans(controller)
     controller.act(env.observe()[0], torch.tensor([0]), torch.tensor([[0.7, 0.0]]))
     assert controller.have_plan[0]           # the new ball's was
+
+
+def test_the_worker_leaves_with_its_parent(tmp_path):
+    """A process killed without closing the controller leaves no planning worker behind."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import os, sys, time\n"
+        "from training.skills.interception.background import BackgroundPlanningController\n"
+        "if __name__ == '__main__':\n"
+        "    ctrl = BackgroundPlanningController()\n"
+        "    print(*ctrl.pool._processes, flush=True)\n"
+        "    time.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    worker = int(parent.stdout.readline().split()[0])
+    os.kill(worker, 0)                        # alive while its parent is
+    parent.send_signal(signal.SIGKILL)
+    parent.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        os.kill(worker, signal.SIGKILL)
+        raise AssertionError("the planning worker outlived its parent")

@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import concurrent.futures
 import multiprocessing
+import os
+import threading
+import time
 import weakref
 
 import numpy as np
@@ -28,6 +31,16 @@ from training.skills.interception.controller import InterceptionController
 
 def _plan_in_worker(args):
     return planner.plan(*args[:-1], side=args[-1])
+
+
+def _exit_with_parent(parent: int) -> None:
+    """In the worker: leave as soon as the process that made it is gone (killed, or
+    stopped without closing the pool), rather than live on as an orphan."""
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(0)
+    threading.Thread(target=watch, daemon=True).start()
 
 
 def _warm_worker() -> bool:
@@ -42,7 +55,8 @@ class BackgroundPlanningController(InterceptionController):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         # spawn: the worker imports only the planner, not this process's MuJoCo and torch state
-        self.pool = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+        self.pool = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                                           initializer=_exit_with_parent, initargs=(os.getpid(),))
         self.pool.submit(_warm_worker).result()
         # the worker goes with the controller, closed or not
         self._finalizer = weakref.finalize(self, self.pool.shutdown, wait=False, cancel_futures=True)
