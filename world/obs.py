@@ -99,6 +99,16 @@ MIRROR = np.array([-1.0, -1.0, 1.0])
 _MIRROR18 = np.tile(MIRROR, 6)
 
 
+O_LAYOUT = {   # slices of o, in strategy_obs's order
+    "own_root": slice(0, 3),
+    "own_paddle": slice(3, 6),
+    "other_root": slice(6, 9),
+    "other_paddle": slice(9, 12),
+    "ball_pos": slice(12, 15),
+    "ball_vel": slice(15, 18),
+}
+
+
 def strategy_obs(own_root, own_paddle, other_root, other_paddle, ball_pos, ball_vel,
                  mirror: bool = False) -> np.ndarray:
     """o (N, 18) in the table frame (half-turned for the x > 0 player if mirror)."""

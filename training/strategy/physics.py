@@ -46,6 +46,7 @@ from data_schemas.skills import SKILL_REGISTRY, SkillRegistry
 from world.ball import HALF_L, HALF_W
 from world.env import EnvConfig, TableTennisEnv
 from world.launch import LaunchDistribution, mirror
+from world.obs import O_LAYOUT
 from world.referee import AGENT, BOUNCED, OPP
 from training.strategy import match
 from training.strategy import stroke_model
@@ -78,12 +79,12 @@ def decision_obs(o: np.ndarray, pos: np.ndarray, vel: np.ndarray, spin: np.ndarr
     contact, contact_vel = mirror(flight["pos"][landed]), mirror(flight["vel"][landed])
     stand = contact - match.PADDLE_OFFSET
     stand[:, 2] = stroke_model.PELVIS_Z
-    out[landed, 0:3] = stand
-    out[landed, 3:6] = contact
-    out[landed, 12:15] = contact
-    out[landed, 15:18] = contact_vel
-    out[:, 6:9] = mirror(match.HOME)                  # the stroke model's other player is back home (spread 1 cm)
-    out[:, 9:12] = mirror(match.HOME + match.PADDLE_OFFSET)
+    for part, value in (("own_root", stand), ("own_paddle", contact), ("ball_pos", contact),
+                        ("ball_vel", contact_vel)):
+        out[landed, O_LAYOUT[part]] = value
+    # the stroke model's other player is back home (spread 1 cm)
+    out[:, O_LAYOUT["other_root"]] = mirror(match.HOME)
+    out[:, O_LAYOUT["other_paddle"]] = mirror(match.HOME + match.PADDLE_OFFSET)
     return out
 
 

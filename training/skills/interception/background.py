@@ -16,6 +16,7 @@ benches and training use InterceptionController, which plans at once.
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import multiprocessing
 import os
 import threading
@@ -104,7 +105,7 @@ class BackgroundPlanningController(InterceptionController):
         if not ready:
             return np.zeros(0, int), None
         merged = planner.Interception(*(np.concatenate([getattr(p, f.name) for p in plans])
-                                        for f in planner.dataclasses.fields(planner.Interception)))
+                                        for f in dataclasses.fields(planner.Interception)))
         return np.array(ready), merged
 
     def close(self) -> None:

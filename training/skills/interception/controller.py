@@ -85,6 +85,15 @@ READY_STANCE = {"right_hip_x": -0.12, "left_hip_x": 0.12, "right_ankle_x": 0.12,
                 "right_ankle_y": -0.3, "left_ankle_y": -0.3}
 
 
+FOOT_BODIES = [humanoid.BODY_NAMES.index(f"{side}_foot") for side in footwork.SIDES]
+
+
+def _feet_heading(state, ids) -> np.ndarray:
+    """(len(ids), 2) the sum of both feet's forward axes in the floor plane: the heading
+    the feet stand in, which a pelvis turning over them does not move."""
+    return state["mat"][ids][:, FOOT_BODIES][:, :, :2, 0].sum(1)
+
+
 def turn(start, end, s: float) -> np.ndarray:
     """A face normal turned from ``start`` towards ``end`` (fraction s): the straight
     blend, lifted towards up as far as the two differ, so that opposite normals (the
@@ -220,6 +229,7 @@ class InterceptionController:
         # (every replan_every steps) only because the pelvis sways under the swing
         due = (np.round(self.clock / dt).astype(int) % self.replan_every) == 0
         replan = incoming & ~self.met & (~self.have_plan | (due & (time_left > self.timing.freeze)))
+        body = env.player_state(self.player)
         ids, plan = self._plans(np.flatnonzero(replan), ball_pos, ball_vel, ball_spin, root_pos, root_mat, skill,
                                 target)
         if ids.size:
@@ -239,7 +249,7 @@ class InterceptionController:
                 self.contact_joints[i] = self.contact_posture(i, root_pos[i], root_mat[i])
             self._plan_turn(ok, state, root_pos, skill)
             if np.isfinite(self.timing.step_reach):
-                self._plan_step(ok, state, root_pos, body_state=env.player_state(self.player))
+                self._plan_step(ok, state, root_pos, body_state=body)
             if first.size:   # the swing starts from where the paddle is now
                 self.start_point[first] = self._to_pelvis(state["paddle"][first], root_pos[first], root_mat[first])
                 # the take-back fits in the time before the forward swing (none when the plan comes late)
@@ -259,7 +269,6 @@ class InterceptionController:
         rate = np.where(self.have_plan, self.timing.turn_rate, self.timing.turn_back_rate) * dt
         self.turn += np.clip(goal_turn - self.turn, -rate, rate)
         out = np.empty((n, humanoid.NUM_JOINTS))
-        body = env.player_state(self.player)
         self._step_back(body)
         for i in range(n):
             out[i] = self._targets(i, root_pos[i], root_mat[i])
@@ -321,8 +330,7 @@ class InterceptionController:
         turning pelvis) against the skill's preferred bearing."""
         if self.timing.turn_limit == 0 or len(ids) == 0:
             return
-        feet = [humanoid.BODY_NAMES.index(f"{side}_foot") for side in footwork.SIDES]
-        heading = state["mat"][ids][:, feet][:, :, :2, 0].sum(1)       # the feet's forward axes, xy
+        heading = _feet_heading(state, ids)
         towards = self.point[ids, :2] - root_pos[ids, :2]
         bearing = np.arctan2(heading[:, 0] * towards[:, 1] - heading[:, 1] * towards[:, 0],
                              (heading * towards).sum(1))
@@ -346,8 +354,7 @@ class InterceptionController:
         timing = self.timing
         if not np.isfinite(timing.step_reach) or len(ids) == 0:
             return
-        feet = [humanoid.BODY_NAMES.index(f"{side}_foot") for side in footwork.SIDES]
-        heading = state["mat"][ids][:, feet][:, :, :2, 0].sum(1)
+        heading = _feet_heading(state, ids)
         heading /= np.linalg.norm(heading, axis=1, keepdims=True)
         towards = self.point[ids, :2] - root_pos[ids, :2]
         lateral = heading[:, 0] * towards[:, 1] - heading[:, 1] * towards[:, 0]
