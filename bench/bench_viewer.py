@@ -102,7 +102,7 @@ def bench_live(steps: int, skills, agent: str = "still") -> tuple[live.LiveSessi
 
 
 def page_figures(address: str, rounds: int, figures: Path | None, scale: str = "auto") -> dict:
-    out = {k: [] for k in ("ready_ms", "bare_ready_ms", "replay_fps", "render_ms", "pixel_ratio", "bare_fps", "latency_ms", "ack_ms", "frame_ms")}
+    out = {k: [] for k in ("ready_ms", "bare_ready_ms", "replay_fps", "render_ms", "pixel_ratio", "draw_calls", "bare_fps", "latency_ms", "ack_ms", "frame_ms")}
     for r in range(rounds):
         with Browser() as bare:
             bare.open(address + "static/bare.html")
@@ -120,6 +120,7 @@ def page_figures(address: str, rounds: int, figures: Path | None, scale: str = "
             out["replay_fps"].append(page.evaluate("window.viewer.stats.fps"))
             out["render_ms"].append(page.evaluate("window.viewer.stats.renderMs"))
             out["pixel_ratio"].append(page.evaluate("window.viewer.world.renderer.getPixelRatio()"))
+            out["draw_calls"].append(page.evaluate("window.viewer.world.renderer.info.render.calls"))
             if figures and r == 0:
                 page.screenshot(figures / "viewer_replay.png")
                 page.evaluate("window.viewer.openArtifact(0).then(() => true)")
