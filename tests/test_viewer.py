@@ -411,6 +411,49 @@ def test_live_session_with_the_interception_agent_returns_a_feed():
         live.LiveSession(seed=3, agent="nobody")
 
 
+def test_terminated_server_closes_its_live_session(tmp_path):
+    """SIGTERM (a supervisor, kill) stops the server as Ctrl-C does: exit 0, the live
+    session's planning worker gone, no semaphores left for multiprocessing to warn of."""
+    import asyncio
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from websockets.asyncio.client import connect
+
+    server = subprocess.Popen([sys.executable, "-m", "viewer", "--data", str(tmp_path / "data"), "--out",
+                               str(tmp_path / "out"), "--port", "0", "--agent", "interception"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              cwd=Path(__file__).resolve().parents[1], env={**os.environ, "TT_PROGRESS": "0"})
+    try:
+        address = server.stdout.readline().split()[2]
+
+        async def start_live():
+            async with connect(address.replace("http", "ws") + "ws") as socket:
+                await socket.send(json.dumps({"type": "live"}))
+                while json.loads(await socket.recv())["type"] != "live":
+                    pass
+        asyncio.run(start_live())
+        workers = subprocess.run(["pgrep", "-P", str(server.pid)], capture_output=True, text=True).stdout.split()
+        assert workers, "the interception agent plans in a worker process"
+        server.send_signal(signal.SIGTERM)
+        _, err = server.communicate(timeout=60)
+    finally:
+        server.kill()
+    assert server.returncode == 0, err
+    assert "leaked semaphore" not in err and "Traceback" not in err, err
+    time.sleep(0.5)
+
+    def running(pid):   # gone, or a zombie left for a parent that does not reap
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+    assert not [pid for pid in workers if running(pid)], [Path(f"/proc/{pid}/cmdline").read_text() for pid in workers if running(pid)]
+
+
 def test_live_strategy_chooses_the_agents_strokes():
     """With a strategy, each incoming ball's skill and landing point are its choice."""
     from data_schemas.skills import SKILL_REGISTRY

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import signal
 import sys
 from pathlib import Path
 
@@ -110,8 +111,12 @@ async def _serve(args) -> int:
     address = await server.start()
     print(f"viewer at {address}  ({len(entries)} artifacts; agent: {skills or args.agent}; Ctrl-C stops)",
           flush=True)
+    stop = asyncio.Event()
+    # a terminated server (kill, a supervisor, the bench) closes like Ctrl-C: the live
+    # session's planning worker and its queues go with it
+    asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
     try:
-        await asyncio.Event().wait()
+        await stop.wait()
     finally:
         await server.close()
     return 0

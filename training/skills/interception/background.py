@@ -109,4 +109,7 @@ class BackgroundPlanningController(InterceptionController):
         return np.array(ready), merged
 
     def close(self) -> None:
-        self._finalizer()
+        # an explicit close waits for the worker, so its queues' semaphores are released
+        # (left to the interpreter's exit, multiprocessing warns of leaked semaphores)
+        if self._finalizer.detach():
+            self.pool.shutdown(wait=True, cancel_futures=True)
