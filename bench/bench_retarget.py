@@ -10,23 +10,25 @@ so only retargeting is timed):
   ``make fixtures``),
 * long: a synthetic capture of ``--minutes`` minutes (clips of 30 strokes at 120 Hz).
 
-Each clip's strokes (the ground-truth segments) are retargeted with
-``retarget_clip``: mapping, scaled targets, per-frame IK, FK, resampling to 30 Hz
-and the quality metrics; writing the artifacts is not timed. frames/s = solved
-(stroke) source frames / wall time; "capture frames/s" counts every frame of the
-clips, strokes or not (the pauses between strokes are not solved). With
-``--workers N`` the strokes go to N processes: each clip's strokes are dealt out
-round-robin (strokes are solved independently, each from a cold start and its lead-in,
-so the motions are the same as in one process; tests/test_mocap_retarget.py checks
-it). The best of ``--rounds`` rounds is kept
+The clips' strokes (the ground-truth segments) are retargeted with ``retarget_clips``:
+mapping, scaled targets, per-frame IK (every stroke of a process's share in one lockstep
+batch, Solver.solve_batch), FK, resampling to 30 Hz and the quality metrics; writing the
+artifacts is not timed. frames/s = solved (stroke) source frames / wall time; "capture
+frames/s" counts every frame of the clips, strokes or not (the pauses between strokes
+are not solved). With ``--workers N`` the strokes go to N processes: each clip's strokes
+are dealt out round-robin, every process getting a share of every clip (strokes are
+solved independently, each from a cold start and its lead-in, so the motions are the
+same as in one process to rounding; tests/test_mocap_retarget.py checks it). The best
+of ``--rounds`` rounds is kept
 (other work on a shared machine only slows a round down). Peak memory is the
 process' maximum resident set (Linux ru_maxrss), workers included.
 
 Raw limit, measured in the same run right before each workload, in the same number of
 processes at once (so a machine shared with other jobs slows both alike): one IK
-iteration alone (the solver's own QP for the same tasks and limits, ``Solver.velocity``:
-the daqp solve and the integration, from a fixed pose, nothing else) repeated for a
-second; at one iteration per frame no retargeting can beat that rate. "of raw" =
+iteration alone (the solver's own QP for the same tasks and limits, ``Solver.velocities``
+over a batch of RAW_BATCH configurations: the QP build, its solve and the integration,
+from a fixed pose, nothing else) repeated for a second, every configuration counted; at
+one iteration per frame in batches that size no retargeting beats that rate. "of raw" =
 frames/s / raw limit.
 """
 from __future__ import annotations
@@ -53,8 +55,9 @@ from data_schemas import base  # noqa: E402
 from data_schemas.skills import SKILL_INDEX  # noqa: E402
 from pipeline.fixtures.skeleton import Skeleton  # noqa: E402
 from pipeline.fixtures.strokes import StrokeSynthesizer, balanced_skills  # noqa: E402
-from pipeline.mocap.retarget.clip import retarget_clip  # noqa: E402
+from pipeline.mocap.retarget.clip import retarget_clips  # noqa: E402
 from pipeline.mocap.retarget.config import RetargetConfig  # noqa: E402
+from pipeline.mocap.retarget.rotations import quat_to_matrix  # noqa: E402
 from pipeline.mocap.retarget.sim_humanoid import SimHumanoid  # noqa: E402
 
 FPS = 120
@@ -87,10 +90,10 @@ def _init(iterations: int):
 
 
 def _retarget(job):
-    clip, segs = job
+    """One process's share: (clip, strokes) pairs, retargeted together."""
     cpu0 = time.process_time()
-    motions, _, _ = retarget_clip(clip, segs, _CFG, sim=_SIM)
-    return [m.quality for m in motions], time.process_time() - cpu0
+    results = retarget_clips(job, _CFG, sim=_SIM)
+    return [m.quality for motions, _, _ in results for m in motions], time.process_time() - cpu0
 
 
 def default_frame_poses(solver) -> np.ndarray:
@@ -105,22 +108,32 @@ def default_frame_poses(solver) -> np.ndarray:
     return np.array(poses)
 
 
+RAW_BATCH = 15   # configurations per bare batched iteration (a 30-stroke clip dealt to two processes)
+
+
 def raw_iteration_rate(seconds: float = 1.0) -> tuple[float, float]:
     """IK iterations per second of the bare solve (see the module docstring), one process:
-    per wall second and per CPU second of this process."""
+    a batch of RAW_BATCH configurations stepped at once (Solver.velocities and the
+    integration), each counted; per wall second and per CPU second of this process."""
     from pipeline.mocap.retarget.ik import Solver
 
     sim = SimHumanoid()
     solver = Solver(sim, RetargetConfig())
     solver.conf.update(solver.q_default)
-    solver.frames.set_targets(default_frame_poses(solver))   # every iteration starts off these
+    poses = default_frame_poses(solver)   # every iteration starts off these
+    quat, pos = np.repeat(poses[None, :, :4], RAW_BATCH, 0), np.repeat(poses[None, :, 4:], RAW_BATCH, 0)
+    rot = quat_to_matrix(quat)
     q = solver.q_default.copy()
     q[sim.index.qpos_adr] += 0.05
+    datas = [mujoco.MjData(sim.model) for _ in range(RAW_BATCH)]
+    side = np.zeros((RAW_BATCH, sim.model.nv), np.int8)
     count, t0, cpu0 = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - t0 < seconds:
-        solver.conf.update(q)
-        solver.conf.integrate_inplace(solver.velocity(), 1.0)
-        count += 1
+        for d in datas:
+            solver._set(d, q)
+        for d, v in zip(datas, solver.velocities(datas, quat, pos, rot, bound_side=side)):
+            solver._integrate(d, v)
+        count += RAW_BATCH
     return count / (time.perf_counter() - t0), count / max(time.process_time() - cpu0, 1e-9)
 
 
@@ -134,11 +147,10 @@ def raw_limit(workers: int) -> tuple[float, float]:
     return float(sum(r[0] for r in rates)), float(np.mean([r[1] for r in rates]))
 
 
-def _deal(jobs, workers: int):
-    """Each clip's strokes dealt round-robin into ``workers`` jobs (one job per clip if 1)."""
-    if workers <= 1:
-        return jobs
-    return [(clip, segs[k::workers]) for clip, segs in jobs for k in range(min(workers, len(segs)))]
+def _deal(clips, workers: int):
+    """``workers`` shares of (clip, strokes) pairs: each clip's strokes dealt round-robin."""
+    shares = [[(clip, segs[k::workers]) for clip, segs in clips if segs[k::workers]] for k in range(max(1, workers))]
+    return [share for share in shares if share]
 
 
 def run_workload(jobs, iterations: int, workers: int, rounds: int) -> dict:
@@ -215,7 +227,8 @@ def main(argv=None) -> int:
           f"core gives when it is not shared; raw/cpu the same for the bare IK iteration; x cores: f/cpu-s "
           f"x {cores} (the workers, at most the cores), the rate on that many cores of their own with the "
           "strokes dealt evenly")
-    print("raw f/s: bare IK iterations per second (QP build + daqp + integrate, from a fixed pose) in "
+    print(f"raw f/s: bare IK iterations per second (QP build + solve + integrate, a batch of {RAW_BATCH} from a "
+          "fixed pose) in "
           f"{args.workers} process(es) at once, measured just before the workload: the most frames/s at one "
           "iteration per frame (cold starts, lead-ins, FK and resampling come on top)")
     print(f"peak memory (max RSS, this process + workers): {_peak_mb():.0f} MB")

@@ -11,7 +11,9 @@ temporary folder and runs the same workload with each tree in turn, ``--pairs`` 
 and the default settings. It prints, per run, the solved frames, the CPU seconds of
 that process (time.process_time: what a core of its own would take), frames per CPU
 second, and the mean error against the IK targets and against the capture, so a
-speed-up that costs accuracy shows. The raw limit beside them: bare IK iterations per
+speed-up that costs accuracy shows; and how far this tree's motions are from the
+reference's (the largest joint angle and body position difference over every frame of
+every stroke). The raw limit beside them: bare IK iterations per
 CPU second, mink's own per-task FrameTasks, measured in each run (the same code in both
 trees, so it shows how much the machine's load moved between runs).
 """
@@ -24,6 +26,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -73,14 +77,15 @@ while time.process_time() - raw0 < 1.0:
     v = mink.solve_ik(conf, tasks + [posture], 1.0, "daqp", damping=cfg.damping, limits=limits)
     conf.integrate_inplace(v, 1.0)
     count += 1
+np.savez(os.environ["RETARGET_AB_OUT"], *[m.source["dof_pos"] for m in motions], *[m.source["body_pos"] for m in motions])
 print(json.dumps({"frames": sum(w), "cpu_s": cpu, "tgt_cm": float(np.average([x["mean_keypoint_error_cm"] for x in q], weights=w)),
                   "cap_cm": float(np.average([x["mean_capture_error_cm"] for x in q], weights=w)),
                   "raw_per_cpu_s": count / (time.process_time() - raw0)}))
 """
 
 
-def run_tree(tree: Path) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(tree), "TT_PROGRESS": "0", "OMP_NUM_THREADS": "1",
+def run_tree(tree: Path, out: Path) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(tree), "TT_PROGRESS": "0", "OMP_NUM_THREADS": "1", "RETARGET_AB_OUT": str(out),
            "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     out = subprocess.run([sys.executable, "-c", _WORKER], cwd=tree, env=env, capture_output=True, text=True)
     if out.returncode != 0:
@@ -101,11 +106,20 @@ def main(argv=None) -> int:
             return 2
         subprocess.run(["tar", "-x", "-C", str(ref_tree)], input=archive.stdout, check=True)
         print(f"{'tree':<12} {'frames':>7} {'cpu s':>6} {'f/cpu-s':>8} {'raw/cpu':>8} {'tgt cm':>7} {'cap cm':>7}")
+        motions = {}
         for _ in range(args.pairs):
             for label, tree in ((args.ref[:12], ref_tree), ("this tree", ROOT)):
-                r = run_tree(tree)
+                out = Path(tmp) / f"motions_{len(motions)}.npz"
+                r = run_tree(tree, out)
+                motions.setdefault(label, out)
                 print(f"{label:<12} {r['frames']:>7} {r['cpu_s']:>6.2f} {r['frames'] / r['cpu_s']:>8.0f} "
                       f"{r['raw_per_cpu_s']:>8.0f} {r['tgt_cm']:>7.3f} {r['cap_cm']:>7.3f}")
+        ref, mine = (np.load(motions[k]) for k in (args.ref[:12], "this tree"))
+        half = len(ref.files) // 2
+        angle = max(np.abs(ref[f"arr_{i}"] - mine[f"arr_{i}"]).max() for i in range(half))
+        place = max(np.abs(ref[f"arr_{i}"] - mine[f"arr_{i}"]).max() for i in range(half, 2 * half))
+        print(f"this tree's motions against {args.ref[:12]}'s: joint angles within {angle:.1e} rad, "
+              f"body positions within {place:.1e} m ({half} strokes, every frame)")
     print("f/cpu-s: solved frames per CPU second of one process (what one core of its own gives); raw/cpu: "
           "bare IK iterations per CPU second with mink's per-task FrameTasks, the same code in both trees")
     return 0

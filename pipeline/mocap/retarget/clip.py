@@ -1,4 +1,4 @@
-"""One clip retargeted: source, targets, IK from a lead-in before each segment, quality."""
+"""Clips retargeted: source, targets, IK from a lead-in before each segment, quality."""
 from __future__ import annotations
 
 import numpy as np
@@ -19,25 +19,52 @@ def retarget_clip(clip: base.Artifact, segs: list[dict], cfg: RetargetConfig | N
                   stem: str | None = None, static: base.Artifact | None = None) -> tuple[list[Motion], Targets, Source]:
     """Retarget every segment of one clip; returns the motions, the targets and the source.
     ``static``: a C3D clip's static calibration trial (CAST clusters, see clusters.py)."""
+    return retarget_clips([(clip, segs)], cfg, user_map, sim, stems=[stem], statics=[static])[0]
+
+
+def retarget_clips(jobs: list[tuple[base.Artifact, list[dict]]], cfg: RetargetConfig | None = None,
+                   user_map: dict | None = None, sim: SimHumanoid | None = None,
+                   stems: list | None = None, statics: list | None = None) -> list[tuple[list[Motion], Targets, Source]]:
+    """Retarget every segment of several clips ((clip, segments) pairs), the segments of all
+    the clips of one frame rate solved in one lockstep batch (Solver.solve_batch: each from
+    its own cold start and lead-in, so the same motions as clip by clip); per clip the
+    motions, the targets and the source, in ``jobs`` order."""
     cfg = cfg or RetargetConfig()
     sim = sim or SimHumanoid()
-    src = map_source(clip, sim, user_map, cfg, static)
-    tg = build_targets(src, sim, cfg)
+    stems = stems or [None] * len(jobs)
+    statics = statics or [None] * len(jobs)
+    prepared = []
+    for (clip, segs), static in zip(jobs, statics):
+        src = map_source(clip, sim, user_map, cfg, static)
+        prepared.append((src, build_targets(src, sim, cfg)))
+    # every segment from its lead-in: (job, segment, first solved frame)
+    items = []
+    for j, ((clip, segs), (src, tg)) in enumerate(zip(jobs, prepared)):
+        lead = int(round(cfg.lead_in_s * src.fps))
+        items += [(j, seg, max(0, seg["start_frame"] - lead)) for seg in segs]
     solver = Solver(sim, cfg)
-    out = []
-    lead = int(round(cfg.lead_in_s * src.fps))
-    for seg in segs:
+    solved = {}
+    for fps in sorted({prepared[j][0].fps for j, _, _ in items}):
+        group = [item for item in items if prepared[item[0]][0].fps == fps]
+        qpos = solver.solve_batch([prepared[j][1] for j, _, _ in group],
+                                  [range(first, seg["end_frame"] + 1) for _, seg, first in group])
+        for item, q, capped in zip(group, qpos, solver.capped_frames):
+            solved[id(item)] = (q, capped)
+    results = [([], tg, src) for src, tg in prepared]
+    for item in items:
+        j, seg, first = item
+        (clip, _), (src, tg), stem = jobs[j], prepared[j], stems[j]
+        qpos, capped = solved[id(item)]
         frames = range(seg["start_frame"], seg["end_frame"] + 1)
-        first = max(0, seg["start_frame"] - lead)
-        qpos = solver.solve(tg, range(first, frames.stop))[frames.start - first:]
+        qpos = qpos[frames.start - first:]
         arrays = motion_arrays(sim, qpos, src.fps)
         q = quality(sim, arrays, tg, frames, src.fps, cfg)
-        q["speed_capped_frames"] = int(solver.capped_frames[frames.start - first:].sum())
+        q["speed_capped_frames"] = int(capped[frames.start - first:].sum())
         q["flags"] = quality_flags(q, cfg)
         train = resample(sim, qpos, src.fps, cfg.train_fps)
         q["max_joint_acc_train"] = float(np.abs(np.diff(train["dof_pos"], 2, axis=0)).max() * cfg.train_fps ** 2
                                          if len(train["dof_pos"]) > 2 else 0.0)
         # a file name: the clip name comes from data (``../../x``), so only its safe form
         name = safe_name(f"{stem or src.clip}_{clip.meta['source_format']}_{seg['index']:03d}_{seg['skill']}")
-        out.append(Motion(name, seg, arrays, train, q))
-    return out, tg, src
+        results[j][0].append(Motion(name, seg, arrays, train, q))
+    return results

@@ -24,7 +24,8 @@ except ImportError:  # pragma: no cover - a mink without them: its Python SE3, t
 
 from pipeline.mocap.retarget.config import RetargetConfig
 from pipeline.mocap.retarget.maps import KEY_INDEX, ROT_INDEX
-from pipeline.mocap.retarget.rotations import quat_wxyz
+from pipeline.mocap.retarget.rotations import quat_to_matrix, quat_wxyz
+from pipeline.mocap.retarget.se3_batch import conj, log_and_jlog, quat_mul, skew
 from pipeline.mocap.retarget.sim_humanoid import FEET, SimHumanoid
 from pipeline.mocap.retarget.targets import Targets
 from world import humanoid
@@ -34,6 +35,9 @@ _LIMBS = [np.array([i for i, n in enumerate(humanoid.JOINT_NAMES) if n.startswit
           for group in (("abdomen",), ("neck",), ("right_shoulder", "right_elbow", "right_wrist"),
                         ("left_shoulder", "left_elbow"), ("right_hip", "right_knee", "right_ankle"),
                         ("left_hip", "left_knee", "left_ankle"))]
+
+
+BATCH_MIN = 4   # strokes from which solve_batch runs them in lockstep (fewer: one by one)
 
 
 class HingeLimits(mink.Limit):
@@ -63,16 +67,49 @@ class HingeLimits(mink.Limit):
         return mink.Constraint(G=self.G, h=np.concatenate([self.gain * (self.upper - q), self.gain * (q - self.lower)]))
 
 
+def dof_mask(model: mujoco.MjModel, body: int) -> np.ndarray:
+    """(nv,) 1 for the dofs that move ``body`` (its own and its ancestors': mj_jac's chain), else 0."""
+    mask = np.zeros(model.nv)
+    while body > 0:
+        mask[model.body_dofadr[body]:model.body_dofadr[body] + model.body_dofnum[body]] = 1.0
+        body = model.body_parentid[body]
+    return mask
+
+
+class KinematicState:
+    """What the IK reads of a batch of configurations (MjData after mj_kinematics and
+    mj_comPos), stacked once per iteration: body positions (B, nbody, 3), quaternions,
+    rotations (B, nbody, 3, 3), the dofs' motion axes ``cdof_t`` (B, 6, nv: angular then
+    linear rows, MuJoCo's cdof transposed) and the root subtree's centre of mass (B, 3).
+
+    A point p on a body has the world Jacobian mj_jac gives: angular rows cdof_t[:3], linear
+    rows cdof_t[3:] + cdof_t[:3] x (p - com), over the body's dofs; as a (3, 6) coefficient
+    matrix on cdof_t that is [-[p - com]x, I], so every Jacobian row of the solve is one
+    small matrix times cdof_t."""
+
+    def __init__(self, datas: list, root: int):
+        self.xpos = np.stack([d.xpos for d in datas])
+        self.xquat = np.stack([d.xquat for d in datas])
+        self.xmat = np.stack([d.xmat for d in datas]).reshape(len(datas), -1, 3, 3)
+        self.cdof_t = np.swapaxes(np.stack([d.cdof for d in datas]), 1, 2)
+        self.com = np.stack([d.subtree_com[root] for d in datas])
+
+
 class FloorLimit(mink.Limit):
     """Every bottom corner of each foot box stays at z >= 0 (linearised each iteration).
     A corner's Jacobian row comes from its foot's body Jacobian (v_corner = v_origin +
-    omega x r): one mj_jacBody per foot near the floor instead of one mj_jac per corner."""
+    omega x r): one mj_jacBody per foot near the floor instead of one mj_jac per corner;
+    for a batch of configurations (``batch_rows``) each corner's point Jacobian from
+    KinematicState's cdof_t."""
 
     def __init__(self, sim: SimHumanoid, band: float = 0.05):
         self.sim, self.band = sim, band
         self.bodies = [sim.body_id[b] for b in FEET]
         self.jac = np.zeros((len(self.bodies), 6, sim.model.nv))
         self.sole_t = sim.sole.T.copy()
+        n = len(sim.sole)
+        self.mask = np.repeat(np.array([dof_mask(sim.model, b) for b in self.bodies]), n, axis=0)   # (corners, nv)
+        self.root = int(sim.model.body_rootid[self.bodies[0]])
 
     def rows(self, model: mujoco.MjModel, data: mujoco.MjData, foot_jacobians: np.ndarray | None = None):
         """(G, h) of the corners within ``band`` of the floor, or (None, None).
@@ -93,6 +130,19 @@ class FloorLimit(mink.Limit):
         rows = jac[:, None, 2] + r[..., 1:2] * jac[:, None, 3] - r[..., 0:1] * jac[:, None, 4]
         return -rows[near], corners[near][:, 2]
 
+    def batch_rows(self, state: KinematicState):
+        """Each corner's z velocity row (B, corners, nv), its height (B, corners) and whether
+        it is within ``band`` of the floor (B, corners; only those enter the QP, as
+        -row v <= height)."""
+        foot_pos, foot_rot = state.xpos[:, self.bodies], state.xmat[:, self.bodies]
+        corners = (foot_pos[:, :, None] + np.swapaxes(foot_rot @ self.sole_t, -1, -2)).reshape(len(foot_pos), -1, 3)
+        arm = corners - state.com[:, None]
+        # z of (linear - arm x angular): coefficients (arm_y, -arm_x, 0, 0, 0, 1) on cdof_t
+        coef = np.zeros(corners.shape[:2] + (6,))
+        coef[..., 0], coef[..., 1], coef[..., 5] = arm[..., 1], -arm[..., 0], 1.0
+        heights = corners[..., 2]
+        return (coef @ state.cdof_t) * self.mask, heights, heights < self.band
+
     def compute_qp_inequalities(self, configuration, dt):
         G, h = self.rows(configuration.model, configuration.data)
         return mink.Constraint() if G is None else mink.Constraint(G=G, h=h)
@@ -103,8 +153,11 @@ class FrameTasks:
     site) the same error, Jacobian and weights as a mink.FrameTask with that position and
     orientation cost (mink's own native SE(3) routines), stacked in one residual and built
     in one pass. mink's per-task path spends most of an IK iteration in Python around
-    those routines (frame look-ups, SE3 objects, one residual per task);
-    tests/test_mocap_retarget.py checks the QP matches mink's FrameTasks'."""
+    those routines (frame look-ups, SE3 objects, one residual per task). For many
+    configurations at once (strokes solved in lockstep) ``batch_residual`` forms the same
+    residual in numpy over all of them (se3_batch's log and jlog, Jacobians from
+    KinematicState's cdof_t). tests/test_mocap_retarget.py checks both against mink's
+    FrameTasks."""
 
     def __init__(self, sim: SimHumanoid, cfg: RetargetConfig):
         self.names = sorted(set(cfg.position_cost) | set(cfg.orientation_cost))   # a fixed order
@@ -122,6 +175,18 @@ class FrameTasks:
         self.targets = np.zeros((len(self.names), 7))
         self.targets[:, 0] = 1.0
         self._jac = np.zeros((len(self.names), 6, sim.model.nv))
+        # for batch_residual: each frame as its body and, for the site, a fixed pose on it
+        m = sim.model
+        self.body = np.array([int(m.site_bodyid[i]) if site else i for site, i in self.frames])
+        self.sites = [k for k, (site, _) in enumerate(self.frames) if site]
+        self.site_pos = np.array([m.site_pos[self.frames[k][1]] for k in self.sites]).reshape(-1, 3)
+        self.site_quat = np.array([m.site_quat[self.frames[k][1]] for k in self.sites]).reshape(-1, 4)
+        self.site_rot = quat_to_matrix(self.site_quat)
+        self.mask = np.array([dof_mask(m, b) for b in self.body])[self.keep // 6]   # per QP row
+        roots = {int(m.body_rootid[b]) for b in self.body}
+        if len(roots) != 1:
+            raise ValueError("the tracked frames are on more than one kinematic tree")
+        self.root = roots.pop()
 
     def set_targets(self, poses: np.ndarray) -> None:
         """Target poses (len(names), 7) as wxyz_xyz, in ``names`` order."""
@@ -158,9 +223,41 @@ class FrameTasks:
         weighted_jacobian = self.cost[:, None] * full.reshape(-1, m.nv)[self.keep]
         return weighted_jacobian, weighted_error, 0.0
 
+    def batch_residual(self, state: KinematicState, target_quat: np.ndarray, target_pos: np.ndarray,
+                       target_rot: np.ndarray):
+        """Weighted Jacobians (B, rows, nv) and errors (B, rows) of the stacked task in each
+        configuration of ``state``, for targets (B, tasks, 4 / 3 / 3x3)."""
+        batch = len(state.com)
+        rot = state.xmat[:, self.body]
+        pos = state.xpos[:, self.body]
+        quat = state.xquat[:, self.body]
+        if self.sites:
+            body_rot = rot[:, self.sites]
+            pos[:, self.sites] += np.einsum("bkij,kj->bki", body_rot, self.site_pos)
+            rot[:, self.sites] = body_rot @ self.site_rot
+            quat[:, self.sites] = quat_mul(quat[:, self.sites], self.site_quat)
+        # the error log(T_target^-1 T_frame) and its jlog = [[L, -M], [0, L]]
+        xi, lji, m_block = log_and_jlog(quat_mul(conj(target_quat), quat),
+                                        np.einsum("bkji,bkj->bki", target_rot, pos - target_pos))
+        # d(error)/dq = -jlog @ [R^T J_p; R^T J_r] with J_p = [-[p - com]x, I] cdof_t and
+        # J_r = [I, 0] cdof_t: coefficients [[M R^T + L R^T [p - com]x, -L R^T], [-L R^T, 0]]
+        rot_t = np.swapaxes(rot, -1, -2)
+        lr = lji @ rot_t
+        coef = np.zeros((batch, len(self.frames), 6, 6))
+        coef[:, :, :3, :3] = m_block @ rot_t + lr @ skew(pos - state.com[:, None])
+        coef[:, :, :3, 3:] = -lr
+        coef[:, :, 3:, :3] = -lr
+        coef = coef.reshape(batch, -1, 6)[:, self.keep] * self.cost[:, None]
+        weighted_jacobian = (coef @ state.cdof_t) * self.mask
+        weighted_error = self.cost * xi.reshape(batch, -1)[:, self.keep]
+        return weighted_jacobian, weighted_error
+
 
 class Solver:
-    """Per-frame differential IK on one humanoid model, warm-started frame to frame."""
+    """Per-frame differential IK on one humanoid model, warm-started frame to frame: one
+    range of frames at a time (``solve``), or a batch of ranges (strokes, each from its own
+    cold start) in lockstep, each numpy step over the whole batch (``solve_batch``): the
+    same motions as one by one, to rounding (tests/test_mocap_retarget.py)."""
 
     def __init__(self, sim: SimHumanoid, cfg: RetargetConfig):
         self.sim, self.cfg = sim, cfg
@@ -193,6 +290,7 @@ class Solver:
         self._diag[self.posture_dof] += self._posture_w
         self._diag_smooth = self._diag.copy()
         self._diag_smooth[self.posture_dof] += self._smooth_w
+        self._datas: list = []   # one MjData per stroke of a batch (solve_batch), reused
 
     def _poses(self, tg: Targets, frames: range) -> np.ndarray:
         """Target poses (len(frames), tasks, 7) as mink's wxyz_xyz, in FrameTasks order, converted in one go."""
@@ -269,16 +367,133 @@ class Solver:
                 step[idx] *= cap / peak
         return prev + step
 
+    def _batch_poses(self, tg: Targets, frames: range):
+        """Target quaternions (wxyz), positions and rotations (len(frames), tasks, 4 / 3 /
+        3x3) in FrameTasks order, converted in one go."""
+        sel = np.asarray(frames)
+        quats, positions, rotations = [], [], []
+        for b in self.frames.names:
+            if b == "paddle":
+                pos, rot = tg.paddle_pos[sel], tg.paddle_rot[sel]
+            else:
+                pos = tg.pos[sel, KEY_INDEX[b]]
+                rot = tg.rot[sel, ROT_INDEX[b]] if b in ROT_INDEX else np.broadcast_to(np.eye(3), (len(sel), 3, 3))
+            quats.append(quat_wxyz(rot))
+            positions.append(pos)
+            rotations.append(rot)
+        return np.stack(quats, axis=1), np.stack(positions, axis=1), np.stack(rotations, axis=1)
+
+    def velocities(self, datas: list, target_quat, target_pos, target_rot,
+                   smooth_target: np.ndarray | None = None, floor: bool = True,
+                   bound_side: np.ndarray | None = None) -> np.ndarray:
+        """One Gauss-Newton step's joint velocity (B, nv) at each configuration in ``datas``:
+        the QP mink.solve_ik builds for the frame tasks, the posture task (and the smoothing
+        one, towards ``smooth_target`` (B, nq)), the joint limits and the floor limit. The
+        posture tasks add a constant diagonal; the joint limits are simple bounds.
+
+        Solved as an active-set guess checked by the optimality conditions: the joints
+        ``bound_side`` (B, nv: +1 at the upper limit, -1 at the lower, 0 free; the previous
+        step's, updated in place) says are at a limit are held there and the rest solved in
+        one batched linear solve; where every free joint is within its limits, every held
+        one's gradient pushes against its limit and every floor row holds, that is the QP's
+        solution (the KKT conditions of a convex QP); the others go to daqp with all the
+        bounds and rows. tests/test_mocap_retarget.py checks the velocity equals
+        mink.solve_ik's."""
+        nv, batch = self.sim.model.nv, len(datas)
+        state = KinematicState(datas, self.frames.root)
+        W, e = self.frames.batch_residual(state, target_quat, target_pos, target_rot)
+        H = np.swapaxes(W, 1, 2) @ W
+        c = -np.einsum("br,brv->bv", e, W)
+        q = np.stack([d.qpos for d in datas])
+        pd, pq = self.posture_dof, self.posture_qadr
+        c[:, pd] += self._posture_w * (q[:, pq] - self.q_default[pq])
+        diag = H.reshape(batch, -1)[:, :: nv + 1]
+        if smooth_target is None:
+            diag += self._diag
+        else:
+            diag += self._diag_smooth
+            c[:, pd] += self._smooth_w * (q[:, pq] - smooth_target[:, pq])
+        hinge = self.limits[0]
+        qh = q[:, hinge.qadr]
+        upper, lower = np.full((batch, nv), 1e30), np.full((batch, nv), -1e30)
+        upper[:, hinge.dofs] = hinge.gain * (hinge.upper - qh)
+        lower[:, hinge.dofs] = hinge.gain * (hinge.lower - qh)
+        side = np.zeros((batch, nv), np.int8) if bound_side is None else bound_side
+        held = side != 0
+        value = np.where(side > 0, upper, np.where(side < 0, lower, 0.0))
+        free = ~held
+        system = H * (free[:, :, None] & free[:, None, :])
+        system.reshape(batch, -1)[:, :: nv + 1] += held
+        rhs = np.where(held, value, -c - (H @ value[..., None])[..., 0])
+        x = np.linalg.solve(system, rhs[..., None])[..., 0]
+        grad = (H @ x[..., None])[..., 0] + c
+        ok = ~((free & ((x > upper) | (x < lower))) | ((side > 0) & (grad > 0)) | ((side < 0) & (grad < 0))).any(axis=1)
+        if floor:
+            rows, heights, near = self.limits[1].batch_rows(state)
+            ok &= ~(near & (-np.einsum("bcv,bv->bc", rows, x) > heights)).any(axis=1)
+        for b in np.flatnonzero(~ok):
+            x[b] = self._daqp(H[b], c[b], upper[b], lower[b],
+                              (-rows[b][near[b]], heights[b][near[b]]) if floor else None)
+            # the limits it holds: the next step's guess
+            side[b] = np.where(x[b] >= upper[b] - 1e-10, 1, np.where(x[b] <= lower[b] + 1e-10, -1, 0))
+        return x
+
+    def _daqp(self, H, c, upper, lower, floor_rows) -> np.ndarray:
+        """The QP with its active bounds and floor rows (daqp); without the floor rows if
+        their linearisation is infeasible."""
+        nv = len(c)
+        G, h = floor_rows if floor_rows is not None else (np.zeros((0, nv)), np.zeros(0))
+        m = len(h)
+        bupper, blower = np.concatenate([upper, h]), np.concatenate([lower, np.full(m, -1e30)])
+        x, _, exitflag, _ = daqp.solve(H.copy(), c.copy(), np.ascontiguousarray(G), bupper, blower,
+                                       np.zeros(nv + m, dtype=np.intc))
+        if exitflag > 0:
+            return x
+        if floor_rows is not None:   # infeasible linearisation: retry with joint limits only
+            return self._daqp(H, c, upper, lower, None)
+        raise mink.NoSolutionFound("daqp")
+
+    def _integrate(self, data, v: np.ndarray) -> None:
+        m = self.sim.model
+        mujoco.mj_integratePos(m, data.qpos, v, 1.0)
+        mujoco.mj_kinematics(m, data)
+        mujoco.mj_comPos(m, data)
+
+    def _set(self, data, q: np.ndarray) -> None:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(self.sim.model, data)
+        mujoco.mj_comPos(self.sim.model, data)
+
+    def _limit_speed_batch(self, prev: np.ndarray, q: np.ndarray, fps: float):
+        """Scale each limb's step so no joint moves faster than max_joint_speed (rows: strokes).
+        Returns the joint angles and which rows the cap slowed."""
+        step = q - prev
+        cap = self.cfg.max_joint_speed / fps
+        peaks = np.abs(step[:, self._limb_joints]).max(axis=2, initial=0.0, where=self._limb_mask)
+        over = peaks > cap
+        for s, limb in zip(*np.nonzero(over)):
+            step[s, _LIMBS[limb]] *= cap / peaks[s, limb]
+        return prev + step, over.any(axis=1)
+
     def solve(self, tg: Targets, frames: range) -> np.ndarray:
         """qpos (len(frames), nq) for the given source frames, in order."""
+        out = np.empty((len(frames), self.sim.model.nq))
+        self.capped_frames = np.zeros(len(frames), bool)   # frames whose step the speed cap slowed
+        self._track(tg, frames, out, self.capped_frames)
+        return out
+
+    def _track(self, tg: Targets, frames: range, out: np.ndarray, capped: np.ndarray, start: int = 0) -> None:
+        """Solve ``frames`` from index ``start`` on into ``out`` (and ``capped``), one at a time
+        on ``self.conf``: from a cold start, or (start > 0) on from ``out[start - 1]``."""
         sim, adr = self.sim, self.sim.index.qpos_adr
         lo, hi = humanoid.JOINT_RANGES[:, 0], humanoid.JOINT_RANGES[:, 1]
-        out = np.empty((len(frames), sim.model.nq))
-        self.capped_frames = np.zeros(len(frames), bool)   # frames whose step the speed cap slowed
-        poses = self._poses(tg, frames)
+        poses = self._poses(tg, frames[start:])
         n_iter = max(self.cfg.iterations, int(np.ceil(self.cfg.iteration_rate_hz / tg.fps - 1e-9)))
-        for j, k in enumerate(frames):
-            self.frames.set_targets(poses[j])
+        if start > 0:
+            self.conf.update(out[start - 1])
+        for j in range(start, len(frames)):
+            k = frames[j]
+            self.frames.set_targets(poses[j - start])
             if j == 0:   # cold start: the default pose under the pelvis target
                 q = self.q_default.copy()
                 q[:3] = tg.pos[k, KEY_INDEX["pelvis"]]
@@ -290,7 +505,7 @@ class Solver:
             q = self.conf.q.copy()
             if j > 0:
                 q[adr] = self._limit_speed(out[j - 1][adr], q[adr], tg.fps)
-                self.capped_frames[j] = self.last_capped
+                capped[j] = self.last_capped
             q[adr] = np.clip(q[adr], lo, hi)
             # post-fix for what the linearised floor limit let through: lift the root
             if not np.array_equal(q, self.conf.q):   # the cap or the clip moved it
@@ -303,4 +518,102 @@ class Solver:
                 q[2] -= low
                 self.conf.update(q)
             out[j] = q
+
+    def solve_batch(self, tg: Targets | list[Targets], ranges: list[range]) -> list[np.ndarray]:
+        """qpos (len(r), nq) for each range of source frames, each solved from a cold start at
+        its first frame as ``solve`` does alone; ``tg``: the targets of all the ranges, or
+        one per range (clips of one frame rate). Sets ``capped_frames`` (a bool array per
+        range: frames whose step the speed cap slowed) and ``cold_start_steps`` (per range).
+
+        The ranges go in lockstep while at least BATCH_MIN are left (numpy's per-call cost
+        is paid back from a few strokes on); the rest go on one by one (``_track``)."""
+        tgs = list(tg) if isinstance(tg, (list, tuple)) else [tg] * len(ranges)
+        fps = {t.fps for t in tgs}
+        if len(fps) > 1:
+            raise ValueError(f"solve_batch: ranges of different frame rates {sorted(fps)}")
+        n = len(ranges)
+        if n < BATCH_MIN:
+            out, capped, steps = [], [], []
+            for t, r in zip(tgs, ranges):
+                out.append(self.solve(t, r))
+                capped.append(self.capped_frames)
+                steps.append(self.cold_start_steps)
+            self.capped_frames, self.cold_start_steps = capped, np.array(steps, int)
+            return out
+        sim, cfg, adr = self.sim, self.cfg, self.sim.index.qpos_adr
+        fps = fps.pop()
+        lo, hi = humanoid.JOINT_RANGES[:, 0], humanoid.JOINT_RANGES[:, 1]
+        while len(self._datas) < n:
+            self._datas.append(mujoco.MjData(sim.model))
+        datas = self._datas[:n]
+        lengths = np.array([len(r) for r in ranges])
+        longest = int(lengths.max()) if n else 0
+        out = [np.empty((len(r), sim.model.nq)) for r in ranges]
+        self.capped_frames = [np.zeros(len(r), bool) for r in ranges]
+        self.cold_start_steps = np.zeros(n, int)
+        # target poses of every range, padded to the longest: (ranges, frames, tasks, ...)
+        n_tasks = len(self.frames.names)
+        t_quat, t_pos = np.zeros((n, longest, n_tasks, 4)), np.zeros((n, longest, n_tasks, 3))
+        t_rot = np.zeros((n, longest, n_tasks, 3, 3))
+        for s, r in enumerate(ranges):
+            t_quat[s, :len(r)], t_pos[s, :len(r)], t_rot[s, :len(r)] = self._batch_poses(tgs[s], r)
+        n_iter = max(cfg.iterations, int(np.ceil(cfg.iteration_rate_hz / fps - 1e-9)))
+        feet = self.limits[1].bodies
+        prev = np.zeros((n, sim.model.nq))
+        sides = np.zeros((n, sim.model.nv), np.int8)   # each range's joints at a limit (velocities)
+        for j in range(longest):
+            live = np.flatnonzero(lengths > j)
+            if 0 < j and len(live) < BATCH_MIN:   # the last few: on one by one from here
+                for s in live:
+                    self._track(tgs[s], ranges[s], out[s], self.capped_frames[s], start=j)
+                break
+            live_datas = [datas[s] for s in live]
+            targets = t_quat[live, j], t_pos[live, j], t_rot[live, j]
+            if j == 0:   # cold start: the default pose under the pelvis target, until converged
+                for s in live:
+                    q = self.q_default.copy()
+                    k = ranges[s][0]
+                    q[:3] = tgs[s].pos[k, KEY_INDEX["pelvis"]]
+                    q[3:7] = quat_wxyz(tgs[s].rot[k, ROT_INDEX["pelvis"]])
+                    self._set(datas[s], q)
+                running = np.arange(len(live))
+                for step in range(cfg.first_iterations):
+                    side = sides[live[running]]
+                    v = self.velocities([live_datas[i] for i in running], *(t[running] for t in targets),
+                                        bound_side=side)
+                    sides[live[running]] = side
+                    for i, vel in zip(running, v):
+                        self._integrate(live_datas[i], vel)
+                    self.cold_start_steps[live[running]] = step + 1
+                    if cfg.first_tolerance > 0:
+                        running = running[np.abs(v).max(axis=1) >= cfg.first_tolerance]
+                        if not len(running):
+                            break
+            else:
+                smooth = prev[live] if cfg.smooth_cost > 0 else None
+                for _ in range(n_iter):
+                    side = sides[live]
+                    v = self.velocities(live_datas, *targets, smooth, bound_side=side)
+                    sides[live] = side
+                    for d, vel in zip(live_datas, v):
+                        self._integrate(d, vel)
+            solved = np.stack([d.qpos for d in live_datas])
+            q = solved.copy()
+            if j > 0:
+                q[:, adr], capped = self._limit_speed_batch(prev[live][:, adr], q[:, adr], fps)
+                for s, c in zip(live, capped):
+                    self.capped_frames[s][j] = c
+            q[:, adr] = np.clip(q[:, adr], lo, hi)
+            # post-fix for what the linearised floor limit let through: lift the root
+            for i in np.flatnonzero((q != solved).any(axis=1)):   # the cap or the clip moved it
+                self._set(live_datas[i], q[i])
+            xpos = np.stack([d.xpos[feet] for d in live_datas])
+            xmat = np.stack([d.xmat[feet] for d in live_datas]).reshape(len(live), len(feet), 3, 3)
+            low = (np.einsum("kj,bfij->bfki", sim.sole, xmat)[..., 2].min(axis=2) + xpos[..., 2]).min(axis=1)
+            for i in np.flatnonzero(low < 0.0):
+                q[i, 2] -= low[i]
+                self._set(live_datas[i], q[i])
+            prev[live] = q
+            for i, s in enumerate(live):
+                out[s][j] = q[i]
         return out
