@@ -4,8 +4,9 @@
 
 (defaults: --segments DATA/segments, --clips DATA/segments/clips, --out DATA/motions)
 
-``run`` reads the clips and their segments, retargets each clip (``clip.retarget_clip``)
-and writes the motions at the source rate and the training rate, the manifests, the
+``run`` reads the clips and their segments, retargets them (``clip.retarget_clips``: in
+one process the strokes of every clip in one lockstep batch; with ``--jobs N`` each clip's
+strokes dealt to N processes, ``clip.retarget_clip``) and writes the motions at the source rate and the training rate, the manifests, the
 quality report and the contact sheets.
 """
 from __future__ import annotations
@@ -25,7 +26,7 @@ from core.paths import stage_dir
 from core.safe_paths import distinct_names, inside
 from data_schemas import base, mocap_clip, motion_library, reference_motion, segments as segments_schema
 from pipeline.mocap.retarget import clusters, maps
-from pipeline.mocap.retarget.clip import retarget_clip
+from pipeline.mocap.retarget.clip import retarget_clip, retarget_clips
 from pipeline.mocap.retarget.config import TRAIN_FPS, RetargetConfig, RetargetError
 from pipeline.mocap.retarget.contact_sheet import contact_sheet
 from pipeline.mocap.retarget.export import write_humanoid_bvh
@@ -102,6 +103,33 @@ def _solve(task, sim: SimHumanoid | None = None):
     return motions, tg, src, time.perf_counter() - t0
 
 
+def _solve_together(tasks: list, sim: SimHumanoid):
+    """Every clip in this process, the strokes of all of them in one lockstep batch
+    (``clip.retarget_clips``): results in task order, as ``_solve`` gives them; each clip's
+    seconds are its share of the whole by solved frames."""
+    t0 = time.perf_counter()
+    problems = (RetargetError, MapError, base.SchemaError)
+    results, loaded = {}, []
+    for k, (path, seg_list, cfg, user_map, stem, static) in enumerate(tasks):
+        try:
+            loaded.append((k, mocap_clip.load(path), seg_list, user_map, stem,
+                           mocap_clip.load(static) if static else None))
+        except problems as exc:
+            results[k] = str(exc)
+    if loaded:
+        solved = retarget_clips([(clip, segs) for _, clip, segs, *_ in loaded], tasks[0][2],
+                                [m for _, _, _, m, _, _ in loaded], sim, stems=[s for *_, s, _ in loaded],
+                                statics=[st for *_, st in loaded], problems=problems)
+        for (k, *_), result in zip(loaded, solved):
+            results[k] = result
+    seconds = time.perf_counter() - t0
+    frames = {k: sum(m.quality["n_frames"] for m in r[0]) for k, r in results.items() if not isinstance(r, str)}
+    total = max(1, sum(frames.values()))
+    for k in range(len(tasks)):
+        r = results[k]
+        yield r if isinstance(r, str) else (*r, seconds * frames[k] / total)
+
+
 def _solve_all(tasks: list, jobs: int, sim: SimHumanoid):
     """Results in task order; ``jobs`` > 1 solves in that many processes, each clip's strokes
     dealt round-robin into up to ``jobs`` shares (every stroke is solved from its own cold
@@ -109,7 +137,7 @@ def _solve_all(tasks: list, jobs: int, sim: SimHumanoid):
     capture uses every process too)."""
     shares = [max(1, min(jobs, len(t[1]))) for t in tasks]
     if jobs <= 1 or sum(shares) <= 1:
-        yield from (_solve(t, sim) for t in progress(tasks, desc="retarget", unit="clip"))
+        yield from _solve_together(tasks, sim)
         return
     from concurrent.futures import ProcessPoolExecutor
 

@@ -23,25 +23,34 @@ def retarget_clip(clip: base.Artifact, segs: list[dict], cfg: RetargetConfig | N
 
 
 def retarget_clips(jobs: list[tuple[base.Artifact, list[dict]]], cfg: RetargetConfig | None = None,
-                   user_map: dict | None = None, sim: SimHumanoid | None = None,
-                   stems: list | None = None, statics: list | None = None) -> list[tuple[list[Motion], Targets, Source]]:
+                   user_map: dict | list | None = None, sim: SimHumanoid | None = None,
+                   stems: list | None = None, statics: list | None = None,
+                   problems: tuple = ()) -> list:
     """Retarget every segment of several clips ((clip, segments) pairs), the segments of all
     the clips of one frame rate solved in one lockstep batch (Solver.solve_batch: each from
     its own cold start and lead-in, so the same motions as clip by clip); per clip the
-    motions, the targets and the source, in ``jobs`` order."""
+    motions, the targets and the source, in ``jobs`` order. ``user_map``: one for all the
+    clips or a list, one per clip. A clip whose mapping raises one of ``problems`` gets the
+    message in its place and the others go on."""
     cfg = cfg or RetargetConfig()
     sim = sim or SimHumanoid()
     stems = stems or [None] * len(jobs)
     statics = statics or [None] * len(jobs)
-    prepared = []
-    for (clip, segs), static in zip(jobs, statics):
-        src = map_source(clip, sim, user_map, cfg, static)
-        prepared.append((src, build_targets(src, sim, cfg)))
+    maps_per_clip = user_map if isinstance(user_map, list) else [user_map] * len(jobs)
+    prepared, failed = [], {}
+    for j, ((clip, segs), static, clip_map) in enumerate(zip(jobs, statics, maps_per_clip)):
+        try:
+            src = map_source(clip, sim, clip_map, cfg, static)
+            prepared.append((src, build_targets(src, sim, cfg)))
+        except problems as exc:
+            failed[j] = str(exc)
+            prepared.append(None)
     # every segment from its lead-in: (job, segment, first solved frame)
     items = []
-    for j, ((clip, segs), (src, tg)) in enumerate(zip(jobs, prepared)):
-        lead = int(round(cfg.lead_in_s * src.fps))
-        items += [(j, seg, max(0, seg["start_frame"] - lead)) for seg in segs]
+    for j, ((clip, segs), ready) in enumerate(zip(jobs, prepared)):
+        if ready is not None:
+            lead = int(round(cfg.lead_in_s * ready[0].fps))
+            items += [(j, seg, max(0, seg["start_frame"] - lead)) for seg in segs]
     solver = Solver(sim, cfg)
     solved = {}
     for fps in sorted({prepared[j][0].fps for j, _, _ in items}):
@@ -50,7 +59,7 @@ def retarget_clips(jobs: list[tuple[base.Artifact, list[dict]]], cfg: RetargetCo
                                   [range(first, seg["end_frame"] + 1) for _, seg, first in group])
         for item, q, capped in zip(group, qpos, solver.capped_frames):
             solved[id(item)] = (q, capped)
-    results = [([], tg, src) for src, tg in prepared]
+    results = [failed[j] if ready is None else ([], ready[1], ready[0]) for j, ready in enumerate(prepared)]
     for item in items:
         j, seg, first = item
         (clip, _), (src, tg), stem = jobs[j], prepared[j], stems[j]

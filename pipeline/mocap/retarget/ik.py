@@ -555,8 +555,15 @@ class Solver:
         n_tasks = len(self.frames.names)
         t_quat, t_pos = np.zeros((n, longest, n_tasks, 4)), np.zeros((n, longest, n_tasks, 3))
         t_rot = np.zeros((n, longest, n_tasks, 3, 3))
+        clip_poses = {}   # each clip's target poses over the frames its ranges span, converted once
+        for t in {id(t): t for t in tgs}.values():
+            spans = [r for r, owner in zip(ranges, tgs) if owner is t]
+            first, stop = min(r.start for r in spans), max(r.stop for r in spans)
+            clip_poses[id(t)] = first, self._batch_poses(t, range(first, stop))
         for s, r in enumerate(ranges):
-            t_quat[s, :len(r)], t_pos[s, :len(r)], t_rot[s, :len(r)] = self._batch_poses(tgs[s], r)
+            first, poses = clip_poses[id(tgs[s])]
+            sel = np.arange(r.start, r.stop) - first
+            t_quat[s, :len(r)], t_pos[s, :len(r)], t_rot[s, :len(r)] = (p[sel] for p in poses)
         n_iter = max(cfg.iterations, int(np.ceil(cfg.iteration_rate_hz / fps - 1e-9)))
         feet = self.limits[1].bodies
         prev = np.zeros((n, sim.model.nq))

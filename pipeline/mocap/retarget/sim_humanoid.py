@@ -47,16 +47,18 @@ class SimHumanoid:
         """Body positions (N, 15, 3), quaternions (N, 15, 4), paddle pose (N, 3), (N, 4)."""
         m, d = self.model, mujoco.MjData(self.model)
         n = len(qpos)
-        bp, bq = np.empty((n, 15, 3)), np.empty((n, 15, 4))
-        pp, pq = np.empty((n, 3)), np.empty((n, 4))
-        ids, site = self.index.body_ids, self.index.paddle_site_id
+        # whole arrays copied per frame (cheaper than picking rows each frame), picked once after
+        xpos, xquat = np.empty((n, m.nbody, 3)), np.empty((n, m.nbody, 4))
+        site_pos, site_mat = np.empty((n, m.nsite, 3)), np.empty((n, m.nsite, 9))
         for k in range(n):
             d.qpos[:] = qpos[k]
             mujoco.mj_kinematics(m, d)
-            bp[k], bq[k] = d.xpos[ids], d.xquat[ids]
-            pp[k] = d.site_xpos[site]
-            mujoco.mju_mat2Quat(pq[k], d.site_xmat[site])
-        return bp, bq, pp, pq
+            xpos[k], xquat[k], site_pos[k], site_mat[k] = d.xpos, d.xquat, d.site_xpos, d.site_xmat
+        ids, site = self.index.body_ids, self.index.paddle_site_id
+        pq = np.empty((n, 4))
+        for k in range(n):
+            mujoco.mju_mat2Quat(pq[k], site_mat[k, site])
+        return xpos[:, ids], xquat[:, ids], site_pos[:, site], pq
 
     def sole_heights(self, body_pos, body_quat, per_foot: bool = False) -> np.ndarray:
         """Lowest foot-box corner height per frame (N,), or (N, 2) right, left, m."""
