@@ -8,7 +8,8 @@ temporary folder and runs the same workload with each tree in turn, ``--pairs`` 
 (ref, this tree, ref, this tree, ...), each in a fresh process: the built-in sample's
 3 clips x 10 strokes and one 30-stroke clip (bench_retarget.py's synthetic player at
 120 Hz, the same seeds), every stroke retargeted in one process with ``retarget_clip``
-and the default settings. It prints, per run, the solved frames, the CPU seconds of
+clip by clip and the default settings, then again with ``retarget_clips`` (all the clips
+at once, as the stage runs in one process) where the tree has it. It prints, per run, the solved frames, the CPU seconds of
 that process (time.process_time: what a core of its own would take), frames per CPU
 second, and the mean error against the IK targets and against the capture, so a
 speed-up that costs accuracy shows; and how far this tree's motions are from the
@@ -51,6 +52,14 @@ jobs = [bench.synth_clip(0, i, 10, f"mocap_{i:02d}") for i in range(3)] + [bench
 cpu0 = time.process_time()
 motions = [m for clip, segs in jobs for m in retarget_clip(clip, segs, cfg, sim=sim)[0]]
 cpu = time.process_time() - cpu0
+try:   # the trees whose stage solves every clip's strokes together in one process
+    from pipeline.mocap.retarget.clip import retarget_clips
+except ImportError:
+    together = cpu
+else:
+    cpu0 = time.process_time()
+    retarget_clips(jobs, cfg, sim=sim)
+    together = time.process_time() - cpu0
 q = [m.quality for m in motions]
 w = [x["n_frames"] for x in q]
 
@@ -78,7 +87,7 @@ while time.process_time() - raw0 < 1.0:
     conf.integrate_inplace(v, 1.0)
     count += 1
 np.savez(os.environ["RETARGET_AB_OUT"], *[m.source["dof_pos"] for m in motions], *[m.source["body_pos"] for m in motions])
-print(json.dumps({"frames": sum(w), "cpu_s": cpu, "tgt_cm": float(np.average([x["mean_keypoint_error_cm"] for x in q], weights=w)),
+print(json.dumps({"frames": sum(w), "cpu_s": cpu, "together_cpu_s": together, "tgt_cm": float(np.average([x["mean_keypoint_error_cm"] for x in q], weights=w)),
                   "cap_cm": float(np.average([x["mean_capture_error_cm"] for x in q], weights=w)),
                   "raw_per_cpu_s": count / (time.process_time() - raw0)}))
 """
@@ -105,7 +114,7 @@ def main(argv=None) -> int:
             print(f"error: git archive {args.ref}: {archive.stderr.decode().strip()}", file=sys.stderr)
             return 2
         subprocess.run(["tar", "-x", "-C", str(ref_tree)], input=archive.stdout, check=True)
-        print(f"{'tree':<12} {'frames':>7} {'cpu s':>6} {'f/cpu-s':>8} {'raw/cpu':>8} {'tgt cm':>7} {'cap cm':>7}")
+        print(f"{'tree':<12} {'frames':>7} {'cpu s':>6} {'f/cpu-s':>8} {'together':>8} {'raw/cpu':>8} {'tgt cm':>7} {'cap cm':>7}")
         motions = {}
         for _ in range(args.pairs):
             for label, tree in ((args.ref[:12], ref_tree), ("this tree", ROOT)):
@@ -113,6 +122,7 @@ def main(argv=None) -> int:
                 r = run_tree(tree, out)
                 motions.setdefault(label, out)
                 print(f"{label:<12} {r['frames']:>7} {r['cpu_s']:>6.2f} {r['frames'] / r['cpu_s']:>8.0f} "
+                      f"{r['frames'] / r['together_cpu_s']:>8.0f} "
                       f"{r['raw_per_cpu_s']:>8.0f} {r['tgt_cm']:>7.3f} {r['cap_cm']:>7.3f}")
         ref, mine = (np.load(motions[k]) for k in (args.ref[:12], "this tree"))
         half = len(ref.files) // 2
@@ -120,7 +130,9 @@ def main(argv=None) -> int:
         place = max(np.abs(ref[f"arr_{i}"] - mine[f"arr_{i}"]).max() for i in range(half, 2 * half))
         print(f"this tree's motions against {args.ref[:12]}'s: joint angles within {angle:.1e} rad, "
               f"body positions within {place:.1e} m ({half} strokes, every frame)")
-    print("f/cpu-s: solved frames per CPU second of one process (what one core of its own gives); raw/cpu: "
+    print("f/cpu-s: solved frames per CPU second of one process (what one core of its own gives), clip by clip "
+          "(retarget_clip); together: the same with every clip's strokes at once (retarget_clips, what the stage "
+          "does in one process; a tree without it: clip by clip); raw/cpu: "
           "bare IK iterations per CPU second with mink's per-task FrameTasks, the same code in both trees")
     return 0
 

@@ -367,21 +367,21 @@ class Solver:
                 step[idx] *= cap / peak
         return prev + step
 
-    def _batch_poses(self, tg: Targets, frames: range):
+    def _batch_poses(self, tg: Targets, frames) -> tuple:
         """Target quaternions (wxyz), positions and rotations (len(frames), tasks, 4 / 3 /
         3x3) in FrameTasks order, converted in one go."""
         sel = np.asarray(frames)
-        quats, positions, rotations = [], [], []
+        positions, rotations = [], []
         for b in self.frames.names:
             if b == "paddle":
                 pos, rot = tg.paddle_pos[sel], tg.paddle_rot[sel]
             else:
                 pos = tg.pos[sel, KEY_INDEX[b]]
                 rot = tg.rot[sel, ROT_INDEX[b]] if b in ROT_INDEX else np.broadcast_to(np.eye(3), (len(sel), 3, 3))
-            quats.append(quat_wxyz(rot))
             positions.append(pos)
             rotations.append(rot)
-        return np.stack(quats, axis=1), np.stack(positions, axis=1), np.stack(rotations, axis=1)
+        rotations = np.stack(rotations, axis=1)
+        return quat_wxyz(rotations), np.stack(positions, axis=1), rotations
 
     def velocities(self, datas: list, target_quat, target_pos, target_rot,
                    smooth_target: np.ndarray | None = None, floor: bool = True,
@@ -419,36 +419,47 @@ class Solver:
         upper[:, hinge.dofs] = hinge.gain * (hinge.upper - qh)
         lower[:, hinge.dofs] = hinge.gain * (hinge.lower - qh)
         side = np.zeros((batch, nv), np.int8) if bound_side is None else bound_side
-        held = side != 0
-        value = np.where(side > 0, upper, np.where(side < 0, lower, 0.0))
-        free = ~held
-        system = H * (free[:, :, None] & free[:, None, :])
-        system.reshape(batch, -1)[:, :: nv + 1] += held
-        rhs = np.where(held, value, -c - (H @ value[..., None])[..., 0])
-        x = np.linalg.solve(system, rhs[..., None])[..., 0]
-        grad = (H @ x[..., None])[..., 0] + c
-        ok = ~((free & ((x > upper) | (x < lower))) | ((side > 0) & (grad > 0)) | ((side < 0) & (grad < 0))).any(axis=1)
+        x, ok = self._guess(H, c, upper, lower, side)
         if floor:
             rows, heights, near = self.limits[1].batch_rows(state)
             ok &= ~(near & (-np.einsum("bcv,bv->bc", rows, x) > heights)).any(axis=1)
         for b in np.flatnonzero(~ok):
-            x[b] = self._daqp(H[b], c[b], upper[b], lower[b],
-                              (-rows[b][near[b]], heights[b][near[b]]) if floor else None)
-            # the limits it holds: the next step's guess
-            side[b] = np.where(x[b] >= upper[b] - 1e-10, 1, np.where(x[b] <= lower[b] + 1e-10, -1, 0))
+            x[b], held = self._daqp(H[b], c[b], upper[b], lower[b],
+                                    (-rows[b][near[b]], heights[b][near[b]]) if floor else None)
+            side[b] = held   # the limits it holds: the next step's guess
         return x
 
-    def _daqp(self, H, c, upper, lower, floor_rows) -> np.ndarray:
-        """The QP with its active bounds and floor rows (daqp); without the floor rows if
-        their linearisation is infeasible."""
+    @staticmethod
+    def _guess(H, c, upper, lower, side):
+        """The QP's minimiser with the joints ``side`` holds at their limits (+1 upper, -1
+        lower) and the rest free, one batched linear solve, and whether it meets the bounds'
+        optimality conditions (every free joint within its limits, every held one's gradient
+        against its limit). (A second active-set step from a wrong guess, tried, cost more
+        than the daqp calls it saved.)"""
+        nv = c.shape[1]
+        held = side != 0
+        value = np.where(side > 0, upper, np.where(side < 0, lower, 0.0))
+        free = ~held
+        system = H * (free[:, :, None] & free[:, None, :])
+        system.reshape(len(c), -1)[:, :: nv + 1] += held
+        rhs = np.where(held, value, -c - (H @ value[..., None])[..., 0])
+        x = np.linalg.solve(system, rhs[..., None])[..., 0]
+        grad = (H @ x[..., None])[..., 0] + c
+        ok = ~((free & ((x > upper) | (x < lower))) | ((side > 0) & (grad > 0)) | ((side < 0) & (grad < 0))).any(axis=1)
+        return x, ok
+
+    def _daqp(self, H, c, upper, lower, floor_rows):
+        """The QP with its bounds and floor rows (daqp); without the floor rows if their
+        linearisation is infeasible. Returns the velocity and which joints it holds at a
+        limit (the bounds' multipliers' signs: +1 upper, -1 lower)."""
         nv = len(c)
         G, h = floor_rows if floor_rows is not None else (np.zeros((0, nv)), np.zeros(0))
         m = len(h)
         bupper, blower = np.concatenate([upper, h]), np.concatenate([lower, np.full(m, -1e30)])
-        x, _, exitflag, _ = daqp.solve(H.copy(), c.copy(), np.ascontiguousarray(G), bupper, blower,
-                                       np.zeros(nv + m, dtype=np.intc))
+        x, _, exitflag, info = daqp.solve(H.copy(), c.copy(), np.ascontiguousarray(G), bupper, blower,
+                                          np.zeros(nv + m, dtype=np.intc))
         if exitflag > 0:
-            return x
+            return x, np.sign(info["lam"][:nv]).astype(np.int8)
         if floor_rows is not None:   # infeasible linearisation: retry with joint limits only
             return self._daqp(H, c, upper, lower, None)
         raise mink.NoSolutionFound("daqp")
@@ -555,14 +566,14 @@ class Solver:
         n_tasks = len(self.frames.names)
         t_quat, t_pos = np.zeros((n, longest, n_tasks, 4)), np.zeros((n, longest, n_tasks, 3))
         t_rot = np.zeros((n, longest, n_tasks, 3, 3))
-        clip_poses = {}   # each clip's target poses over the frames its ranges span, converted once
+        clip_poses = {}   # each clip's target poses on the frames its ranges cover, converted once
         for t in {id(t): t for t in tgs}.values():
-            spans = [r for r, owner in zip(ranges, tgs) if owner is t]
-            first, stop = min(r.start for r in spans), max(r.stop for r in spans)
-            clip_poses[id(t)] = first, self._batch_poses(t, range(first, stop))
+            frames = np.unique(np.concatenate([np.arange(r.start, r.stop) for r, owner in zip(ranges, tgs)
+                                               if owner is t]))
+            clip_poses[id(t)] = frames, self._batch_poses(t, frames)
         for s, r in enumerate(ranges):
-            first, poses = clip_poses[id(tgs[s])]
-            sel = np.arange(r.start, r.stop) - first
+            frames, poses = clip_poses[id(tgs[s])]
+            sel = np.searchsorted(frames, np.arange(r.start, r.stop))
             t_quat[s, :len(r)], t_pos[s, :len(r)], t_rot[s, :len(r)] = (p[sel] for p in poses)
         n_iter = max(cfg.iterations, int(np.ceil(cfg.iteration_rate_hz / fps - 1e-9)))
         feet = self.limits[1].bodies
