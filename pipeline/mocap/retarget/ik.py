@@ -79,7 +79,7 @@ def dof_mask(model: mujoco.MjModel, body: int) -> np.ndarray:
 class KinematicState:
     """What the IK reads of a batch of configurations (MjData after mj_kinematics and
     mj_comPos), stacked once per iteration: body positions (B, nbody, 3), quaternions,
-    rotations (B, nbody, 3, 3), the dofs' motion axes ``cdof_t`` (B, 6, nv: angular then
+    rotations (B, nbody, 3, 3), the sites' positions and rotations, the dofs' motion axes ``cdof_t`` (B, 6, nv: angular then
     linear rows, MuJoCo's cdof transposed) and the root subtree's centre of mass (B, 3).
 
     A point p on a body has the world Jacobian mj_jac gives: angular rows cdof_t[:3], linear
@@ -91,6 +91,8 @@ class KinematicState:
         self.xpos = np.stack([d.xpos for d in datas])
         self.xquat = np.stack([d.xquat for d in datas])
         self.xmat = np.stack([d.xmat for d in datas]).reshape(len(datas), -1, 3, 3)
+        self.site_xpos = np.stack([d.site_xpos for d in datas])
+        self.site_xmat = np.stack([d.site_xmat for d in datas]).reshape(len(datas), -1, 3, 3)
         self.cdof_t = np.swapaxes(np.stack([d.cdof for d in datas]), 1, 2)
         self.com = np.stack([d.subtree_com[root] for d in datas])
 
@@ -182,6 +184,10 @@ class FrameTasks:
         self.site_pos = np.array([m.site_pos[self.frames[k][1]] for k in self.sites]).reshape(-1, 3)
         self.site_quat = np.array([m.site_quat[self.frames[k][1]] for k in self.sites]).reshape(-1, 4)
         self.site_rot = quat_to_matrix(self.site_quat)
+        self.site_ids = [self.frames[k][1] for k in self.sites]
+        # q -> q (x) site_quat as a matrix on the right: the site's quaternion from its body's
+        self.site_right = np.array([quat_mul(np.eye(4)[i], sq) for sq in self.site_quat for i in range(4)]
+                                   ).reshape(len(self.sites), 4, 4)
         self.mask = np.array([dof_mask(m, b) for b in self.body])[self.keep // 6]   # per QP row
         roots = {int(m.body_rootid[b]) for b in self.body}
         if len(roots) != 1:
@@ -231,11 +237,10 @@ class FrameTasks:
         rot = state.xmat[:, self.body]
         pos = state.xpos[:, self.body]
         quat = state.xquat[:, self.body]
-        if self.sites:
-            body_rot = rot[:, self.sites]
-            pos[:, self.sites] += np.einsum("bkij,kj->bki", body_rot, self.site_pos)
-            rot[:, self.sites] = body_rot @ self.site_rot
-            quat[:, self.sites] = quat_mul(quat[:, self.sites], self.site_quat)
+        if self.sites:   # the site's pose as MuJoCo has it, its quaternion from its body's
+            pos[:, self.sites] = state.site_xpos[:, self.site_ids]
+            rot[:, self.sites] = state.site_xmat[:, self.site_ids]
+            quat[:, self.sites] = np.einsum("bki,kij->bkj", quat[:, self.sites], self.site_right)
         # the error log(T_target^-1 T_frame) and its jlog = [[L, -M], [0, L]]
         xi, lji, m_block = log_and_jlog(quat_mul(conj(target_quat), quat),
                                         np.einsum("bkji,bkj->bki", target_rot, pos - target_pos))
