@@ -70,7 +70,7 @@ def retarget_clips(jobs: list[tuple[base.Artifact, list[dict]]], cfg: RetargetCo
         q = quality(sim, arrays, tg, frames, src.fps, cfg)
         q["speed_capped_frames"] = int(capped[frames.start - first:].sum())
         q["flags"] = quality_flags(q, cfg)
-        train = resample(sim, qpos, src.fps, cfg.train_fps)
+        train = resample(sim, qpos, src.fps, cfg.train_fps, arrays)
         q["max_joint_acc_train"] = float(np.abs(np.diff(train["dof_pos"], 2, axis=0)).max() * cfg.train_fps ** 2
                                          if len(train["dof_pos"]) > 2 else 0.0)
         # a file name: the clip name comes from data (``../../x``), so only its safe form

@@ -47,8 +47,9 @@ def motion_arrays(sim: SimHumanoid, qpos: np.ndarray, fps: float, velocities=Non
             "body_pos": bp, "body_quat": bq, "paddle_pos": pp, "paddle_quat": pq}
 
 
-def resample(sim: SimHumanoid, qpos: np.ndarray, fps_in: float, fps_out: float) -> dict:
-    """Motion arrays at fps_out from a solved motion at fps_in.
+def resample(sim: SimHumanoid, qpos: np.ndarray, fps_in: float, fps_out: float, source: dict | None = None) -> dict:
+    """Motion arrays at fps_out from a solved motion at fps_in (``source``: its arrays at
+    fps_in from motion_arrays, whose velocities are then not computed again).
 
     Root position, joint angles and every velocity are interpolated linearly, the root
     quaternion by slerp; body poses come from FK of the resampled state."""
@@ -56,7 +57,10 @@ def resample(sim: SimHumanoid, qpos: np.ndarray, fps_in: float, fps_out: float) 
     duration = (n - 1) / fps_in
     t_out = np.arange(int(np.floor(duration * fps_out + 1e-9)) + 1) / fps_out
     t_in = np.arange(n) / fps_in
-    lin, ang, dof_vel = _velocities(sim, qpos, fps_in)
+    if source is None:
+        lin, ang, dof_vel = _velocities(sim, qpos, fps_in)
+    else:
+        lin, ang, dof_vel = source["root_lin_vel"], source["root_ang_vel"], source["dof_vel"]
 
     def lerp(x):
         return np.stack([np.interp(t_out, t_in, c) for c in x.reshape(n, -1).T], -1).reshape(len(t_out), *x.shape[1:])
