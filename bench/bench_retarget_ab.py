@@ -9,9 +9,9 @@ temporary folder and runs the same workload with each tree in turn, ``--pairs`` 
 3 clips x 10 strokes and one 30-stroke clip (bench_retarget.py's synthetic player at
 120 Hz, the same seeds), every stroke retargeted in one process with ``retarget_clip``
 clip by clip and the default settings, then again with ``retarget_clips`` (all the clips
-at once, as the stage runs in one process) where the tree has it. It prints, per run, the solved frames, the CPU seconds of
-that process (time.process_time: what a core of its own would take), frames per CPU
-second, and the mean error against the IK targets and against the capture, so a
+at once, as the stage runs in one process) where the tree has it. It prints, per run,
+the solved frames, the CPU seconds of that process (time.process_time: what a core of
+its own would take), frames per CPU second both ways, and the mean error against the IK targets and against the capture, so a
 speed-up that costs accuracy shows; and how far this tree's motions are from the
 reference's (the largest joint angle and body position difference over every frame of
 every stroke). The raw limit beside them: bare IK iterations per
@@ -86,7 +86,8 @@ while time.process_time() - raw0 < 1.0:
     v = mink.solve_ik(conf, tasks + [posture], 1.0, "daqp", damping=cfg.damping, limits=limits)
     conf.integrate_inplace(v, 1.0)
     count += 1
-np.savez(os.environ["RETARGET_AB_OUT"], *[m.source["dof_pos"] for m in motions], *[m.source["body_pos"] for m in motions])
+np.savez(os.environ["RETARGET_AB_OUT"], *[m.source["dof_pos"] for m in motions],
+         *[m.source["body_pos"] for m in motions])
 print(json.dumps({"frames": sum(w), "cpu_s": cpu, "together_cpu_s": together, "tgt_cm": float(np.average([x["mean_keypoint_error_cm"] for x in q], weights=w)),
                   "cap_cm": float(np.average([x["mean_capture_error_cm"] for x in q], weights=w)),
                   "raw_per_cpu_s": count / (time.process_time() - raw0)}))
@@ -94,7 +95,8 @@ print(json.dumps({"frames": sum(w), "cpu_s": cpu, "together_cpu_s": together, "t
 
 
 def run_tree(tree: Path, out: Path) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(tree), "TT_PROGRESS": "0", "OMP_NUM_THREADS": "1", "RETARGET_AB_OUT": str(out),
+    env = {**os.environ, "PYTHONPATH": str(tree), "TT_PROGRESS": "0", "OMP_NUM_THREADS": "1",
+           "RETARGET_AB_OUT": str(out),
            "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     out = subprocess.run([sys.executable, "-c", _WORKER], cwd=tree, env=env, capture_output=True, text=True)
     if out.returncode != 0:

@@ -5,9 +5,10 @@
 (defaults: --segments DATA/segments, --clips DATA/segments/clips, --out DATA/motions)
 
 ``run`` reads the clips and their segments, retargets them (``clip.retarget_clips``: in
-one process the strokes of every clip in one lockstep batch; with ``--jobs N`` each clip's
-strokes dealt to N processes, ``clip.retarget_clip``) and writes the motions at the source rate and the training rate, the manifests, the
-quality report and the contact sheets.
+one process the strokes of every clip in one lockstep batch; with ``--jobs N`` each
+clip's strokes dealt to N processes, ``clip.retarget_clip``) and writes the motions at
+the source rate and the training rate, the manifests, the quality report and the
+contact sheets.
 """
 from __future__ import annotations
 

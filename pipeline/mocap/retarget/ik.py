@@ -8,7 +8,10 @@ posture task; joint limits (mink ConfigurationLimit's rows, then a clip) and a f
 what linearisation lets through); a cold start stopped once converged, then a warm start
 from the previous frame, RetargetConfig.iterations per frame; a per-limb joint speed cap.
 The QP is mink.solve_ik's, assembled by ``Solver.velocity`` (the joint limits as daqp's
-simple bounds) and solved with daqp directly.
+simple bounds) and solved with daqp directly; or, for a batch of strokes solved in
+lockstep (``Solver.solve_batch``, ``Solver.velocities``), assembled in numpy over the
+whole batch and solved from an active-set guess checked by its optimality conditions,
+daqp where the check fails.
 """
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ except ImportError:  # pragma: no cover - a mink without them: its Python SE3, t
 
 from pipeline.mocap.retarget.config import RetargetConfig
 from pipeline.mocap.retarget.maps import KEY_INDEX, ROT_INDEX
-from pipeline.mocap.retarget.rotations import quat_to_matrix, quat_wxyz
+from pipeline.mocap.retarget.rotations import quat_wxyz
 from pipeline.mocap.retarget.se3_batch import conj, log_and_jlog, quat_mul, skew
 from pipeline.mocap.retarget.sim_humanoid import FEET, SimHumanoid
 from pipeline.mocap.retarget.targets import Targets
@@ -79,8 +82,9 @@ def dof_mask(model: mujoco.MjModel, body: int) -> np.ndarray:
 class KinematicState:
     """What the IK reads of a batch of configurations (MjData after mj_kinematics and
     mj_comPos), stacked once per iteration: body positions (B, nbody, 3), quaternions,
-    rotations (B, nbody, 3, 3), the sites' positions and rotations, the dofs' motion axes ``cdof_t`` (B, 6, nv: angular then
-    linear rows, MuJoCo's cdof transposed) and the root subtree's centre of mass (B, 3).
+    rotations (B, nbody, 3, 3), the sites' positions and rotations, the dofs' motion axes
+    ``cdof_t`` (B, 6, nv: angular then linear rows, MuJoCo's cdof transposed) and the root
+    subtree's centre of mass (B, 3).
 
     A point p on a body has the world Jacobian mj_jac gives: angular rows cdof_t[:3], linear
     rows cdof_t[3:] + cdof_t[:3] x (p - com), over the body's dofs; as a (3, 6) coefficient
@@ -181,13 +185,10 @@ class FrameTasks:
         m = sim.model
         self.body = np.array([int(m.site_bodyid[i]) if site else i for site, i in self.frames])
         self.sites = [k for k, (site, _) in enumerate(self.frames) if site]
-        self.site_pos = np.array([m.site_pos[self.frames[k][1]] for k in self.sites]).reshape(-1, 3)
-        self.site_quat = np.array([m.site_quat[self.frames[k][1]] for k in self.sites]).reshape(-1, 4)
-        self.site_rot = quat_to_matrix(self.site_quat)
         self.site_ids = [self.frames[k][1] for k in self.sites]
         # q -> q (x) site_quat as a matrix on the right: the site's quaternion from its body's
-        self.site_right = np.array([quat_mul(np.eye(4)[i], sq) for sq in self.site_quat for i in range(4)]
-                                   ).reshape(len(self.sites), 4, 4)
+        self.site_right = np.array([quat_mul(np.eye(4)[i], m.site_quat[sid]) for sid in self.site_ids
+                                    for i in range(4)]).reshape(len(self.sites), 4, 4)
         self.mask = np.array([dof_mask(m, b) for b in self.body])[self.keep // 6]   # per QP row
         roots = {int(m.body_rootid[b]) for b in self.body}
         if len(roots) != 1:
