@@ -568,19 +568,19 @@ class Solver:
         out = [np.empty((len(r), sim.model.nq)) for r in ranges]
         self.capped_frames = [np.zeros(len(r), bool) for r in ranges]
         self.cold_start_steps = np.zeros(n, int)
-        # target poses of every range, padded to the longest: (ranges, frames, tasks, ...)
-        n_tasks = len(self.frames.names)
-        t_quat, t_pos = np.zeros((n, longest, n_tasks, 4)), np.zeros((n, longest, n_tasks, 3))
-        t_rot = np.zeros((n, longest, n_tasks, 3, 3))
-        clip_poses = {}   # each clip's target poses on the frames its ranges cover, converted once
+        # target poses on every frame a range covers, each clip's converted once, stacked;
+        # row[s, j]: the row of range s's frame j
+        quats, positions, rotations, offset = [], [], [], 0
+        row = np.zeros((n, longest), np.int32)
         for t in {id(t): t for t in tgs}.values():
-            frames = np.unique(np.concatenate([np.arange(r.start, r.stop) for r, owner in zip(ranges, tgs)
-                                               if owner is t]))
-            clip_poses[id(t)] = frames, self._batch_poses(t, frames)
-        for s, r in enumerate(ranges):
-            frames, poses = clip_poses[id(tgs[s])]
-            sel = np.searchsorted(frames, np.arange(r.start, r.stop))
-            t_quat[s, :len(r)], t_pos[s, :len(r)], t_rot[s, :len(r)] = (p[sel] for p in poses)
+            members = [k for k in range(n) if tgs[k] is t]
+            frames = np.unique(np.concatenate([np.arange(ranges[k].start, ranges[k].stop) for k in members]))
+            for part, store in zip(self._batch_poses(t, frames), (quats, positions, rotations)):
+                store.append(part)
+            for k in members:
+                row[k, :lengths[k]] = offset + np.searchsorted(frames, np.arange(ranges[k].start, ranges[k].stop))
+            offset += len(frames)
+        t_quat, t_pos, t_rot = np.concatenate(quats), np.concatenate(positions), np.concatenate(rotations)
         n_iter = max(cfg.iterations, int(np.ceil(cfg.iteration_rate_hz / fps - 1e-9)))
         feet = self.limits[1].bodies
         prev = np.zeros((n, sim.model.nq))
@@ -592,7 +592,8 @@ class Solver:
                     self._track(tgs[s], ranges[s], out[s], self.capped_frames[s], start=j)
                 break
             live_datas = [datas[s] for s in live]
-            targets = t_quat[live, j], t_pos[live, j], t_rot[live, j]
+            at = row[live, j]
+            targets = t_quat[at], t_pos[at], t_rot[at]
             if j == 0:   # cold start: the default pose under the pelvis target, until converged
                 for s in live:
                     q = self.q_default.copy()
