@@ -6,7 +6,7 @@ error log(T_target^-1 T_frame) and jlog of it. mink computes them one pose per c
 (compiled); solving a batch of strokes in lockstep calls for all of them in one pass,
 where a call per pose would cost more than the whole batch. The formulas are mink's
 (mink/lie/_lie_ops_c.c, Sola et al.): the same branches for small angles, the same
-tangent order (translation, then rotation). tests/test_mocap_retarget.py checks them
+tangent order (translation, then rotation). tests/test_mocap_ik_batch.py checks them
 against mink's SE3 at random, near-identity and near-half-turn poses.
 """
 from __future__ import annotations
