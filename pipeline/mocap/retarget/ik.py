@@ -162,8 +162,8 @@ class FrameTasks:
     those routines (frame look-ups, SE3 objects, one residual per task). For many
     configurations at once (strokes solved in lockstep) ``batch_residual`` forms the same
     residual in numpy over all of them (se3_batch's log and jlog, Jacobians from
-    KinematicState's cdof_t). tests/test_mocap_retarget.py checks both against mink's
-    FrameTasks."""
+    KinematicState's cdof_t). tests/test_mocap_retarget.py checks the first against mink's
+    FrameTasks, tests/test_mocap_ik_batch.py the batch against the first."""
 
     def __init__(self, sim: SimHumanoid, cfg: RetargetConfig):
         self.names = sorted(set(cfg.position_cost) | set(cfg.orientation_cost))   # a fixed order
