@@ -30,6 +30,7 @@ import argparse
 import csv
 import json
 import math
+import os
 import sys
 import tempfile
 import time
@@ -43,6 +44,136 @@ from core.cli import InputError, run_main  # noqa: E402
 from pipeline.video_annotation import video_labels  # noqa: E402
 from pipeline.video_annotation.camera import read_cameras_csv  # noqa: E402
 from pipeline.video_annotation.video_io import open_video  # noqa: E402
+
+
+class StageClock:
+    """Exclusive wall and CPU seconds per annotate stage (a stage's time less
+    the time of the stages it calls: the decode inside a pass is the decode's),
+    measured by wrapping annotate's stage functions and the video reader's
+    frame generator; and the process's resident memory, sampled every
+    RSS_EVERY_S s on a thread (``rss``: (seconds since start, bytes))."""
+
+    RSS_EVERY_S = 0.02
+
+    def __init__(self):
+        self.wall, self.cpu, self.calls = {}, {}, {}
+        self._stack = []            # [name, wall0, cpu0, child wall, child cpu]
+        self.rss: list[tuple[float, int]] = []
+        self._stop = None
+
+    def enter(self, name):
+        self._stack.append([name, time.perf_counter(), time.process_time(), 0.0, 0.0])
+
+    def leave(self):
+        name, w0, c0, cw, cc = self._stack.pop()
+        w, c = time.perf_counter() - w0, time.process_time() - c0
+        self.wall[name] = self.wall.get(name, 0.0) + w - cw
+        self.cpu[name] = self.cpu.get(name, 0.0) + c - cc
+        self.calls[name] = self.calls.get(name, 0) + 1
+        if self._stack:
+            self._stack[-1][3] += w
+            self._stack[-1][4] += c
+
+    def wrap(self, name, fn):
+        def timed(*args, **kwargs):
+            self.enter(name)
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.leave()
+        return timed
+
+    def wrap_frames(self, name, gen_fn):
+        """A generator function whose every step (a frame's decode) is timed as ``name``."""
+        clock = self
+
+        def timed(*args, **kwargs):
+            gen = gen_fn(*args, **kwargs)
+            while True:
+                clock.enter(name)
+                try:
+                    item = next(gen)
+                except StopIteration:
+                    return
+                finally:
+                    clock.leave()
+                yield item
+        return timed
+
+    def start_rss(self):
+        import threading
+        page = os.sysconf("SC_PAGE_SIZE")
+        t0 = time.perf_counter()
+        self._stop = threading.Event()
+
+        def sample():
+            while not self._stop.is_set():
+                with open("/proc/self/statm") as fh:
+                    self.rss.append((time.perf_counter() - t0, int(fh.read().split()[1]) * page))
+                self._stop.wait(self.RSS_EVERY_S)
+        self._thread = threading.Thread(target=sample, daemon=True)
+        self._thread.start()
+
+    def stop_rss(self):
+        if self._stop is not None:
+            self._stop.set()
+            self._thread.join()
+
+
+STAGES = ("decode", "shots", "table", "ball 2D", "3D fit", "events", "players", "strokes", "writing",
+          "other")
+
+
+def timed_annotate(video_path: Path, out: Path, n_frames: int, fps_decode: float) -> tuple[float, float, dict]:
+    """annotate.run on one clip with its stages timed (StageClock); prints the
+    stage table and the memory over the run; (wall s, CPU s, figures)."""
+    from pipeline.video_annotation import annotate, demonstrations, video_io
+    from pipeline.video_annotation.ball2d.tracker import BallTracker
+    from pipeline.video_annotation.players import PlayerFinder
+    clock = StageClock()
+    patches = [(annotate, "detect_shots", "shots"), (annotate, "calibrate_shot", "table"),
+               (BallTracker, "update", "ball 2D"), (annotate, "reconstruct_ball_3d", "3D fit"),
+               (annotate, "hits_2d", "events"), (annotate, "find_events", "events"),
+               (annotate, "_players_pass", "players"), (PlayerFinder, "blobs", "players"),
+               (annotate, "_strokes", "strokes"), (annotate, "atomic_write_bytes", "writing"),
+               (annotate, "write_review_sheets", "writing"), (demonstrations, "save", "writing"),
+               (annotate, "run", "other")]
+    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in patches]
+    saved.append((video_io.VideoReader, "_frames", video_io.VideoReader._frames))
+    for owner, name, stage in patches:
+        setattr(owner, name, clock.wrap(stage, getattr(owner, name)))
+    video_io.VideoReader._frames = clock.wrap_frames("decode", video_io.VideoReader._frames)
+    load0 = os.getloadavg()
+    clock.start_rss()
+    start, cpu0 = time.perf_counter(), time.process_time()
+    try:
+        annotate.run([video_path], out)
+    finally:
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
+        clock.stop_rss()
+        for owner, name, fn in saved:
+            setattr(owner, name, fn)
+    load1 = os.getloadavg()
+    print(f"annotate: {wall:.1f} s wall, {cpu:.1f} s CPU -> {n_frames / wall:.2f} frames/s wall, "
+          f"{n_frames / cpu:.2f} per CPU second (target 25 wall; {n_frames / wall / fps_decode:.3f} of the decode "
+          f"rate); load average before / after {load0[0]:.2f} / {load1[0]:.2f} on {os.cpu_count()} cores")
+    print("annotate by stage (exclusive: a stage less the stages it calls; frames/s: the clip's frames over the "
+          "stage's time, beside the decode alone above):")
+    for stage in STAGES:
+        if stage in clock.wall:
+            w, c = clock.wall[stage], clock.cpu[stage]
+            print(f"  {stage:8s} {w:6.2f} s wall {c:6.2f} s CPU  {n_frames / max(w, 1e-9):8.1f} frames/s wall  "
+                  f"({clock.calls[stage]} calls)")
+    rss = np.array([r for _, r in clock.rss], float) / 2 ** 20
+    quarter = [float(rss[min(len(rss) - 1, int(q * len(rss)))]) for q in (0.0, 0.25, 0.5, 0.75)] + [float(rss[-1])]
+    print(f"memory (resident, sampled every {1000 * clock.RSS_EVERY_S:.0f} ms over annotate, {len(rss)} samples): "
+          f"peak {rss.max():.0f} MiB; at 0 / 25 / 50 / 75 / 100 % of the run "
+          + " / ".join(f"{q:.0f}" for q in quarter) + " MiB")
+    figures = {"wall_s": wall, "cpu_s": cpu, "load_before": load0[0], "load_after": load1[0],
+               "stages": {k: {"wall_s": clock.wall[k], "cpu_s": clock.cpu[k], "calls": clock.calls[k]}
+                          for k in clock.wall},
+               "rss_peak_mib": float(rss.max()), "rss_quarters_mib": quarter}
+    return wall, cpu, figures
 
 
 def decode_rate(video) -> tuple[int, float]:
@@ -165,20 +296,15 @@ def main(argv=None) -> int:
         tmp = tempfile.TemporaryDirectory(prefix="bench_video_labels_")
         out = Path(tmp.name)
     have = (out / "summary.json").is_file() and not args.rerun
-    annotate_fps = None
+    annotate_fps, timing = None, None
     if have:
         try:
             read_outputs(out, args.video, video.width, video.height)
         except InputError:
             have = False
     if not have:
-        from pipeline.video_annotation.annotate import run
-        start, cpu0 = time.perf_counter(), time.process_time()
-        run([args.video], out)
-        wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
+        wall, cpu, timing = timed_annotate(args.video, out, n_decoded, fps_decode)
         annotate_fps = n_decoded / wall
-        print(f"annotate: {wall:.1f} s wall, {cpu:.1f} s CPU -> {annotate_fps:.2f} frames/s "
-              f"(target 25; {annotate_fps / fps_decode:.3f} of the decode rate)")
     else:
         print(f"annotate: scored the existing output in {out} (no rerun, no timing)")
     res = read_outputs(out, args.video, video.width, video.height)
@@ -206,7 +332,7 @@ def main(argv=None) -> int:
     print(f"strokes: {entry['strokes']} found, hit frames {[int(s['frame']) for s in strokes]}; "
           f"demonstrations with a landing point: {entry['demonstrations']} "
           f"(target: at least half the strokes); status {entry['status']} {entry.get('message') or ''}".rstrip())
-    figures = {"clip": args.video.name, "decode_fps": fps_decode, "annotate_fps": annotate_fps,
+    figures = {"clip": args.video.name, "decode_fps": fps_decode, "annotate_fps": annotate_fps, "timing": timing,
                "tables": tables, "ball": ball, "strokes": int(entry["strokes"]),
                "hit_frames": [int(s["frame"]) for s in strokes], "demonstrations": int(entry["demonstrations"]),
                "strokes_with_label": len(with_land)}
