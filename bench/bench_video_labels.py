@@ -124,7 +124,7 @@ STAGES = ("decode", "shots", "table", "ball 2D", "3D fit", "events", "players", 
           "other")
 
 
-def timed_annotate(video_path: Path, out: Path, n_frames: int, fps_decode: float) -> tuple[float, float, dict]:
+def timed_annotate(video_path: Path, out: Path, n_frames: int, fps_decode: float, jobs: int = 2) -> tuple[float, float, dict]:
     """annotate.run on one clip with its stages timed (StageClock); prints the
     stage table and the memory over the run; (wall s, CPU s, figures)."""
     from pipeline.video_annotation import annotate, demonstrations, video_io
@@ -143,20 +143,25 @@ def timed_annotate(video_path: Path, out: Path, n_frames: int, fps_decode: float
     for owner, name, stage in patches:
         setattr(owner, name, clock.wrap(stage, getattr(owner, name)))
     video_io.VideoReader._frames = clock.wrap_frames("decode", video_io.VideoReader._frames)
+    import resource
     load0 = os.getloadavg()
     clock.start_rss()
+    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     start, cpu0 = time.perf_counter(), time.process_time()
     try:
-        annotate.run([video_path], out)
+        annotate.run([video_path], out, jobs=jobs)
     finally:
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
+        children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        worker_cpu = (children1.ru_utime + children1.ru_stime) - (children0.ru_utime + children0.ru_stime)
         clock.stop_rss()
         for owner, name, fn in saved:
             setattr(owner, name, fn)
     load1 = os.getloadavg()
-    print(f"annotate: {wall:.1f} s wall, {cpu:.1f} s CPU -> {n_frames / wall:.2f} frames/s wall, "
-          f"{n_frames / cpu:.2f} per CPU second (target 25 wall; {n_frames / wall / fps_decode:.3f} of the decode "
-          f"rate); load average before / after {load0[0]:.2f} / {load1[0]:.2f} on {os.cpu_count()} cores")
+    print(f"annotate (jobs {jobs}): {wall:.1f} s wall, {cpu:.1f} s CPU here + {worker_cpu:.1f} s in the ball scan "
+          f"worker -> {n_frames / wall:.2f} frames/s wall, {n_frames / (cpu + worker_cpu):.2f} per CPU second "
+          f"(target 25 wall; {n_frames / wall / fps_decode:.3f} of the decode rate); load average before / after "
+          f"{load0[0]:.2f} / {load1[0]:.2f} on {os.cpu_count()} cores")
     print("annotate by stage (exclusive: a stage less the stages it calls; frames/s: the clip's frames over the "
           "stage's time, beside the decode alone above):")
     for stage in STAGES:
@@ -169,7 +174,7 @@ def timed_annotate(video_path: Path, out: Path, n_frames: int, fps_decode: float
     print(f"memory (resident, sampled every {1000 * clock.RSS_EVERY_S:.0f} ms over annotate, {len(rss)} samples): "
           f"peak {rss.max():.0f} MiB; at 0 / 25 / 50 / 75 / 100 % of the run "
           + " / ".join(f"{q:.0f}" for q in quarter) + " MiB")
-    figures = {"wall_s": wall, "cpu_s": cpu, "load_before": load0[0], "load_after": load1[0],
+    figures = {"jobs": jobs, "wall_s": wall, "cpu_s": cpu, "worker_cpu_s": worker_cpu, "load_before": load0[0], "load_after": load1[0],
                "stages": {k: {"wall_s": clock.wall[k], "cpu_s": clock.cpu[k], "calls": clock.calls[k]}
                           for k in clock.wall},
                "rss_peak_mib": float(rss.max()), "rss_quarters_mib": quarter}
@@ -276,6 +281,8 @@ def main(argv=None) -> int:
                     help="with --ball-only: an annotate output folder whose shot*_cameras.csv gate the tracker "
                          "(as annotate does)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
+    ap.add_argument("--jobs", type=int, default=2, choices=(1, 2),
+                    help="annotate's processes (its --jobs: 2 scans the ball candidates in a worker process)")
     args = ap.parse_args(argv)
     if not args.video.is_file():
         print(f"skip: {args.video} is not here (the real clips stay outside the repository)")
@@ -303,7 +310,7 @@ def main(argv=None) -> int:
         except InputError:
             have = False
     if not have:
-        wall, cpu, timing = timed_annotate(args.video, out, n_decoded, fps_decode)
+        wall, cpu, timing = timed_annotate(args.video, out, n_decoded, fps_decode, args.jobs)
         annotate_fps = n_decoded / wall
     else:
         print(f"annotate: scored the existing output in {out} (no rerun, no timing)")

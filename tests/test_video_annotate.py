@@ -162,7 +162,7 @@ def test_output_folders_are_safe_and_distinct(tmp_path, monkeypatch):
     # '...mp4' once wrote its CSVs into the parent of --out; two clip.mp4 shared one folder
     seen = []
 
-    def fake(path, out, corrections=None, folder=None, manual=None):
+    def fake(path, out, corrections=None, folder=None, manual=None, jobs=2):
         seen.append(folder)
         return annotate.VideoResult(path, "error", "stub", folder=folder)
     monkeypatch.setattr(annotate, "annotate_video", fake)

@@ -79,6 +79,7 @@ from core.safe_paths import distinct_names, inside, safe_name
 from core.paths import stage_dir
 from data_schemas.base import atomic_write_bytes
 from pipeline.video_annotation import demonstrations
+from pipeline.video_annotation.ball2d.scan_worker import ScanFeed
 from pipeline.video_annotation.ball2d.track import BallTrack, track_csv
 from pipeline.video_annotation.ball2d.tracker import BallTracker
 from pipeline.video_annotation.ball3d.cli import trajectory_csv
@@ -136,6 +137,7 @@ class VideoResult:
     fps: float = 0.0
     n_frames: int = 0
     folder: str = ""             # its per-video output folder under --out
+    scan_records: int = 0        # frames whose ball candidates' scan came from the worker (ball2d.scan_worker)
     truncated: str = ""          # why the file is incomplete ("" when it decoded whole)
 
     @property
@@ -169,10 +171,13 @@ def _shot_frames(it, shot, on_frame):
 # --------------------------------------------------------------------------
 # One video.
 def annotate_video(path, out: Path, corrections: list[dict] | None = None, folder: str | None = None,
-                   manual: dict[int, ManualTable] | None = None) -> VideoResult:
+                   manual: dict[int, ManualTable] | None = None, jobs: int = 2) -> VideoResult:
     """One video; its shot CSVs go to ``out/<folder>`` (default: its stem, made safe).
     ``manual``: shot index -> a manual table calibration, which wins (held
-    for the shot; the shot is annotated whatever the shot detector said)."""
+    for the shot; the shot is annotated whatever the shot detector said).
+    ``jobs``: 2 or more scans the ball candidates in a worker process while
+    the tables are calibrated here (``ball2d.scan_worker``; the same result);
+    1 does everything in this process."""
     path = Path(path)
     manual = manual or {}
     folder = folder or safe_name(path.stem)
@@ -204,6 +209,19 @@ def annotate_video(path, out: Path, corrections: list[dict] | None = None, folde
         res.message = "no usable main-view shot (" + "; ".join(f"shot {s.index}: {s.message}" for s in res.shots) + ")"
         return res
     sub = inside(out, folder)
+    # the ball candidates' scan needs only the frames: a worker runs it beside the table pass
+    feed = ScanFeed(path, [(s.index, s.start, s.end) for s in work], video.width, video.height) if jobs >= 2 else None
+    try:
+        _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed)
+    finally:
+        if feed is not None:
+            res.scan_records = feed.adopted
+            feed.close()
+    return res
+
+
+def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed) -> None:
+    """Passes 2 and 3 of annotate_video over its usable shots."""
     # pass 2: the cameras, one decode for all shots
     it = iter(video)
     for sr in progress(work, desc=f"{path.name}: table", unit="shot"):
@@ -239,7 +257,8 @@ def annotate_video(path, out: Path, corrections: list[dict] | None = None, folde
         tracker = BallTracker(video.width, video.height, fps)
 
         def on_frame(f, tracker=tracker, sr=sr):
-            det = tracker.update(f.image, f.time, f.index, camera=sr.cameras.get(f.index))
+            scan = feed.for_tracker(tracker, sr.index, f.index) if feed is not None else None
+            det = tracker.update(f.image, f.time, f.index, camera=sr.cameras.get(f.index), scan=scan)
             for k in tracker.retracted:   # points the tracker withdrew (a false start)
                 sr.detections.pop(k, None)
             for d in tracker.recovered + ([det] if det is not None else []):
@@ -264,7 +283,6 @@ def annotate_video(path, out: Path, corrections: list[dict] | None = None, folde
         res.status = "error"
         res.message = "no shot came through (" + "; ".join(
             f"shot {s.index}: {s.message}" for s in res.shots if s.kind == "main") + ")"
-    return res
 
 
 def _ball_3d(sr: ShotResult, fps: float, sub: Path) -> None:
@@ -531,16 +549,18 @@ def _truth_for(path: Path):
 
 # --------------------------------------------------------------------------
 def run(videos: list[Path], out: Path, corrections_path: Path | None = None,
-        tables_dir: Path | None = None) -> tuple[list[VideoResult], dict]:
+        tables_dir: Path | None = None, jobs: int = 2) -> tuple[list[VideoResult], dict]:
     """Annotate every video; write the artifact, review and summary. Returns
-    (results, summary). tables_dir: manual table calibrations (manual_table)."""
+    (results, summary). tables_dir: manual table calibrations (manual_table);
+    jobs: processes per video (annotate_video)."""
     corrections = demonstrations.load_corrections(corrections_path) if corrections_path else []
     manual = load_manual_tables(tables_dir) if tables_dir else {}
     out.mkdir(parents=True, exist_ok=True)
     results = []
     for v, folder in zip(videos, distinct_names(videos)):    # two clip.mp4 get clip/ and clip-2/
         log.info("%s: annotating", v)
-        vr = annotate_video(v, out, corrections, folder, {k: m for (stem, k), m in manual.items() if stem == v.stem})
+        vr = annotate_video(v, out, corrections, folder, {k: m for (stem, k), m in manual.items() if stem == v.stem},
+                            jobs=jobs)
         if vr.status != "ok":
             log.error("%s: %s", v, vr.message)
         if vr.truncated:
@@ -611,6 +631,9 @@ def main(argv=None) -> int:
                     help="folder of manual table calibrations, one per shot: <video stem>.shot<k>.camera.json "
                          "(a camera file) or <video stem>.shot<k>.corners.json (clicked keypoints); they win")
     ap.add_argument("--seed", type=int, default=0, help="seed of the built-in sample clip")
+    ap.add_argument("--jobs", type=int, default=2, choices=(1, 2),
+                    help="processes per video: 2 scans the ball candidates in a second process beside the "
+                         "table pass (the same result, sooner on two cores); 1: one process")
     ap.add_argument("-v", "--verbose", action="count", default=0)
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -618,7 +641,7 @@ def main(argv=None) -> int:
     out = args.out if args.out else stage_dir("demos", create=True)
     videos = args.video or [sample_video(args.seed)]
     try:
-        results, summary = run(videos, out, args.corrections, args.tables)
+        results, summary = run(videos, out, args.corrections, args.tables, jobs=args.jobs)
     except (demonstrations.CorrectionError, ManualTableError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -265,6 +265,28 @@ class Scan:
     grey: np.ndarray          # and in grey
 
 
+@dataclasses.dataclass
+class ScanRecord:
+    """What ``CandidateDetector.scan`` found in one frame, without the frames
+    (small enough to pass between processes, ``scan_worker``): a shot cut,
+    or the candidates, the motion mask, the image motions that shift the past
+    frames onto this one and whether the frame was compared shifted."""
+
+    cut: bool
+    candidates: list[Candidate] = dataclasses.field(default_factory=list)
+    moving: np.ndarray | None = None          # uint8 motion mask at 1 / ds of the size (0 / 255)
+    shifts: tuple = (None, None)              # the oldest and newest past frames' image motion (2 x 3) or None
+    motion: np.ndarray | None = None          # the image motion since the frame before (flow_at), or None
+    panning: bool = False
+
+    @classmethod
+    def of(cls, detector: CandidateDetector, scan: Scan | None) -> ScanRecord:
+        """The record of ``detector``'s last ``scan`` (None: a cut)."""
+        if scan is None:
+            return cls(True)
+        return cls(False, list(scan.candidates), scan.moving, detector._shifts, detector._motion, detector._panning)
+
+
 class CandidateDetector:
     """Per-frame ball candidates (see the module doc). Keeps the last LAGS[-1]
     frames at reduced size (the motion and colour-change masks compare with them)."""
@@ -283,6 +305,7 @@ class CandidateDetector:
         self._grey: list[np.ndarray] = []           # the last LAGS[-1] grey frames (reduced size)
         self._small: list[np.ndarray] = []          # and in colour
         self._aligned: tuple[np.ndarray, np.ndarray] | None = None   # the past colour frames shifted onto the last scanned
+        self._shifts: tuple = (None, None)          # and the image motions that shift them (None: as they are)
         self._motion: np.ndarray | None = None     # the last scan's image motion from the frame before (2 x 3, reduced px)
         self._panning = False                       # and whether the frame was compared shifted
         self._window = None
@@ -368,6 +391,27 @@ class CandidateDetector:
         self._grey = (self._grey + [scan.grey])[-LAGS[-1]:]
         self._small = (self._small + [scan.small])[-LAGS[-1]:]
 
+    def aligned(self) -> tuple[np.ndarray, np.ndarray]:
+        """The past colour frames (oldest, newest) shifted onto the last scanned
+        one: made here when the scan came from a record (``adopt``), and only
+        when asked for (the faint search needs them in some frames)."""
+        if self._aligned is None:
+            two, one = self._shifts
+            self._aligned = (self._moved(self._small[0], two), self._moved(self._small[-1], one))
+        return self._aligned
+
+    def adopt(self, record: ScanRecord, small: np.ndarray) -> Scan | None:
+        """This frame's scan as another detector over the same frames made it
+        (``ScanRecord``, see ``scan_worker``): its candidates and motion
+        mask, and this detector's state as ``scan`` would leave it, so the
+        faint search and the next frames (scanned here or adopted) go on
+        alike. None at a shot cut, as ``scan``."""
+        if record.cut:
+            return None
+        self._motion, self._panning = record.motion, record.panning
+        self._shifts, self._aligned = record.shifts, None
+        return Scan(list(record.candidates), record.moving, small, cv2.cvtColor(small, cv2.COLOR_BGR2GRAY))
+
     def scan(self, frame: np.ndarray, small: np.ndarray) -> Scan | None:
         """The candidates found by motion and colour in this frame (full size, and
         ``small``: reduced); None at a shot cut. The motion and colour masks are computed at 1 / self.ds of
@@ -380,7 +424,7 @@ class CandidateDetector:
             return None
         # saturating subtraction: only what became brighter than both frames before counts
         moving = cv2.min(cv2.subtract(sgrey, self._grey[i1]), cv2.subtract(sgrey, self._grey[i2]))
-        self._motion, self._panning = None, False
+        self._motion, self._panning, self._shifts = None, False, (None, None)
         two, one = self._small[0], self._small[-1]
         busy = cv2.connectedComponents((moving > DIFF_THRESH).astype(np.uint8))[0] - 1
         textured = busy >= self.busy_blobs * sgrey.size / (640 * 360)
@@ -400,7 +444,8 @@ class CandidateDetector:
                 g2 = cv2.dilate(self._moved(self._grey[i2], d2), near)
                 moving = cv2.min(moving, cv2.min(cv2.subtract(sgrey, g1), cv2.subtract(sgrey, g2)))
                 shift_of = {len(self._grey) + i1: d1, len(self._grey) + i2: d2}   # past frame's index -> motion
-                two, one = self._moved(two, shift_of[0]), self._moved(one, shift_of[len(self._small) - 1])
+                self._shifts = (shift_of[0], shift_of[len(self._small) - 1])
+                two, one = self._moved(two, self._shifts[0]), self._moved(one, self._shifts[1])
         self._aligned = (two, one)
         _, mask = cv2.threshold(moving, DIFF_THRESH, 255, cv2.THRESH_BINARY)
         hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
@@ -472,7 +517,7 @@ class CandidateDetector:
         if x1 <= x0 or y1 <= y0:
             return []
         box = (slice(y0, y1), slice(x0, x1))
-        two, one = self._aligned if self._aligned is not None else (self._small[0], self._small[-1])
+        two, one = self.aligned()
         now, two, one = small[box], two[box], one[box]
         # an orange streak over the floor raises red but hardly the grey level (under the motion
         # mask): the orange change since both earlier frames marks it

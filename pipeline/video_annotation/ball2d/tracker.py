@@ -77,7 +77,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from pipeline.video_annotation.ball2d.candidates import TRACK_COLOUR, Candidate, CandidateDetector
+from pipeline.video_annotation.ball2d.candidates import TRACK_COLOUR, Candidate, CandidateDetector, ScanRecord
 from pipeline.video_annotation.ball2d.gate import BALLISTIC_POINTS, LONG_POINTS, CameraGate
 from pipeline.video_annotation.ball2d.track import BallTrack
 from pipeline.video_annotation.camera import Camera
@@ -195,10 +195,11 @@ class BallTracker:
         self._gate: CameraGate | None = None        # this frame's camera gate (update's camera)
         self._speed_standing = SPEED_STANDING       # the tracks' standing per px/frame (see update)
 
-    def _candidates(self, frame, small) -> list[Candidate] | None:
-        """This frame's candidates (``candidates.CandidateDetector``), faint ones
-        included near the tracks that may take them; None at a shot cut."""
-        scan = self.detector.scan(frame, small)
+    def _candidates(self, frame, small, record: ScanRecord | None = None) -> list[Candidate] | None:
+        """This frame's candidates (``candidates.CandidateDetector``; its scan
+        adopted from ``record`` when given), faint ones included near the
+        tracks that may take them; None at a shot cut."""
+        scan = self.detector.scan(frame, small) if record is None else self.detector.adopt(record, small)
         if scan is None:
             return None
         out = list(scan.candidates)
@@ -367,12 +368,17 @@ class BallTracker:
             out.append((tr, new))
         return out
 
-    def update(self, frame: np.ndarray, t: float, index: int, camera: Camera | None = None) -> Detection | None:
+    def update(self, frame: np.ndarray, t: float, index: int, camera: Camera | None = None,
+               scan: ScanRecord | None = None) -> Detection | None:
         """Process one frame (BGR uint8, the tracker's size); the ball's
         detection in it (detected or bridged) or None. ``camera``: the frame's
         calibrated camera, if known (``gate.CameraGate``: candidates gated by
         the play volume and the ball's size, tracks judged ballistic; a camera
-        that is not upright is not used)."""
+        that is not upright is not used). ``scan``: this frame's candidate scan
+        as another detector over the same frames made it (``scan_worker``, a
+        process beside this one), used instead of scanning here: the same
+        result, the scan's time spent there (ignored on a tracker's first
+        frame, which only starts the detector)."""
         frame = _check_frame(frame, self.width, self.height)
         if not math.isfinite(t):
             raise ValueError(f"frame time must be finite, got {t!r}")
@@ -391,7 +397,7 @@ class BallTracker:
         if not self.detector.started:
             self.detector.start(small)
             return None
-        cands = self._candidates(frame, small)
+        cands = self._candidates(frame, small, scan)
         if cands is None:                           # a cut: start afresh from this frame
             self.reset()
             self.detector.start(small)
