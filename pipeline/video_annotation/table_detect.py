@@ -278,16 +278,26 @@ def contrast_region(bgr, image_area):
     if best is None:
         raise TableNotFound(why)
     region = cv2.resize(best, (w, h), interpolation=cv2.INTER_NEAREST) > 0
-    lab_full = cv2.cvtColor(bgr, cv2.COLOR_BGR2Lab).astype(np.float32)
     step = max(1, int(math.sqrt(region.sum() / 20000)))
-    med = np.median(lab_full[::step, ::step][region[::step, ::step]], axis=0)
+    # the colour work in the region's box only (grown by the dilation's reach), on
+    # the same step grid as the whole image (speed: the same values as over it all)
+    grow = scale + 1
+    ys, xs = np.nonzero(region.any(1))[0], np.nonzero(region.any(0))[0]
+    by0, bx0 = max(0, ys[0] - grow) // step * step, max(0, xs[0] - grow) // step * step
+    by1, bx1 = min(h, ys[-1] + grow + 1), min(w, xs[-1] + grow + 1)
+    box = (slice(by0, by1), slice(bx0, bx1))
+    region_box = region[box]
+    lab = cv2.cvtColor(bgr[box], cv2.COLOR_BGR2Lab).astype(np.float32)
+    med = np.median(lab[::step, ::step][region_box[::step, ::step]], axis=0)
     # near the median colour only (the side face under the near edge is darker)
-    dist = np.linalg.norm(lab_full - med, axis=-1)
-    spread = np.median(dist[::step, ::step][region[::step, ::step]])
-    top = dist < max(COLOUR_TOL, 4.0 * spread)
-    top &= cv2.dilate(region.astype(np.uint8), np.ones((2 * scale + 3, 2 * scale + 3), np.uint8)) > 0
-    hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
-    return top.astype(np.uint8), np.median(hsv[::step, ::step][top[::step, ::step]], axis=0), surround
+    dist = np.linalg.norm(lab - med, axis=-1)
+    spread = np.median(dist[::step, ::step][region_box[::step, ::step]])
+    top_box = dist < max(COLOUR_TOL, 4.0 * spread)
+    top_box &= cv2.dilate(region_box.astype(np.uint8), np.ones((2 * scale + 3, 2 * scale + 3), np.uint8)) > 0
+    hsv = cv2.cvtColor(bgr[box], cv2.COLOR_BGR2HSV)
+    top = np.zeros((h, w), np.uint8)
+    top[box] = top_box
+    return top, np.median(hsv[::step, ::step][top_box[::step, ::step]], axis=0), surround
 
 
 def _inscribed_quad(hull) -> np.ndarray:
