@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
+import inspect
 import json
 import math
 import os
@@ -75,6 +77,7 @@ class StageClock:
             self._stack[-1][4] += c
 
     def wrap(self, name, fn):
+        @functools.wraps(fn)
         def timed(*args, **kwargs):
             self.enter(name)
             try:
@@ -149,7 +152,11 @@ def timed_annotate(video_path: Path, out: Path, n_frames: int, fps_decode: float
     children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     start, cpu0 = time.perf_counter(), time.process_time()
     try:
-        annotate.run([video_path], out, jobs=jobs)
+        if "jobs" in inspect.signature(annotate.run).parameters:
+            annotate.run([video_path], out, jobs=jobs)
+        else:                                        # an older annotate (one process): timed the same way
+            jobs = 1
+            annotate.run([video_path], out)
     finally:
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
         children1 = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -1,7 +1,7 @@
 """The annotate stage: broadcast videos -> strategy demonstrations (o, c).
 
     python -m pipeline.video_annotation.annotate --video PATH [--video ...] --out DIR
-                                                 [--corrections CSV] [--seed N]
+                                                 [--corrections CSV] [--seed N] [--jobs 1|2]
 
 Without --video: the built-in sample, a synthetic broadcast clip
 (``pipeline.fixtures.video``, side view, 720p, 6 s, a cut to a close-up and
@@ -18,6 +18,11 @@ the downscaled frames at the hits for the review sheet.
           (``ball2d.gate``: candidates where a ball can be and as big as
           one there, tracks judged ballistic; a decode costs far less than
           tracking, see bench/bench_video_labels.py);
+          with --jobs 2 (the default) each frame's candidate scan, which
+          needs only the frames, comes from ``ball2d.scan_worker``: a process
+          started after pass 1 that decodes and scans the shots while this
+          one calibrates their tables (the same records, so the same track;
+          memory bounded by its queue of AHEAD frames);
           then ``ball3d.reconstruct_ball_3d`` on the detected points (the
           tracker's bridged points are its predictions, not measurements),
           all in one reference camera, the shot's first calibrated one (the

@@ -154,7 +154,7 @@ def _object(win: np.ndarray, moved=None):
     line or in front of a white shirt joins them in brightness but not in
     motion."""
     border = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
-    level = float(np.median(border))
+    level = _median(border)
     peak = float(win.max())
     if peak - level < DIFF_THRESH:
         return None
@@ -173,15 +173,40 @@ def _object(win: np.ndarray, moved=None):
     return np.where(found, win - level, 0.0), found, weak
 
 
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a 1-D float32 array, the same value, without its overhead
+    (it runs for every candidate window)."""
+    n = len(x)
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return float((part[k - 1] + part[k]) / np.float32(2))
+
+
 def _patch(win, bright):
     """The bright patch (bool mask) holding the window's peak, None if it reaches
-    the border or is smaller than MIN_PATCH px (a speck: a paddle's marking, noise)."""
-    _, lab = cv2.connectedComponents(bright, connectivity=8)
-    bright = lab == lab.flat[int(np.argmax(win))]
-    edge = np.concatenate([bright[0], bright[-1], bright[1:-1, 0], bright[1:-1, -1]])
-    if edge.mean() > MAX_EDGE_FRACTION or np.count_nonzero(bright) < MIN_PATCH:
+    the border or is smaller than MIN_PATCH px (a speck: a paddle's marking, noise).
+    The 8-connected component of the peak by a flood fill from it (a connected-
+    components labelling of every tiny window cost more than the rest of the test)."""
+    peak = int(np.argmax(win))
+    y, x = divmod(peak, win.shape[1])
+    if not bright[y, x]:                        # the peak outside the bright pixels: the labelling's background
+        patch = bright == 0
+    else:
+        filled = bright.copy()
+        area, _, _, (rx, ry, rw, rh) = cv2.floodFill(filled, None, (x, y), 2, 0, 0, 8)
+        if area < MIN_PATCH:
+            return None
+        if MAX_EDGE_FRACTION <= 0.0 and (rx == 0 or ry == 0 or rx + rw == win.shape[1] or ry + rh == win.shape[0]):
+            return None                         # on the border at all (the bounding box says so at once)
+        patch = filled == 2
+        if MAX_EDGE_FRACTION <= 0.0:
+            return patch
+    edge = np.concatenate([patch[0], patch[-1], patch[1:-1, 0], patch[1:-1, -1]])
+    if edge.mean() > MAX_EDGE_FRACTION or np.count_nonzero(patch) < MIN_PATCH:
         return None
-    return bright
+    return patch
 
 
 def _change_colour(now: np.ndarray, before: np.ndarray) -> np.ndarray:
@@ -474,10 +499,11 @@ class CandidateDetector:
             # passing ball changes a pixel (a blurred streak keeps little colour)
             sx, sy, sw, sh = stats[k, :4]
             mov = moving[sy:sy + sh, sx:sx + sw] > 0
-            if not mov.any():
+            n_mov = np.count_nonzero(mov)
+            if not n_mov:
                 continue
-            chg = float(np.mean(changed[sy:sy + sh, sx:sx + sw][mov] > 0))
-            if max(chg, float(np.mean(strict[sy:sy + sh, sx:sx + sw][mov] > 0))) < 0.5 * MIN_COLOUR:
+            chg = np.count_nonzero(changed[sy:sy + sh, sx:sx + sw][mov]) / n_mov     # shares (np.mean's value)
+            if max(chg, np.count_nonzero(strict[sy:sy + sh, sx:sx + sw][mov]) / n_mov) < 0.5 * MIN_COLOUR:
                 continue                                 # cheap test first: most player blobs stop here
             x, y, w, h, a = stats[k] * ds
             found = self._centre(frame, x, y, w, h, moving)
@@ -487,14 +513,15 @@ class CandidateDetector:
             # the change test on the object itself: a player's part moving over
             # the floor changes pixels the orange way too, its highlight does not
             ys, xs = np.nonzero(bright)
-            chg = float(np.mean(changed[(ys + sl[0].start) // ds, (xs + sl[1].start) // ds] > 0))
+            at = ((ys + sl[0].start) // ds, (xs + sl[1].start) // ds)
+            chg = np.count_nonzero(changed[at]) / len(ys)
             colour = max(self._colour(frame[sl], bright), chg)
             if colour < MIN_COLOUR:
                 continue
             if self.table_mask is not None and not self.table_mask[min(int(round(v)), self.height - 1),
                                                                    min(int(round(u)), self.width - 1)]:
                 continue
-            share = float(np.mean(moving[(ys + sl[0].start) // ds, (xs + sl[1].start) // ds] > 0))
+            share = np.count_nonzero(moving[at]) / len(ys)
             if self._panning and share < MIN_MOVED:
                 continue                         # a sliver of a still thing's edge, left by the pan
             out.append(Candidate(u, v, int(a), colour, weak, moved=share, width=patch_width(bright)))
@@ -522,8 +549,12 @@ class CandidateDetector:
         # an orange streak over the floor raises red but hardly the grey level (under the motion
         # mask): the orange change since both earlier frames marks it
         white[box] = (_white_change(now, two) & moving[box]) | (_change_colour(now, two) & _change_colour(now, one))
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(white, np.ones((3, 3), np.uint8)),
-                                                            connectivity=8)
+        # labelled in the box grown by the dilation's pixel only (speed): ``white`` is empty outside the box
+        gy0, gx0, gy1, gx1 = max(0, y0 - 1), max(0, x0 - 1), min(hs, y1 + 1), min(ws, x1 + 1)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(white[gy0:gy1, gx0:gx1],
+                                                                       np.ones((3, 3), np.uint8)), connectivity=8)
+        stats[:, 0] += gx0
+        stats[:, 1] += gy0
         out = []
         for k in range(1, n):
             x, y, w, h, a = stats[k] * ds
@@ -532,14 +563,14 @@ class CandidateDetector:
             if not any(math.hypot(x + w / 2 - u, y + h / 2 - v) <= r for u, v, r in near):
                 continue
             sx, sy, sw, sh = stats[k, :4]                # cheap first: the blob itself must be a streak
-            if _streak_axis(lab[sy:sy + sh, sx:sx + sw] == k)[1] < FAINT_ELONG:
+            if _streak_axis(lab[sy - gy0:sy - gy0 + sh, sx - gx0:sx - gx0 + sw] == k)[1] < FAINT_ELONG:
                 continue
             found = self._centre(frame, x, y, w, h, moving)
             if found is None or found[4]:
                 continue
             u, v, sl, bright, _ = found
             ys, xs = np.nonzero(bright)
-            colour = float(np.mean(white[(ys + sl[0].start) // ds, (xs + sl[1].start) // ds] > 0))
+            colour = np.count_nonzero(white[(ys + sl[0].start) // ds, (xs + sl[1].start) // ds]) / len(ys)
             axis, elong = _streak_axis(bright)
             if colour >= TRACK_COLOUR and elong >= FAINT_ELONG:
                 out.append(Candidate(u, v, int(a), colour, False, True, tuple(axis), elong,
@@ -569,7 +600,8 @@ class CandidateDetector:
             return None
         wgt, bright, weak = found
         tot = wgt.sum()
-        ys, xs = np.mgrid[y0:y1, x0:x1]
+        xs = np.broadcast_to(np.arange(x0, x1), wgt.shape)       # np.mgrid's, without building it
+        ys = np.broadcast_to(np.arange(y0, y1)[:, None], wgt.shape)
         return float((wgt * xs).sum() / tot), float((wgt * ys).sum() / tot), sl, bright, weak
 
     @staticmethod
