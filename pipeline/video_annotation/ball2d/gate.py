@@ -9,7 +9,8 @@ there a 40 mm ball is between ``diameter_px`` at the far and at the near depth
 wide, and gravity pulls its image by between ``gravity_px`` at the
 far and at the near depth (px per frame squared, along the image of -z).
 
-- ``CameraGate.admits(u, v, width)``: a candidate whose ray misses the volume,
+- ``CameraGate.admits(u, v, width)`` (``admits_all`` for a frame's candidates at
+  once): a candidate whose ray misses the volume,
   or whose blob is wider than a ball at the nearest depth (a shoe, a shirt's
   logo close to the camera) by more than blur and the centroid's spread
   allow (SIZE_TOL times plus SIZE_PX), is not the ball.
@@ -145,6 +146,17 @@ class CameraGate:
         if not np.isfinite(near[0]):
             return False
         return width <= SIZE_TOL * float(self.diameter_px(max(near[0], 0.1))) + SIZE_PX
+
+    def admits_all(self, uv, widths) -> np.ndarray:
+        """``admits`` for many candidates at once (bool (N,)): pixels uv (N, 2),
+        blob widths (N,); one pass over the volume for a frame's candidates."""
+        widths = np.asarray(widths, float).reshape(-1)
+        if not len(widths):
+            return np.zeros(0, bool)
+        near, _ = self.depths(uv)
+        ok = np.isfinite(near)
+        limit = SIZE_TOL * self.diameter_px(np.maximum(np.where(ok, near, 1.0), 0.1)) + SIZE_PX
+        return ok & (widths <= limit)
 
     def speed_ms(self, u: float, v: float, px_per_frame: float) -> float:
         """The least speed across the view (m/s) of a thing at (u, v) moving

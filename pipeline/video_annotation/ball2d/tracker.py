@@ -204,7 +204,8 @@ class BallTracker:
             return None
         out = list(scan.candidates)
         if self._gate is not None:                  # the frame's camera: where a ball can be, how big
-            out = [c for c in out if self._gate.admits(c.u, c.v, c.width)]
+            admitted = self._gate.admits_all([(c.u, c.v) for c in out], [c.width for c in out])
+            out = [c for c, ok in zip(out, admitted) if ok]
         # faint candidates only near a track that may take them (speed): round the
         # prediction of one following a fast ball, within reach of the last point of one that lost it
         near = []
