@@ -53,6 +53,18 @@ def test_ball_size_and_the_size_gate():
     assert not small.admits(0.0, 0.0, 4.0)                 # the ray misses the volume
 
 
+def test_admits_all_is_admits_for_each():
+    cam = side_camera()
+    rng = np.random.default_rng(3)
+    uv = np.c_[rng.uniform(-50, 1330, 400), rng.uniform(-50, 770, 400)]
+    widths = rng.uniform(0.0, 40.0, 400)
+    for g in (CameraGate(cam, FPS), CameraGate(cam, FPS, volume=((-0.5, 0.5), (-0.5, 0.5), (0.0, 0.5)))):
+        each = [g.admits(u, v, w) for (u, v), w in zip(uv, widths)]
+        assert g.admits_all(uv, widths).tolist() == each
+        assert 0 < sum(each) < len(each)                    # both verdicts occur
+    assert g.admits_all(np.zeros((0, 2)), []).shape == (0,)
+
+
 def test_gravity_in_the_image():
     cam = side_camera()
     g = CameraGate(cam, FPS)
