@@ -8,7 +8,15 @@ existing annotate output for the clip there is scored as it is, without a
 rerun, unless --rerun) and prints, with how each was measured:
 - the raw limit: the clip's decode rate alone (frames/s, one pass of
   video_io), beside annotate's own rate (the clip's frames over annotate's
-  wall time; both on this machine in this run);
+  wall time; both on this machine in this run), annotate's CPU seconds (its
+  process, all threads, and the ball scan worker's with --jobs 2), the load
+  average before and after;
+- annotate by stage (StageClock): exclusive wall and CPU seconds and frames/s
+  of decode, shots, table, ball 2D, 3D fit, events, players, strokes and
+  writing (annotate's stage functions and the reader's frame generator
+  wrapped; a stage's time less the stages it calls), and the resident memory
+  sampled every 20 ms over the run (peak; at 0/25/50/75/100 % of it: flat
+  when nothing grows with the clip);
 - table: the share of the main-view frames with a camera (shot*_cameras.csv
   over the frames of the shots summary.json calls main), and the reprojection
   error at the labelled corners and net posts (video_labels.score_tables);

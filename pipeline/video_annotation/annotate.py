@@ -215,7 +215,12 @@ def annotate_video(path, out: Path, corrections: list[dict] | None = None, folde
         return res
     sub = inside(out, folder)
     # the ball candidates' scan needs only the frames: a worker runs it beside the table pass
-    feed = ScanFeed(path, [(s.index, s.start, s.end) for s in work], video.width, video.height) if jobs >= 2 else None
+    feed = None
+    if jobs >= 2:
+        try:
+            feed = ScanFeed(path, [(s.index, s.start, s.end) for s in work], video.width, video.height)
+        except OSError as exc:          # no second process here (limits): the same work in this one
+            log.warning("%s: no ball scan worker (%s); scanning in this process", path, exc)
     try:
         _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed)
     finally:
