@@ -90,7 +90,10 @@ def decode(data: bytes) -> tuple[bytes, int, int, ScanRecord | None]:
 def serve(conn, path: str, shots: list[tuple[int, int, int]], width: int, height: int) -> None:
     """The worker: scan frames [start, end] of each shot of ``path`` as a
     shot's tracker would, sending each frame's record through ``conn``."""
+    import cv2
+
     from pipeline.video_annotation.video_io import open_video
+    cv2.setNumThreads(1)            # one core: the other is annotate's (its windows are too small to share out)
     try:
         frames = iter(open_video(path))
         detector = CandidateDetector(width, height)
