@@ -936,20 +936,20 @@ def calibrate_shot(frames: Iterable, fps: float, every: int = 5) -> ShotCalibrat
         return True
 
     for i, item in enumerate(frames):
-        idx, image = _frame_parts(item, i)
+        idx = int(getattr(item, "index", i))
         if state["cam"] is None or (idx - state["idx"]) % every == 0:
-            if key_frame(idx, image):
+            if key_frame(*_frame_parts(item, i)):
                 last = None
                 continue
             if state["cam"] is None:
                 continue
         pending.append(idx)
-        last = (idx, image)
+        last = (idx, item)           # its image read only if it is the shot's last frame (a video_io Frame converts then)
     # the shot's last frame is a key frame too (no holding over the end of a pan),
     # else the frames after the last key frame hold its camera
     if last is not None and pending and pending[-1] == last[0]:
         pending.pop()
-        if not key_frame(*last):
+        if not key_frame(last[0], getattr(last[1], "image", last[1])):
             pending.append(last[0])
     for j in pending:
         out.cameras[j] = state["cam"]

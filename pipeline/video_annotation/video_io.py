@@ -28,7 +28,6 @@ Writing: ``world.video_writer.VideoWriter`` (the project's one H.264 writer).
 """
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections.abc import Iterator
 from pathlib import Path
@@ -45,11 +44,29 @@ class VideoError(ValueError):
     """A video that cannot be read; the message names the file."""
 
 
-@dataclasses.dataclass(frozen=True)
 class Frame:
-    index: int          # 0-based decode order
-    time: float         # s since the first frame
-    image: np.ndarray   # (height, width, 3) uint8 BGR
+    """One decoded frame: index (0-based decode order), time (s since the
+    first frame), image ((height, width, 3) uint8 BGR). The image is converted
+    from the decoder's picture when first read (a pass that looks at some
+    frames only, the table's key frames or the players' every fourth, skips
+    the conversion of the others), then kept."""
+
+    __slots__ = ("index", "time", "_image", "_picture")
+
+    def __init__(self, index: int, time: float, image: np.ndarray | None = None, picture=None):
+        if image is None and picture is None:
+            raise ValueError("a Frame needs an image or a decoded picture")
+        self.index, self.time, self._image, self._picture = index, time, image, picture
+
+    @property
+    def image(self) -> np.ndarray:
+        if self._image is None:
+            self._image = self._picture.to_ndarray(format="bgr24")
+            self._picture = None
+        return self._image
+
+    def __repr__(self) -> str:
+        return f"Frame(index={self.index}, time={self.time:.4f})"
 
 
 def _ffmpeg_msg(exc: Exception) -> str:
@@ -134,7 +151,7 @@ class VideoReader:
                     t -= t0
                 else:
                     t = index / self.fps
-                yield Frame(index, t, vf.to_ndarray(format="bgr24"))
+                yield Frame(index, t, picture=vf)
                 index += 1
             if limit is None and self.n_frames and index < self.n_frames and stream.frames:
                 # the index promised more frames than the data holds: a cut-off file
