@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import queue
 import struct
 import threading
@@ -40,6 +41,7 @@ from pipeline.video_annotation.ball2d.candidates import Candidate, CandidateDete
 log = logging.getLogger("pipeline.video_annotation.ball2d.scan_worker")
 
 AHEAD = 256               # frames of records the worker may be ahead of the tracker (about 8 MB at 720p)
+WORKER_NICE = 5           # the worker's niceness above annotate's
 _HEAD = struct.Struct("<4sqqqq")      # kind, shot, frame, candidates, mask height (then width as the next q)
 _START, _CUT, _SCAN, _DONE, _FAIL = b"strt", b"cut ", b"scan", b"done", b"fail"
 _CAND_FIELDS = 7          # u, v, area, colour, weak, moved, width
@@ -94,6 +96,10 @@ def serve(conn, path: str, shots: list[tuple[int, int, int]], width: int, height
 
     from pipeline.video_annotation.video_io import open_video
     cv2.setNumThreads(1)            # one core: the other is annotate's (its windows are too small to share out)
+    try:
+        os.nice(WORKER_NICE)        # annotate's own passes come first where the cores are busy: it waits on them
+    except OSError:
+        pass
     try:
         frames = iter(open_video(path))
         detector = CandidateDetector(width, height)
