@@ -135,7 +135,7 @@ STAGES = ("decode", "shots", "table", "ball 2D", "3D fit", "events", "players", 
           "other")
 
 
-def timed_annotate(video_path: Path, out: Path, n_frames: int, fps_decode: float, jobs: int = 2) -> tuple[float, float, dict]:
+def timed_annotate(video_path: Path, out: Path, n_frames: int, fps_decode: float, jobs: int = 1) -> tuple[float, float, dict]:
     """annotate.run on one clip with its stages timed (StageClock); prints the
     stage table and the memory over the run; (wall s, CPU s, figures)."""
     from pipeline.video_annotation import annotate, demonstrations, video_io
@@ -296,8 +296,8 @@ def main(argv=None) -> int:
                     help="with --ball-only: an annotate output folder whose shot*_cameras.csv gate the tracker "
                          "(as annotate does)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
-    ap.add_argument("--jobs", type=int, default=2, choices=(1, 2),
-                    help="annotate's processes (its --jobs: 2 scans the ball candidates in a worker process)")
+    ap.add_argument("--jobs", type=int, default=1, choices=(1, 2),
+                    help="annotate's processes (its --jobs; 2 scans the ball candidates in a worker process)")
     args = ap.parse_args(argv)
     if not args.video.is_file():
         print(f"skip: {args.video} is not here (the real clips stay outside the repository)")

@@ -46,6 +46,18 @@ def run(clip, bad_videos, tmp_path_factory):
     return code, out, json.loads((out / "summary.json").read_text())
 
 
+def test_the_scan_worker_gives_the_same_outputs(run, clip, tmp_path):
+    # --jobs 2: the ball candidates scanned in a second process (ball2d.scan_worker), shot by shot through the cut
+    _, out, _ = run
+    results, _ = annotate.run([clip.video], tmp_path, jobs=2)
+    assert results[0].scan_records > 0
+    names = sorted(p.name for p in (out / clip.video.stem).glob("shot*.csv"))
+    assert any(n.endswith("_track.csv") for n in names)
+    assert sorted(p.name for p in (tmp_path / clip.video.stem).glob("shot*.csv")) == names
+    for name in names:
+        assert (tmp_path / clip.video.stem / name).read_bytes() == (out / clip.video.stem / name).read_bytes(), name
+
+
 def test_end_to_end_outputs(run, clip):
     code, out, summary = run
     assert code == 1          # partial: demonstrations came through, two of the three videos were refused
@@ -162,7 +174,7 @@ def test_output_folders_are_safe_and_distinct(tmp_path, monkeypatch):
     # '...mp4' once wrote its CSVs into the parent of --out; two clip.mp4 shared one folder
     seen = []
 
-    def fake(path, out, corrections=None, folder=None, manual=None, jobs=2):
+    def fake(path, out, corrections=None, folder=None, manual=None, jobs=1):
         seen.append(folder)
         return annotate.VideoResult(path, "error", "stub", folder=folder)
     monkeypatch.setattr(annotate, "annotate_video", fake)

@@ -18,7 +18,7 @@ the downscaled frames at the hits for the review sheet.
           (``ball2d.gate``: candidates where a ball can be and as big as
           one there, tracks judged ballistic; a decode costs far less than
           tracking, see bench/bench_video_labels.py);
-          with --jobs 2 (the default) each frame's candidate scan, which
+          with --jobs 2 each frame's candidate scan, which
           needs only the frames, comes from ``ball2d.scan_worker``: a process
           started after pass 1 that decodes and scans the shots while this
           one calibrates their tables (the same records, so the same track;
@@ -176,13 +176,15 @@ def _shot_frames(it, shot, on_frame):
 # --------------------------------------------------------------------------
 # One video.
 def annotate_video(path, out: Path, corrections: list[dict] | None = None, folder: str | None = None,
-                   manual: dict[int, ManualTable] | None = None, jobs: int = 2) -> VideoResult:
+                   manual: dict[int, ManualTable] | None = None, jobs: int = 1) -> VideoResult:
     """One video; its shot CSVs go to ``out/<folder>`` (default: its stem, made safe).
     ``manual``: shot index -> a manual table calibration, which wins (held
     for the shot; the shot is annotated whatever the shot detector said).
     ``jobs``: 2 or more scans the ball candidates in a worker process while
-    the tables are calibrated here (``ball2d.scan_worker``; the same result);
-    1 does everything in this process."""
+    the tables are calibrated here (``ball2d.scan_worker``; the same result,
+    less CPU in this process, sooner only where a core is free: on a busy
+    machine the two processes compete); 1 (the default) does everything in
+    this process."""
     path = Path(path)
     manual = manual or {}
     folder = folder or safe_name(path.stem)
@@ -559,7 +561,7 @@ def _truth_for(path: Path):
 
 # --------------------------------------------------------------------------
 def run(videos: list[Path], out: Path, corrections_path: Path | None = None,
-        tables_dir: Path | None = None, jobs: int = 2) -> tuple[list[VideoResult], dict]:
+        tables_dir: Path | None = None, jobs: int = 1) -> tuple[list[VideoResult], dict]:
     """Annotate every video; write the artifact, review and summary. Returns
     (results, summary). tables_dir: manual table calibrations (manual_table);
     jobs: processes per video (annotate_video)."""
@@ -641,9 +643,9 @@ def main(argv=None) -> int:
                     help="folder of manual table calibrations, one per shot: <video stem>.shot<k>.camera.json "
                          "(a camera file) or <video stem>.shot<k>.corners.json (clicked keypoints); they win")
     ap.add_argument("--seed", type=int, default=0, help="seed of the built-in sample clip")
-    ap.add_argument("--jobs", type=int, default=2, choices=(1, 2),
+    ap.add_argument("--jobs", type=int, default=1, choices=(1, 2),
                     help="processes per video: 2 scans the ball candidates in a second process beside the "
-                         "table pass (the same result, sooner on two cores); 1: one process")
+                         "table pass (the same result; sooner only where a core is free); 1 (default): one")
     ap.add_argument("-v", "--verbose", action="count", default=0)
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
