@@ -18,7 +18,8 @@ the downscaled frames at the hits for the review sheet.
           (``ball2d.gate``: candidates where a ball can be and as big as
           one there, tracks judged ballistic; a decode costs far less than
           tracking, see bench/bench_video_labels.py);
-          with --jobs 2 each frame's candidate scan, which
+          with --jobs 2 (not the default: on a busy machine the two
+          processes compete) each frame's candidate scan, which
           needs only the frames, comes from ``ball2d.scan_worker``: a process
           started after pass 1 that decodes and scans the shots while this
           one calibrates their tables (the same records, so the same track;
