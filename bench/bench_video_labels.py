@@ -8,7 +8,15 @@ existing annotate output for the clip there is scored as it is, without a
 rerun, unless --rerun) and prints, with how each was measured:
 - the raw limit: the clip's decode rate alone (frames/s, one pass of
   video_io), beside annotate's own rate (the clip's frames over annotate's
-  wall time; both on this machine in this run);
+  wall time; both on this machine in this run), annotate's CPU seconds (its
+  process, all threads, and the ball scan worker's with --jobs 2), the load
+  average before and after;
+- annotate by stage (StageClock): exclusive wall and CPU seconds and frames/s
+  of decode, shots, table, ball 2D, 3D fit, events, players, strokes and
+  writing (annotate's stage functions and the reader's frame generator
+  wrapped; a stage's time less the stages it calls), and the resident memory
+  sampled every 20 ms over the run (peak; at 0/25/50/75/100 % of it: flat
+  when nothing grows with the clip);
 - table: the share of the main-view frames with a camera (shot*_cameras.csv
   over the frames of the shots summary.json calls main), and the reprojection
   error at the labelled corners and net posts (video_labels.score_tables);
@@ -28,8 +36,11 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
+import inspect
 import json
 import math
+import os
 import sys
 import tempfile
 import time
@@ -43,6 +54,146 @@ from core.cli import InputError, run_main  # noqa: E402
 from pipeline.video_annotation import video_labels  # noqa: E402
 from pipeline.video_annotation.camera import read_cameras_csv  # noqa: E402
 from pipeline.video_annotation.video_io import open_video  # noqa: E402
+
+
+class StageClock:
+    """Exclusive wall and CPU seconds per annotate stage (a stage's time less
+    the time of the stages it calls: the decode inside a pass is the decode's),
+    measured by wrapping annotate's stage functions and the video reader's
+    frame generator; and the process's resident memory, sampled every
+    RSS_EVERY_S s on a thread (``rss``: (seconds since start, bytes))."""
+
+    RSS_EVERY_S = 0.02
+
+    def __init__(self):
+        self.wall, self.cpu, self.calls = {}, {}, {}
+        self._stack = []            # [name, wall0, cpu0, child wall, child cpu]
+        self.rss: list[tuple[float, int]] = []
+        self._stop = None
+
+    def enter(self, name):
+        self._stack.append([name, time.perf_counter(), time.process_time(), 0.0, 0.0])
+
+    def leave(self):
+        name, w0, c0, cw, cc = self._stack.pop()
+        w, c = time.perf_counter() - w0, time.process_time() - c0
+        self.wall[name] = self.wall.get(name, 0.0) + w - cw
+        self.cpu[name] = self.cpu.get(name, 0.0) + c - cc
+        self.calls[name] = self.calls.get(name, 0) + 1
+        if self._stack:
+            self._stack[-1][3] += w
+            self._stack[-1][4] += c
+
+    def wrap(self, name, fn):
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            self.enter(name)
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.leave()
+        return timed
+
+    def wrap_frames(self, name, gen_fn):
+        """A generator function whose every step (a frame's decode) is timed as ``name``."""
+        clock = self
+
+        def timed(*args, **kwargs):
+            gen = gen_fn(*args, **kwargs)
+            while True:
+                clock.enter(name)
+                try:
+                    item = next(gen)
+                except StopIteration:
+                    return
+                finally:
+                    clock.leave()
+                yield item
+        return timed
+
+    def start_rss(self):
+        import threading
+        page = os.sysconf("SC_PAGE_SIZE")
+        t0 = time.perf_counter()
+        self._stop = threading.Event()
+
+        def sample():
+            while not self._stop.is_set():
+                with open("/proc/self/statm") as fh:
+                    self.rss.append((time.perf_counter() - t0, int(fh.read().split()[1]) * page))
+                self._stop.wait(self.RSS_EVERY_S)
+        self._thread = threading.Thread(target=sample, daemon=True)
+        self._thread.start()
+
+    def stop_rss(self):
+        if self._stop is not None:
+            self._stop.set()
+            self._thread.join()
+
+
+STAGES = ("decode", "shots", "table", "ball 2D", "3D fit", "events", "players", "strokes", "writing",
+          "other")
+
+
+def timed_annotate(video_path: Path, out: Path, n_frames: int, fps_decode: float, jobs: int = 1) -> tuple[float, float, dict]:
+    """annotate.run on one clip with its stages timed (StageClock); prints the
+    stage table and the memory over the run; (wall s, CPU s, figures)."""
+    from pipeline.video_annotation import annotate, demonstrations, video_io
+    from pipeline.video_annotation.ball2d.tracker import BallTracker
+    from pipeline.video_annotation.players import PlayerFinder
+    clock = StageClock()
+    patches = [(annotate, "detect_shots", "shots"), (annotate, "calibrate_shot", "table"),
+               (BallTracker, "update", "ball 2D"), (annotate, "reconstruct_ball_3d", "3D fit"),
+               (annotate, "hits_2d", "events"), (annotate, "find_events", "events"),
+               (annotate, "_players_pass", "players"), (PlayerFinder, "blobs", "players"),
+               (annotate, "_strokes", "strokes"), (annotate, "atomic_write_bytes", "writing"),
+               (annotate, "write_review_sheets", "writing"), (demonstrations, "save", "writing"),
+               (annotate, "run", "other")]
+    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in patches]
+    saved.append((video_io.VideoReader, "_frames", video_io.VideoReader._frames))
+    for owner, name, stage in patches:
+        setattr(owner, name, clock.wrap(stage, getattr(owner, name)))
+    video_io.VideoReader._frames = clock.wrap_frames("decode", video_io.VideoReader._frames)
+    import resource
+    load0 = os.getloadavg()
+    clock.start_rss()
+    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start, cpu0 = time.perf_counter(), time.process_time()
+    try:
+        if "jobs" in inspect.signature(annotate.run).parameters:
+            annotate.run([video_path], out, jobs=jobs)
+        else:                                        # an older annotate (one process): timed the same way
+            jobs = 1
+            annotate.run([video_path], out)
+    finally:
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
+        children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        worker_cpu = (children1.ru_utime + children1.ru_stime) - (children0.ru_utime + children0.ru_stime)
+        clock.stop_rss()
+        for owner, name, fn in saved:
+            setattr(owner, name, fn)
+    load1 = os.getloadavg()
+    print(f"annotate (jobs {jobs}): {wall:.1f} s wall, {cpu:.1f} s CPU here + {worker_cpu:.1f} s in the ball scan "
+          f"worker -> {n_frames / wall:.2f} frames/s wall, {n_frames / (cpu + worker_cpu):.2f} per CPU second "
+          f"(target 25 wall; {n_frames / wall / fps_decode:.3f} of the decode rate); load average before / after "
+          f"{load0[0]:.2f} / {load1[0]:.2f} on {os.cpu_count()} cores")
+    print("annotate by stage (exclusive: a stage less the stages it calls; frames/s: the clip's frames over the "
+          "stage's time, beside the decode alone above):")
+    for stage in STAGES:
+        if stage in clock.wall:
+            w, c = clock.wall[stage], clock.cpu[stage]
+            print(f"  {stage:8s} {w:6.2f} s wall {c:6.2f} s CPU  {n_frames / max(w, 1e-9):8.1f} frames/s wall  "
+                  f"({clock.calls[stage]} calls)")
+    rss = np.array([r for _, r in clock.rss], float) / 2 ** 20
+    quarter = [float(rss[min(len(rss) - 1, int(q * len(rss)))]) for q in (0.0, 0.25, 0.5, 0.75)] + [float(rss[-1])]
+    print(f"memory (resident, sampled every {1000 * clock.RSS_EVERY_S:.0f} ms over annotate, {len(rss)} samples): "
+          f"peak {rss.max():.0f} MiB; at 0 / 25 / 50 / 75 / 100 % of the run "
+          + " / ".join(f"{q:.0f}" for q in quarter) + " MiB")
+    figures = {"jobs": jobs, "wall_s": wall, "cpu_s": cpu, "worker_cpu_s": worker_cpu, "load_before": load0[0], "load_after": load1[0],
+               "stages": {k: {"wall_s": clock.wall[k], "cpu_s": clock.cpu[k], "calls": clock.calls[k]}
+                          for k in clock.wall},
+               "rss_peak_mib": float(rss.max()), "rss_quarters_mib": quarter}
+    return wall, cpu, figures
 
 
 def decode_rate(video) -> tuple[int, float]:
@@ -145,6 +296,8 @@ def main(argv=None) -> int:
                     help="with --ball-only: an annotate output folder whose shot*_cameras.csv gate the tracker "
                          "(as annotate does)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
+    ap.add_argument("--jobs", type=int, default=1, choices=(1, 2),
+                    help="annotate's processes (its --jobs; 2 scans the ball candidates in a worker process)")
     args = ap.parse_args(argv)
     if not args.video.is_file():
         print(f"skip: {args.video} is not here (the real clips stay outside the repository)")
@@ -165,20 +318,15 @@ def main(argv=None) -> int:
         tmp = tempfile.TemporaryDirectory(prefix="bench_video_labels_")
         out = Path(tmp.name)
     have = (out / "summary.json").is_file() and not args.rerun
-    annotate_fps = None
+    annotate_fps, timing = None, None
     if have:
         try:
             read_outputs(out, args.video, video.width, video.height)
         except InputError:
             have = False
     if not have:
-        from pipeline.video_annotation.annotate import run
-        start, cpu0 = time.perf_counter(), time.process_time()
-        run([args.video], out)
-        wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
+        wall, cpu, timing = timed_annotate(args.video, out, n_decoded, fps_decode, args.jobs)
         annotate_fps = n_decoded / wall
-        print(f"annotate: {wall:.1f} s wall, {cpu:.1f} s CPU -> {annotate_fps:.2f} frames/s "
-              f"(target 25; {annotate_fps / fps_decode:.3f} of the decode rate)")
     else:
         print(f"annotate: scored the existing output in {out} (no rerun, no timing)")
     res = read_outputs(out, args.video, video.width, video.height)
@@ -206,7 +354,7 @@ def main(argv=None) -> int:
     print(f"strokes: {entry['strokes']} found, hit frames {[int(s['frame']) for s in strokes]}; "
           f"demonstrations with a landing point: {entry['demonstrations']} "
           f"(target: at least half the strokes); status {entry['status']} {entry.get('message') or ''}".rstrip())
-    figures = {"clip": args.video.name, "decode_fps": fps_decode, "annotate_fps": annotate_fps,
+    figures = {"clip": args.video.name, "decode_fps": fps_decode, "annotate_fps": annotate_fps, "timing": timing,
                "tables": tables, "ball": ball, "strokes": int(entry["strokes"]),
                "hit_frames": [int(s["frame"]) for s in strokes], "demonstrations": int(entry["demonstrations"]),
                "strokes_with_label": len(with_land)}

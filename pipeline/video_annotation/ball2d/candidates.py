@@ -154,7 +154,7 @@ def _object(win: np.ndarray, moved=None):
     line or in front of a white shirt joins them in brightness but not in
     motion."""
     border = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
-    level = float(np.median(border))
+    level = _median(border)
     peak = float(win.max())
     if peak - level < DIFF_THRESH:
         return None
@@ -173,15 +173,40 @@ def _object(win: np.ndarray, moved=None):
     return np.where(found, win - level, 0.0), found, weak
 
 
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a 1-D float32 array, the same value, without its overhead
+    (it runs for every candidate window)."""
+    n = len(x)
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return float((part[k - 1] + part[k]) / np.float32(2))
+
+
 def _patch(win, bright):
     """The bright patch (bool mask) holding the window's peak, None if it reaches
-    the border or is smaller than MIN_PATCH px (a speck: a paddle's marking, noise)."""
-    _, lab = cv2.connectedComponents(bright, connectivity=8)
-    bright = lab == lab.flat[int(np.argmax(win))]
-    edge = np.concatenate([bright[0], bright[-1], bright[1:-1, 0], bright[1:-1, -1]])
-    if edge.mean() > MAX_EDGE_FRACTION or np.count_nonzero(bright) < MIN_PATCH:
+    the border or is smaller than MIN_PATCH px (a speck: a paddle's marking, noise).
+    The 8-connected component of the peak by a flood fill from it (a connected-
+    components labelling of every tiny window cost more than the rest of the test)."""
+    peak = int(np.argmax(win))
+    y, x = divmod(peak, win.shape[1])
+    if not bright[y, x]:                        # the peak outside the bright pixels: the labelling's background
+        patch = bright == 0
+    else:
+        filled = bright.copy()
+        area, _, _, (rx, ry, rw, rh) = cv2.floodFill(filled, None, (x, y), 2, 0, 0, 8)
+        if area < MIN_PATCH:
+            return None
+        if MAX_EDGE_FRACTION <= 0.0 and (rx == 0 or ry == 0 or rx + rw == win.shape[1] or ry + rh == win.shape[0]):
+            return None                         # on the border at all (the bounding box says so at once)
+        patch = filled == 2
+        if MAX_EDGE_FRACTION <= 0.0:
+            return patch
+    edge = np.concatenate([patch[0], patch[-1], patch[1:-1, 0], patch[1:-1, -1]])
+    if edge.mean() > MAX_EDGE_FRACTION or np.count_nonzero(patch) < MIN_PATCH:
         return None
-    return bright
+    return patch
 
 
 def _change_colour(now: np.ndarray, before: np.ndarray) -> np.ndarray:
@@ -265,6 +290,28 @@ class Scan:
     grey: np.ndarray          # and in grey
 
 
+@dataclasses.dataclass
+class ScanRecord:
+    """What ``CandidateDetector.scan`` found in one frame, without the frames
+    (small enough to pass between processes, ``scan_worker``): a shot cut,
+    or the candidates, the motion mask, the image motions that shift the past
+    frames onto this one and whether the frame was compared shifted."""
+
+    cut: bool
+    candidates: list[Candidate] = dataclasses.field(default_factory=list)
+    moving: np.ndarray | None = None          # uint8 motion mask at 1 / ds of the size (0 / 255)
+    shifts: tuple = (None, None)              # the oldest and newest past frames' image motion (2 x 3) or None
+    motion: np.ndarray | None = None          # the image motion since the frame before (flow_at), or None
+    panning: bool = False
+
+    @classmethod
+    def of(cls, detector: CandidateDetector, scan: Scan | None) -> ScanRecord:
+        """The record of ``detector``'s last ``scan`` (None: a cut)."""
+        if scan is None:
+            return cls(True)
+        return cls(False, list(scan.candidates), scan.moving, detector._shifts, detector._motion, detector._panning)
+
+
 class CandidateDetector:
     """Per-frame ball candidates (see the module doc). Keeps the last LAGS[-1]
     frames at reduced size (the motion and colour-change masks compare with them)."""
@@ -283,6 +330,7 @@ class CandidateDetector:
         self._grey: list[np.ndarray] = []           # the last LAGS[-1] grey frames (reduced size)
         self._small: list[np.ndarray] = []          # and in colour
         self._aligned: tuple[np.ndarray, np.ndarray] | None = None   # the past colour frames shifted onto the last scanned
+        self._shifts: tuple = (None, None)          # and the image motions that shift them (None: as they are)
         self._motion: np.ndarray | None = None     # the last scan's image motion from the frame before (2 x 3, reduced px)
         self._panning = False                       # and whether the frame was compared shifted
         self._window = None
@@ -368,6 +416,27 @@ class CandidateDetector:
         self._grey = (self._grey + [scan.grey])[-LAGS[-1]:]
         self._small = (self._small + [scan.small])[-LAGS[-1]:]
 
+    def aligned(self) -> tuple[np.ndarray, np.ndarray]:
+        """The past colour frames (oldest, newest) shifted onto the last scanned
+        one: made here when the scan came from a record (``adopt``), and only
+        when asked for (the faint search needs them in some frames)."""
+        if self._aligned is None:
+            two, one = self._shifts
+            self._aligned = (self._moved(self._small[0], two), self._moved(self._small[-1], one))
+        return self._aligned
+
+    def adopt(self, record: ScanRecord, small: np.ndarray) -> Scan | None:
+        """This frame's scan as another detector over the same frames made it
+        (``ScanRecord``, see ``scan_worker``): its candidates and motion
+        mask, and this detector's state as ``scan`` would leave it, so the
+        faint search and the next frames (scanned here or adopted) go on
+        alike. None at a shot cut, as ``scan``."""
+        if record.cut:
+            return None
+        self._motion, self._panning = record.motion, record.panning
+        self._shifts, self._aligned = record.shifts, None
+        return Scan(list(record.candidates), record.moving, small, cv2.cvtColor(small, cv2.COLOR_BGR2GRAY))
+
     def scan(self, frame: np.ndarray, small: np.ndarray) -> Scan | None:
         """The candidates found by motion and colour in this frame (full size, and
         ``small``: reduced); None at a shot cut. The motion and colour masks are computed at 1 / self.ds of
@@ -380,7 +449,7 @@ class CandidateDetector:
             return None
         # saturating subtraction: only what became brighter than both frames before counts
         moving = cv2.min(cv2.subtract(sgrey, self._grey[i1]), cv2.subtract(sgrey, self._grey[i2]))
-        self._motion, self._panning = None, False
+        self._motion, self._panning, self._shifts = None, False, (None, None)
         two, one = self._small[0], self._small[-1]
         busy = cv2.connectedComponents((moving > DIFF_THRESH).astype(np.uint8))[0] - 1
         textured = busy >= self.busy_blobs * sgrey.size / (640 * 360)
@@ -400,7 +469,8 @@ class CandidateDetector:
                 g2 = cv2.dilate(self._moved(self._grey[i2], d2), near)
                 moving = cv2.min(moving, cv2.min(cv2.subtract(sgrey, g1), cv2.subtract(sgrey, g2)))
                 shift_of = {len(self._grey) + i1: d1, len(self._grey) + i2: d2}   # past frame's index -> motion
-                two, one = self._moved(two, shift_of[0]), self._moved(one, shift_of[len(self._small) - 1])
+                self._shifts = (shift_of[0], shift_of[len(self._small) - 1])
+                two, one = self._moved(two, self._shifts[0]), self._moved(one, self._shifts[1])
         self._aligned = (two, one)
         _, mask = cv2.threshold(moving, DIFF_THRESH, 255, cv2.THRESH_BINARY)
         hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
@@ -429,10 +499,11 @@ class CandidateDetector:
             # passing ball changes a pixel (a blurred streak keeps little colour)
             sx, sy, sw, sh = stats[k, :4]
             mov = moving[sy:sy + sh, sx:sx + sw] > 0
-            if not mov.any():
+            n_mov = np.count_nonzero(mov)
+            if not n_mov:
                 continue
-            chg = float(np.mean(changed[sy:sy + sh, sx:sx + sw][mov] > 0))
-            if max(chg, float(np.mean(strict[sy:sy + sh, sx:sx + sw][mov] > 0))) < 0.5 * MIN_COLOUR:
+            chg = np.count_nonzero(changed[sy:sy + sh, sx:sx + sw][mov]) / n_mov     # shares (np.mean's value)
+            if max(chg, np.count_nonzero(strict[sy:sy + sh, sx:sx + sw][mov]) / n_mov) < 0.5 * MIN_COLOUR:
                 continue                                 # cheap test first: most player blobs stop here
             x, y, w, h, a = stats[k] * ds
             found = self._centre(frame, x, y, w, h, moving)
@@ -442,14 +513,15 @@ class CandidateDetector:
             # the change test on the object itself: a player's part moving over
             # the floor changes pixels the orange way too, its highlight does not
             ys, xs = np.nonzero(bright)
-            chg = float(np.mean(changed[(ys + sl[0].start) // ds, (xs + sl[1].start) // ds] > 0))
+            at = ((ys + sl[0].start) // ds, (xs + sl[1].start) // ds)
+            chg = np.count_nonzero(changed[at]) / len(ys)
             colour = max(self._colour(frame[sl], bright), chg)
             if colour < MIN_COLOUR:
                 continue
             if self.table_mask is not None and not self.table_mask[min(int(round(v)), self.height - 1),
                                                                    min(int(round(u)), self.width - 1)]:
                 continue
-            share = float(np.mean(moving[(ys + sl[0].start) // ds, (xs + sl[1].start) // ds] > 0))
+            share = np.count_nonzero(moving[at]) / len(ys)
             if self._panning and share < MIN_MOVED:
                 continue                         # a sliver of a still thing's edge, left by the pan
             out.append(Candidate(u, v, int(a), colour, weak, moved=share, width=patch_width(bright)))
@@ -472,13 +544,17 @@ class CandidateDetector:
         if x1 <= x0 or y1 <= y0:
             return []
         box = (slice(y0, y1), slice(x0, x1))
-        two, one = self._aligned if self._aligned is not None else (self._small[0], self._small[-1])
+        two, one = self.aligned()
         now, two, one = small[box], two[box], one[box]
         # an orange streak over the floor raises red but hardly the grey level (under the motion
         # mask): the orange change since both earlier frames marks it
         white[box] = (_white_change(now, two) & moving[box]) | (_change_colour(now, two) & _change_colour(now, one))
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(white, np.ones((3, 3), np.uint8)),
-                                                            connectivity=8)
+        # labelled in the box grown by the dilation's pixel only (speed): ``white`` is empty outside the box
+        gy0, gx0, gy1, gx1 = max(0, y0 - 1), max(0, x0 - 1), min(hs, y1 + 1), min(ws, x1 + 1)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(white[gy0:gy1, gx0:gx1],
+                                                                       np.ones((3, 3), np.uint8)), connectivity=8)
+        stats[:, 0] += gx0
+        stats[:, 1] += gy0
         out = []
         for k in range(1, n):
             x, y, w, h, a = stats[k] * ds
@@ -487,14 +563,14 @@ class CandidateDetector:
             if not any(math.hypot(x + w / 2 - u, y + h / 2 - v) <= r for u, v, r in near):
                 continue
             sx, sy, sw, sh = stats[k, :4]                # cheap first: the blob itself must be a streak
-            if _streak_axis(lab[sy:sy + sh, sx:sx + sw] == k)[1] < FAINT_ELONG:
+            if _streak_axis(lab[sy - gy0:sy - gy0 + sh, sx - gx0:sx - gx0 + sw] == k)[1] < FAINT_ELONG:
                 continue
             found = self._centre(frame, x, y, w, h, moving)
             if found is None or found[4]:
                 continue
             u, v, sl, bright, _ = found
             ys, xs = np.nonzero(bright)
-            colour = float(np.mean(white[(ys + sl[0].start) // ds, (xs + sl[1].start) // ds] > 0))
+            colour = np.count_nonzero(white[(ys + sl[0].start) // ds, (xs + sl[1].start) // ds]) / len(ys)
             axis, elong = _streak_axis(bright)
             if colour >= TRACK_COLOUR and elong >= FAINT_ELONG:
                 out.append(Candidate(u, v, int(a), colour, False, True, tuple(axis), elong,
@@ -524,7 +600,8 @@ class CandidateDetector:
             return None
         wgt, bright, weak = found
         tot = wgt.sum()
-        ys, xs = np.mgrid[y0:y1, x0:x1]
+        xs = np.broadcast_to(np.arange(x0, x1), wgt.shape)       # np.mgrid's, without building it
+        ys = np.broadcast_to(np.arange(y0, y1)[:, None], wgt.shape)
         return float((wgt * xs).sum() / tot), float((wgt * ys).sum() / tot), sl, bright, weak
 
     @staticmethod
