@@ -1,8 +1,5 @@
-// The 3D world drawn from the server's description: one bone per MuJoCo body, every
-// geom but the ball's merged into one skinned mesh (each vertex bound to its body), so
-// the whole world is one draw call: with a software GL (SwiftShader, no GPU) each draw
-// call costs about a millisecond of CPU, the pixels and triangles much less. Every
-// frame only moves the bones (poses come from the server).
+// The 3D world drawn from the server's description: one group per MuJoCo body,
+// the geoms inside it; every frame only moves the groups (poses come from the server).
 import * as THREE from "three";
 import { OrbitControls } from "three/orbit";
 
@@ -30,37 +27,6 @@ function geometryOf(geom) {
   return g;
 }
 
-// One geometry from many: positions and normals in their body's frame, a colour
-// (with alpha) per vertex, every vertex bound to its body's bone with weight 1.
-function mergeParts(parts) {
-  let vertices = 0, indices = 0;
-  for (const { geometry } of parts) { vertices += geometry.attributes.position.count; indices += geometry.index.count; }
-  const position = new Float32Array(3 * vertices), normal = new Float32Array(3 * vertices);
-  const color = new Float32Array(4 * vertices), skinIndex = new Uint16Array(4 * vertices);
-  const skinWeight = new Float32Array(4 * vertices), index = new Uint32Array(indices);
-  let v = 0, k = 0;
-  for (const { geometry, rgba, body } of parts) {
-    const n = geometry.attributes.position.count;
-    position.set(geometry.attributes.position.array, 3 * v);
-    normal.set(geometry.attributes.normal.array, 3 * v);
-    for (let i = 0; i < n; i++) {
-      color.set(rgba, 4 * (v + i));
-      skinIndex[4 * (v + i)] = body;
-      skinWeight[4 * (v + i)] = 1;
-    }
-    for (const i of geometry.index.array) index[k++] = i + v;
-    v += n;
-  }
-  const merged = new THREE.BufferGeometry();
-  merged.setAttribute("position", new THREE.BufferAttribute(position, 3));
-  merged.setAttribute("normal", new THREE.BufferAttribute(normal, 3));
-  merged.setAttribute("color", new THREE.BufferAttribute(color, 4));
-  merged.setAttribute("skinIndex", new THREE.BufferAttribute(skinIndex, 4));
-  merged.setAttribute("skinWeight", new THREE.BufferAttribute(skinWeight, 4));
-  merged.setIndex(new THREE.BufferAttribute(index, 1));
-  return merged;
-}
-
 function setPose(object, a, i) {   // a[i..i+7] = x y z qw qx qy qz
   object.position.set(a[i], a[i + 1], a[i + 2]);
   object.quaternion.set(a[i + 4], a[i + 5], a[i + 6], a[i + 3]);
@@ -81,31 +47,16 @@ export class World {
     const sun = new THREE.DirectionalLight(0xffffff, 1.6);
     sun.position.set(1, -2, 4);
     this.scene.add(sun);
-    this.bodies = doc.bodies.map(() => { const bone = new THREE.Bone(); this.scene.add(bone); return bone; });
-    const opaque = [], clear = [];
+    this.bodies = doc.bodies.map(() => { const g = new THREE.Group(); this.scene.add(g); return g; });
     for (const geom of doc.geoms) {
       const geometry = geometryOf(geom);
       if (!geometry) continue;
-      const place = new THREE.Object3D();
-      setPose(place, [...geom.pos, ...geom.quat], 0);
-      place.updateMatrix();
-      geometry.applyMatrix4(place.matrix);
       const [r, g, b, alpha] = geom.rgba;
-      if (geom.body === doc.ball_body) {   // the ball stays its own mesh: it is shown and hidden alone
-        this.bodies[geom.body].add(new THREE.Mesh(geometry, new THREE.MeshLambertMaterial({ color: new THREE.Color(r, g, b) })));
-      } else (alpha < 1 ? clear : opaque).push({ geometry, rgba: geom.rgba, body: geom.body });
+      const material = new THREE.MeshLambertMaterial({ color: new THREE.Color(r, g, b), transparent: alpha < 1, opacity: alpha });
+      const mesh = new THREE.Mesh(geometry, material);
+      setPose(mesh, [...geom.pos, ...geom.quat], 0);
+      this.bodies[geom.body].add(mesh);
     }
-    // bones in the scene, bound where they stand now (at the origin): a bone's world
-    // matrix is then its body's pose, and a vertex's body-frame position goes through it
-    const skeleton = new THREE.Skeleton(this.bodies, this.bodies.map(() => new THREE.Matrix4()));
-    this.meshes = [[opaque, false], [clear, true]].filter(([parts]) => parts.length).map(([parts, transparent]) => {
-      const mesh = new THREE.SkinnedMesh(mergeParts(parts),
-                                         new THREE.MeshLambertMaterial({ vertexColors: true, transparent }));
-      mesh.bind(skeleton, new THREE.Matrix4());
-      mesh.frustumCulled = false;   // its bounds are the bind pose's, not where the bones took it
-      this.scene.add(mesh);
-      return mesh;
-    });
     this.ball = this.bodies[doc.ball_body];
     this.trailPoints = new Float32Array(TRAIL * 3);
     const trailGeometry = new THREE.BufferGeometry();
@@ -151,12 +102,9 @@ export class World {
     this.trail.geometry.attributes.position.needsUpdate = true;
   }
 
-  // a body's vertices are in the merged mesh: hiding it collapses its bone to a point
-  setBodyVisible(i, visible) { this.bodies[i].scale.setScalar(visible ? 1 : 0); }
+  showOpponent(visible) { for (const i of this.opponentBodies) this.bodies[i].visible = visible; }
 
-  showOpponent(visible) { for (const i of this.opponentBodies) this.setBodyVisible(i, visible); }
-
-  showPlayers(visible) { for (const i of this.playerBodies) this.setBodyVisible(i, visible); }
+  showPlayers(visible) { for (const i of this.playerBodies) this.bodies[i].visible = visible; }
 
   // A capture's joints or markers: count points, bones as [child, parent] index pairs.
   setMarkers(count, bones, size = 0.04) {
