@@ -15,7 +15,9 @@ Page (headless Chromium over DevTools, WebGL on SwiftShader, 960x540; the server
 ``python -m viewer`` in its own process): ready time (navigation start to the world
 drawn and the artifact list filled) beside a bare page that only loads three.js and
 draws an empty frame; the replay frame rate of a 1-minute recorded match beside the
-bare page's frame rate (the browser's own ceiling); input to paddle latency (a
+bare page's frame rate (the browser's own ceiling), and the CPU ms of all of the
+browser's processes per drawn frame beside the bare page's (frame rates stop at the
+display's 60 Hz, the CPU per frame does not); input to paddle latency (a
 pointer event's timestamp to the first frame drawn after the server's answer), with
 the answer's round trip and the frame interval. Each page figure is the median of
 --rounds fresh pages. On a shared machine other processes slow every figure: read
@@ -101,13 +103,39 @@ def bench_live(steps: int, skills, agent: str = "still") -> tuple[live.LiveSessi
                                               for a, b in zip(session.frames, session.frames[1:])))}
 
 
+def browser_cpu_seconds(browser: Browser) -> float:
+    """CPU seconds so far of every process of this Chromium (renderer, GPU: SwiftShader,
+    compositor), found by its own profile folder on their command lines (Linux /proc)."""
+    found = subprocess.run(["pgrep", "-f", str(browser.profile)], capture_output=True, text=True).stdout.split()
+    total = 0.0
+    for pid in found:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue    # a helper process that has just ended
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
+
+
+def cpu_per_frame(browser: Browser, frames_expression: str, seconds: float = 2.0) -> float:
+    """The browser's CPU ms per drawn frame over a few seconds: unlike the frame rate it
+    does not stop at the display's 60 Hz, and two cores give 33 ms per frame at 60."""
+    cpu, frames = browser_cpu_seconds(browser), browser.evaluate(frames_expression)
+    time.sleep(seconds)
+    cpu, frames = browser_cpu_seconds(browser) - cpu, browser.evaluate(frames_expression) - frames
+    return 1e3 * cpu / max(1, frames)
+
+
 def page_figures(address: str, rounds: int, figures: Path | None, scale: str = "auto") -> dict:
-    out = {k: [] for k in ("ready_ms", "bare_ready_ms", "replay_fps", "render_ms", "pixel_ratio", "draw_calls", "bare_fps", "latency_ms", "ack_ms", "frame_ms")}
+    out = {k: [] for k in ("ready_ms", "bare_ready_ms", "replay_fps", "render_ms", "pixel_ratio", "draw_calls",
+                           "browser_cpu_ms_per_frame", "bare_fps", "bare_cpu_ms_per_frame", "latency_ms", "ack_ms",
+                           "frame_ms")}
     for r in range(rounds):
         with Browser() as bare:
             bare.open(address + "static/bare.html")
             out["bare_ready_ms"].append(bare.wait_for("window.readyMs"))
-            time.sleep(2.5)
+            time.sleep(1.0)
+            out["bare_cpu_ms_per_frame"].append(cpu_per_frame(bare, "window.framesDrawn"))
             out["bare_fps"].append(bare.evaluate("window.fps"))
         with Browser() as page:
             page.open(address + ("" if scale == "auto" else f"?scale={scale}"))
@@ -121,6 +149,7 @@ def page_figures(address: str, rounds: int, figures: Path | None, scale: str = "
             out["render_ms"].append(page.evaluate("window.viewer.stats.renderMs"))
             out["pixel_ratio"].append(page.evaluate("window.viewer.world.renderer.getPixelRatio()"))
             out["draw_calls"].append(page.evaluate("window.viewer.world.renderer.info.render.calls"))
+            out["browser_cpu_ms_per_frame"].append(cpu_per_frame(page, "window.viewer.stats.frames"))
             if figures and r == 0:
                 page.screenshot(figures / "viewer_replay.png")
                 page.evaluate("window.viewer.openArtifact(0).then(() => true)")

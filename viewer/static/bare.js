@@ -13,6 +13,7 @@ function draw(now) {
   renderer.render(scene, camera);
   if (window.readyMs === undefined) { window.readyMs = performance.now(); windowStart = now; }
   frames += 1;
+  window.framesDrawn = (window.framesDrawn || 0) + 1;   // all frames drawn (the bench's CPU per frame)
   if (now - windowStart >= 1000) { window.fps = frames * 1000 / (now - windowStart); frames = 0; windowStart = now; }
   requestAnimationFrame(draw);
 }
