@@ -49,10 +49,14 @@ class Browser:
         self.profile = Path(tempfile.mkdtemp(prefix="tt-viewer-chromium-"))
         self.ids = itertools.count(1)
         self.console: list[str] = []
+        # WebGL on SwiftShader (no GPU here), the page composited in software, as Chromium
+        # does by itself on a machine without a GPU: compositing through SwiftShader too
+        # cost twice the CPU per frame (bench_viewer: the bare page 14 -> 6 ms)
         self.process = subprocess.Popen(
             [self.executable, "--headless=new", "--no-sandbox", "--remote-debugging-port=0",
              f"--user-data-dir={self.profile}", f"--window-size={width},{height}", "--no-first-run",
              "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
+             "--disable-gpu-compositing",
              "--disable-background-timer-throttling", "--disable-renderer-backgrounding", *flags, "about:blank"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
