@@ -11,6 +11,9 @@ reach      per ball, when the plan freezes (0.15 s before the contact), the padd
            reach map's stored posture polished); "reachable" = under 3 cm. Paddle hits among reachable and unreachable balls.
 tracking   the paddle's distance to the planned contact at the control step closest
            to the contact time (balls whose plan held to the contact).
+hits       a paddle touch while the point is open (the referee has not decided it): a ball
+           that bounced twice on the agent's half and is swung at afterwards is no hit
+           (printed beside, as touched late); legal returns as the referee rules them.
 misses     each ball not hit, by its contact at the frozen plan: none planned (no contact
            in front of the body after the bounce), out of reach to the left or right
            of the pelvis (residual over 3 cm), or in reach (the swing missed it); with the
@@ -71,6 +74,7 @@ def main(argv=None) -> int:
     env.set_targets(0, targets)
     command, target = torch.full((n,), SKILLS.index(args.skill)), torch.as_tensor(targets, dtype=torch.float32)
     hit, returned = np.zeros(n, bool), np.zeros(n, bool)
+    late = np.zeros(n, bool)     # touched only after the point was decided (not a hit)
     residual, tracking = np.full(n, np.nan), np.full(n, np.nan)
     frozen = np.full((n, 3), np.nan)             # the contact at the frozen plan, pelvis frame
     first_lead = np.full(n, np.nan)              # s from the first plan to its contact
@@ -90,6 +94,7 @@ def main(argv=None) -> int:
             posture = ctrl.contact_posture(i, state["pos"][i, 0], rot)
             residual[i] = np.linalg.norm(ctrl.ik.paddle_pose(posture)[0] - contact)
         t = time.perf_counter()
+        open_point = ~env.referee.done
         action = ctrl.act(env.observe()[0], command, target)
         step_s += time.perf_counter() - t
         result = env.step(action)
@@ -102,14 +107,18 @@ def main(argv=None) -> int:
         slide = np.maximum(slide, np.linalg.norm(after["pos"][:, feet, :2] - feet_start[:, :, :2], axis=2).max(1))
         lowest = np.minimum(lowest, after["pos"][:, 0, 2] - scene.FLOOR_Z)
         stepped |= ctrl.step_state > 0
-        hit |= result.events["paddle"].numpy() == AGENT
+        touched = result.events["paddle"].numpy() == AGENT
+        hit |= touched & open_point
+        late |= touched & ~open_point & ~hit
         ref = env.referee
         returned |= (ref.striker == AGENT) & (ref.phase == BOUNCED) & (ref.winner != OPP)
     reach = residual < REACHED
     print(f"{args.skill}, {n} random launches (seed {args.seed}), full physics, 30 Hz control, "
           f"footwork {'off' if args.no_footwork else 'on'}, side steps "
           f"{'beyond ' + str(args.step_reach) + ' m' if np.isfinite(args.step_reach) else 'off'}")
-    print(f"paddle hits {hit.sum()}/{n}, legal returns {returned.sum()}/{n}")
+    print(f"paddle hits {hit.sum()}/{n}, legal returns {returned.sum()}/{n} (hits while the point is open; "
+          f"{late.sum()} more balls touched only after the point was decided, most of them after a second "
+          "bounce on the table)")
     print(f"reachable at the frozen plan (IK residual < {100 * REACHED:.0f} cm): {reach.sum()}/{n}; "
           f"hits among them {hit[reach].sum()}/{reach.sum()}, among the others {hit[~reach].sum()}/{(~reach).sum()}")
     measured = ~np.isnan(tracking)

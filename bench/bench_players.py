@@ -2,7 +2,7 @@
 
     python bench/bench_players.py SKILLS_DIR [--cases eval_cases.json] [--mode et] [--launches 64]
         [--episodes 16] [--max-hits 30] [--num-envs 16] [--seed 0] [--no-aero] [--out players.json]
-        [--motions motion_library.json]
+        [--motions motion_library.json] [--skill S ...]
 
 Per skill the controller can be commanded (training.skills.controllers.SkillController,
 ``--mode``: "et" per-skill ball controls by default, or "ours", "ase", "case", or "interception",
@@ -21,10 +21,19 @@ strokes   one ball per episode, the skill commanded, a landing target uniform on
 rallies   with --cases: training.skills.eval.run_rallies, the eval-skills harness,
           ``--episodes`` rallies on the cases with this one skill commanded: Avg Hits.
 
+misses    per skill and source, the balls not hit, each in one kind (miss_kinds): a fall; a
+          short ball (with nobody playing it bounces a second time on the agent's half, so
+          it is playable only over the table: a legal ball, beyond a player who does not
+          move forward); and, for a planning controller (interception), by its plan read
+          0.15 s before the contact: no contact planned, out of the arm's reach (paddle IK
+          residual over 3 cm) left or right of the pelvis, or in reach and the swing
+          missed; the hit balls not returned, by the referee's reason; and how many of
+          the launches are faults of the launch itself (first bounce not on the agent's half).
+
 Printed: one table, every rate with its 95 % Wilson interval (Avg Hits: 95 % normal),
 the issue's targets beside it (hits >= 90 %, returns >= 75 %, landing error median
-<= 0.30 m, Avg Hits >= 10, falls per 100 strokes: the fewer the better) and how
-it was measured. --out writes the same as JSON (schema_version, provenance).
+<= 0.30 m, Avg Hits >= 10, falls per 100 strokes: the fewer the better), the misses
+and how it was measured. ``--skill`` measures only the skills named (development runs). --out writes the same as JSON (schema_version, provenance).
 Bad input (no folder, no controllers of the mode, unreadable cases) exits 2 with one line.
 """
 from __future__ import annotations
@@ -48,23 +57,85 @@ from data_schemas.skills import SKILLS  # noqa: E402
 from training.skills import eval as skills_eval  # noqa: E402
 from training.skills.controllers import MODES  # noqa: E402
 from training.strategy.eval import wilson  # noqa: E402
-from world import ball, launch, scene  # noqa: E402
-from world.referee import AGENT, BOUNCED, OPP  # noqa: E402
+from world import ball, ballistics, launch, scene  # noqa: E402
+from world.referee import AGENT, BOUNCED, OPP, REASONS  # noqa: E402
 
 SCHEMA_VERSION = 1
 TARGETS = {"paddle_hits": (">=", 0.90), "legal_returns": (">=", 0.75), "landing_error_median_m": ("<=", 0.30),
            "avg_hits": (">=", 10.0), "falls_per_100_strokes": ("<=", None)}
 
 
+REACHED = 0.03          # m of paddle IK residual at the frozen plan that counts as within the arm's reach
+FREEZE_LOOK = 0.15      # s before the planned contact the plan is read (as bench_interception)
+MISS_KINDS = ("fell", "bounces twice on the table", "no contact planned", "out of reach, left of the pelvis",
+              "out of reach, right of the pelvis", "in reach, the swing missed", "missed (no plan to read)")
+
+
+def ball_alone(launches: "skills_eval.Launches", params: ball.BallParams, horizon: float = 2.0) -> dict:
+    """Each launch flown by the world's ball model with nobody playing: whether it is a fault
+    of the launch itself (its first bounce not on the agent's half), whether it bounces a
+    second time on the table (on the agent's half: a short ball, playable only over the
+    table)."""
+    dt = scene.TIMESTEP
+    _, _, events = ballistics.trajectory(launches.pos, launches.vel, launches.spin, params, dt=dt,
+                                            steps=int(round(horizon / dt)))
+    n = len(launches)
+    fault, twice = np.zeros(n, bool), np.zeros(n, bool)
+    for i, found in enumerate(events):
+        bounces = [half for (_, kind, _, half) in found if kind == "bounce"]
+        if launches.serve[i] and bounces[:1] == [1]:   # a serve bounces on the server's half first
+            bounces = bounces[1:]
+        fault[i] = not bounces or bounces[0] != -1
+        twice[i] = len(bounces) > 1 and bounces[0] == -1 and bounces[1] == -1
+    return {"fault": fault, "bounces_twice": twice}
+
+
+def miss_kinds(hit, fell, alone, planned, frozen, residual) -> dict:
+    """{kind: mask} over the balls not hit, each in one kind (the first that applies, in
+    MISS_KINDS' order): a fall; a short ball (bounces twice on the table with nobody
+    playing); for a planning controller, by its plan frozen FREEZE_LOOK s before the
+    contact: no contact ever planned, the contact out of the arm's reach (IK residual over
+    REACHED) left or right of the pelvis, or in reach and the swing missed it; a controller
+    without plans: missed."""
+    todo = ~hit
+    out = {}
+    for kind in MISS_KINDS:
+        if kind == "fell":
+            mask = fell
+        elif kind == "bounces twice on the table":
+            mask = alone["bounces_twice"]
+        elif planned is None:
+            mask = np.ones_like(todo) if kind == "missed (no plan to read)" else np.zeros_like(todo)
+        elif kind == "no contact planned":
+            mask = ~planned | np.isnan(residual)
+        elif kind == "out of reach, left of the pelvis":
+            mask = (residual >= REACHED) & (frozen[:, 1] > 0)
+        elif kind == "out of reach, right of the pelvis":
+            mask = (residual >= REACHED) & (frozen[:, 1] <= 0)
+        elif kind == "in reach, the swing missed":
+            mask = residual < REACHED
+        else:
+            mask = np.zeros_like(todo)
+        out[kind] = todo & mask
+        todo = todo & ~mask
+    return out
+
+
 def single_balls(ctrl, skill: str, launches: "skills_eval.Launches", hc: "skills_eval.HarnessConfig", env,
                  rng: np.random.Generator) -> dict:
-    """One ball per episode, ``skill`` commanded, every ball of ``launches``; the counts."""
+    """One ball per episode, ``skill`` commanded, every ball of ``launches``; the counts,
+    and why the balls not hit were missed (miss_kinds) and how the hit ones not returned
+    ended (the referee's reason)."""
     n_worlds, n = env.n, len(launches)
     ref = env.referee
     if hasattr(ctrl, "bind"):      # a planning controller reads the ball from the world
         ctrl.bind(env)
+    planning = all(hasattr(ctrl, name) for name in ("have_plan", "plan_time", "clock", "point", "contact_posture"))
     hit, ret, fell = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
     errors = np.full(n, np.nan)
+    reason = np.full(n, -1)                    # the referee's reason when the point was lost (REASONS)
+    planned = np.zeros(n, bool)                # a contact was planned at some time
+    frozen, residual = np.full((n, 3), np.nan), np.full(n, np.nan)   # the plan read FREEZE_LOOK s before it
     targets = np.stack([rng.uniform(*hc.target_x, n), rng.uniform(*hc.target_y, n)], -1)
     max_steps = int(math.ceil(hc.ball_time / env.control_dt)) + 2
     cmd = torch.full((n_worlds,), SKILLS.index(skill), dtype=torch.long)
@@ -84,6 +155,16 @@ def single_balls(ctrl, skill: str, launches: "skills_eval.Launches", hc: "skills
         for _ in range(max_steps):
             if not active.any():
                 break
+            if planning:
+                state = env.state()[0]
+                live = active & ctrl.have_plan
+                planned[ids[live[:k]]] = True
+                for w in np.flatnonzero(live & (ctrl.plan_time - ctrl.clock < FREEZE_LOOK)):
+                    if np.isnan(residual[ids[w]]):
+                        rot, root = state["mat"][w, 0], state["pos"][w, 0]
+                        frozen[ids[w]] = contact = rot.T @ (ctrl.point[w] - root)
+                        posture = ctrl.contact_posture(w, root, rot)
+                        residual[ids[w]] = np.linalg.norm(ctrl.ik.paddle_pose(posture)[0] - contact)
             res = env.step(ctrl.act(obs, cmd, target))
             ev = res.events
             h = active & (ev["paddle"].numpy() == AGENT)
@@ -96,10 +177,27 @@ def single_balls(ctrl, skill: str, launches: "skills_eval.Launches", hc: "skills
             for i in np.flatnonzero(ok):
                 ret[ids[i]] = True
                 errors[ids[i]] = float(np.linalg.norm(land[i] - targets[pad][i]))
+            lost = active & (ref.winner == OPP)
+            reason[ids[lost[:k]]] = ref.reason[:k][lost[:k]]
             active &= ~(ok | res.done.numpy() | down)
             obs = res.obs[0]
+    alone = ball_alone(launches, env.ball.params)
+    kinds = miss_kinds(hit, fell, alone, planned if planning else None, frozen, residual)
+    unreturned = hit & ~ret
+    endings = {}
+    for i in np.flatnonzero(unreturned):
+        why = "fell" if fell[i] else (REASONS[reason[i]] if reason[i] > 0 else "no decision in time")
+        endings[why] = endings.get(why, 0) + 1
     return {"balls": int(n), "paddle_hits": int(hit.sum()), "legal_returns": int(ret.sum()),
-            "falls": int(fell.sum()), "landing_errors_m": errors[ret].tolist()}
+            "falls": int(fell.sum()), "landing_errors_m": errors[ret].tolist(),
+            "misses": {kind: int(mask.sum()) for kind, mask in kinds.items()},
+            # the frozen plan's contacts of the missed balls, pelvis frame (x forward, y left, z up)
+            "miss_contacts_m": {kind: np.round(frozen[mask], 2).tolist() for kind, mask in kinds.items()
+                                if "reach" in kind and mask.any()},
+            "hit_not_returned": dict(sorted(endings.items())),
+            "launch_faults": int(alone["fault"].sum()), "bounce_twice_alone": int(alone["bounces_twice"].sum()),
+            "per_ball": {"hit": hit.tolist(), "returned": ret.tolist(), "fell": fell.tolist(),
+                         "miss": [next((kind for kind, mask in kinds.items() if mask[i]), "") for i in range(n)]}}
 
 
 def rate(k: int, n: int) -> dict:
@@ -119,7 +217,8 @@ def summarise(counts: dict) -> dict:
 
 
 def measure(skills_dir: Path, mode: str, cases: Path | None, launches_n: int, episodes: int, max_hits: int,
-            num_envs: int, seed: int, aero: bool = True, motions: Path | None = None) -> dict:
+            num_envs: int, seed: int, aero: bool = True, motions: Path | None = None, skills=None) -> dict:
+    """``skills``: the skills measured (default every one the controller can be commanded)."""
     ctrl = skills_eval.default_loader(seed, motions)(skills_dir, mode)   # the loader eval-skills uses
     if ctrl.mode != mode:
         raise ValueError(f"{skills_dir}: no {mode!r} controllers (the loader fell back to {ctrl.mode!r})")
@@ -133,7 +232,12 @@ def measure(skills_dir: Path, mode: str, cases: Path | None, launches_n: int, ep
     rally_env = skills_eval.make_env(hc, seed)
     plan = skills_eval.Plan(hc, seed)
     out = {}
+    unknown = sorted(set(skills or ()) - set(ctrl.skills))
+    if unknown:
+        raise ValueError(f"{skills_dir}: the {mode!r} controller cannot be commanded {', '.join(unknown)}")
     for skill in ctrl.skills:
+        if skills and skill not in skills:
+            continue
         row = {}
         for name, src in sources.items():
             counts = single_balls(ctrl, skill, src, hc, env, np.random.default_rng([seed, 3, SKILLS.index(skill)]))
@@ -176,6 +280,27 @@ def table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def misses_text(result: dict) -> str:
+    """Per skill and source: the balls not hit by kind (with the contacts' sideways offsets,
+    pelvis frame, m) and the hit balls not returned by the referee's reason."""
+    lines = []
+    for skill, row in result["skills"].items():
+        for src in ("random", "cases"):
+            if src not in row:
+                continue
+            c = row[src]["counts"]
+            missed = c["balls"] - c["paddle_hits"]
+            contacts = c["miss_contacts_m"]
+            kinds = "; ".join(f"{kind} {k}" + (f" (y {[xyz[1] for xyz in contacts[kind]]})" if kind in contacts else "")
+                              for kind, k in c["misses"].items() if k)
+            ends = ", ".join(f"{why} {k}" for why, k in c["hit_not_returned"].items())
+            lines.append(f"{skill} {src}: missed {missed}/{c['balls']}" + (f": {kinds}" if kinds else "")
+                         + f" | hit, not returned {c['paddle_hits'] - c['legal_returns']}" + (f": {ends}" if ends else "")
+                         + f" | launches: {c['launch_faults']} faults, {c['bounce_twice_alone']} bounce twice "
+                           "on the table with nobody playing")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("skills_dir", type=Path, help="a train-skills output folder")
@@ -188,6 +313,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-aero", action="store_true", help="the paper's ball (no drag, no Magnus)")
     ap.add_argument("--out", type=Path, default=None, help="write the figures as JSON here")
+    ap.add_argument("--skill", action="append", default=None, choices=SKILLS,
+                    help="measure only this skill (repeatable; default: every skill of the controller)")
     ap.add_argument("--motions", type=Path, default=None,
                     help="interception: the motion library of the skills' styles (default: SKILLS_DIR's)")
     a = ap.parse_args(argv)
@@ -202,7 +329,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     try:
         result = measure(a.skills_dir, a.mode, a.cases, a.launches, a.episodes, a.max_hits, a.num_envs, a.seed,
-                         aero=not a.no_aero, motions=a.motions)
+                         aero=not a.no_aero, motions=a.motions, skills=a.skill)
     except (FileNotFoundError, ValueError, skills_eval.EvalError) as e:   # base.SchemaError is a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -213,7 +340,7 @@ def main(argv=None) -> int:
               if a.cases else " (no cases: no Avg Hits)")
            + f"; deterministic actions; 95 % Wilson intervals (Avg Hits: normal); {wall:.0f} s."
            + (f" Played {result['style']}." if result.get("style") else ""))
-    print(f"# players: {a.skills_dir}\n\n{table(result)}\n\n{how}")
+    print(f"# players: {a.skills_dir}\n\n{table(result)}\n\n{misses_text(result)}\n\n{how}")
     if a.out:
         doc = {"schema_version": SCHEMA_VERSION, "kind": "bench_players", "targets": TARGETS, **result,
                "how": how, "wall_s": wall,

@@ -173,3 +173,48 @@ def test_cli_bad_input(trained, tmp_path, capsys):
     assert bench_players.main([str(out), "--cases", str(bad), "--launches", "2"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and "cases.json" in err and "\n" not in err
+
+
+def test_miss_kinds_put_every_missed_ball_in_one_kind():
+    hit = np.array([True, False, False, False, False, False, False])
+    fell = np.array([False, True, False, False, False, False, False])
+    alone = {"bounces_twice": np.array([False, True, True, False, False, False, False])}
+    planned = np.array([True, True, True, False, True, True, True])
+    frozen = np.array([[0.4, -0.5, 0], [0, 0, 0], [0, 0, 0], [np.nan] * 3, [0.4, 0.8, 0], [0.4, -0.9, 0], [0.4, 0.1, 0]])
+    residual = np.array([0.0, 0.0, 0.0, np.nan, 0.2, 0.1, 0.01])
+    kinds = bench_players.miss_kinds(hit, fell, alone, planned, frozen, residual)
+    assert list(kinds) == list(bench_players.MISS_KINDS)
+    got = {k: np.flatnonzero(m).tolist() for k, m in kinds.items() if m.any()}
+    assert got == {"fell": [1], "bounces twice on the table": [2], "no contact planned": [3],
+                   "out of reach, left of the pelvis": [4], "out of reach, right of the pelvis": [5],
+                   "in reach, the swing missed": [6]}
+    blind = bench_players.miss_kinds(hit, fell, alone, None, frozen, residual)   # a controller without plans
+    assert {k: int(m.sum()) for k, m in blind.items() if m.any()} == {
+        "fell": 1, "bounces twice on the table": 1, "missed (no plan to read)": 4}
+
+
+def test_ball_alone_finds_short_balls_and_faults():
+    params = ball.BallParams()
+    fixed = dict(start_x=(1.5, 1.5), start_y=(0.0, 0.0), start_z=(0.2, 0.2), land_y=(0.0, 0.3), sidespin=(0, 0))
+    long_ball = launch.LaunchDistribution(land_x=(-1.0, -1.0), flight_time=(0.4, 0.4), topspin=(50, 50), **fixed)
+    # slow, landing by the net with backspin: it bounces again on the agent's half
+    short_ball = launch.LaunchDistribution(land_x=(-0.35, -0.35), flight_time=(0.7, 0.7), topspin=(-120, -120),
+                                           **fixed)
+    rows = [d.sample(np.random.default_rng(0), 2, params) for d in (long_ball, short_ball)]
+    pos, vel, spin = (np.concatenate([r[j] for r in rows]) for j in range(3))
+    far = launch.mirror(pos[:1]), launch.mirror(vel[:1]), launch.mirror(spin[:1])   # sent away from the agent
+    pos, vel, spin = (np.concatenate([a, b]) for a, b in zip((pos, vel, spin), far))
+    alone = bench_players.ball_alone(skills_eval.Launches("mixed", pos, vel, spin, 4), params)
+    assert alone["bounces_twice"].tolist() == [False, False, True, True, False]
+    assert alone["fault"].tolist() == [False, False, False, False, True]
+
+
+def test_single_balls_classify_every_miss():
+    env = _env()
+    src = _random(12, seed=5)
+    counts = bench_players.single_balls(Pose(), "forehand_drive", src, HC, env, np.random.default_rng(0))
+    alone = bench_players.ball_alone(src, ball.BallParams())
+    assert counts["paddle_hits"] == 0 and sum(counts["misses"].values()) == 12   # the still pose meets nothing
+    assert counts["misses"]["bounces twice on the table"] == int(alone["bounces_twice"].sum())
+    assert counts["misses"]["missed (no plan to read)"] == 12 - int(alone["bounces_twice"].sum())
+    assert counts["hit_not_returned"] == {} and len(counts["per_ball"]["miss"]) == 12
