@@ -122,10 +122,11 @@ def miss_kinds(hit, fell, alone, planned, frozen, residual) -> dict:
 
 
 def single_balls(ctrl, skill: str, launches: "skills_eval.Launches", hc: "skills_eval.HarnessConfig", env,
-                 rng: np.random.Generator) -> dict:
+                 rng: np.random.Generator, targets: np.ndarray | None = None) -> dict:
     """One ball per episode, ``skill`` commanded, every ball of ``launches``; the counts,
     and why the balls not hit were missed (miss_kinds) and how the hit ones not returned
-    ended (the referee's reason)."""
+    ended (the referee's reason). Landing targets uniform on the far half from ``rng``,
+    unless given ((n, 2), table frame)."""
     n_worlds, n = env.n, len(launches)
     ref = env.referee
     if hasattr(ctrl, "bind"):      # a planning controller reads the ball from the world
@@ -136,7 +137,8 @@ def single_balls(ctrl, skill: str, launches: "skills_eval.Launches", hc: "skills
     reason = np.full(n, -1)                    # the referee's reason when the point was lost (REASONS)
     planned = np.zeros(n, bool)                # a contact was planned at some time
     frozen, residual = np.full((n, 3), np.nan), np.full(n, np.nan)   # the plan read FREEZE_LOOK s before it
-    targets = np.stack([rng.uniform(*hc.target_x, n), rng.uniform(*hc.target_y, n)], -1)
+    if targets is None:
+        targets = np.stack([rng.uniform(*hc.target_x, n), rng.uniform(*hc.target_y, n)], -1)
     max_steps = int(math.ceil(hc.ball_time / env.control_dt)) + 2
     cmd = torch.full((n_worlds,), SKILLS.index(skill), dtype=torch.long)
     for start in range(0, n, n_worlds):
@@ -197,6 +199,7 @@ def single_balls(ctrl, skill: str, launches: "skills_eval.Launches", hc: "skills
             "hit_not_returned": dict(sorted(endings.items())),
             "launch_faults": int(alone["fault"].sum()), "bounce_twice_alone": int(alone["bounces_twice"].sum()),
             "per_ball": {"hit": hit.tolist(), "returned": ret.tolist(), "fell": fell.tolist(),
+                         "reach_residual_m": [None if np.isnan(r) else round(float(r), 3) for r in residual],
                          "miss": [next((kind for kind, mask in kinds.items() if mask[i]), "") for i in range(n)]}}
 
 

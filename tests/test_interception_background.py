@@ -28,7 +28,7 @@ def test_batched_speed_factors_pick_the_fastest_that_lands():
     chosen = []
     for factor in planner.SPEED_FACTORS:
         nrm, pv, v_model, flight = planner._aimed_strokes(bp, bv, bw, target, topspin, nominal * factor, params)
-        clears = flight.cross.happened & (flight.cross.pos[:, 2] > scene.NET_HEIGHT + planner.NET_MARGIN)
+        clears = flight.cross.happened & (flight.cross.pos[:, 2] > scene.NET_HEIGHT + planner.net_margin(skills))
         chosen.append(((flight.kind == "landing") & clears, v_model))
     first = np.array([next((k for k, (good, _) in enumerate(chosen) if good[i]), len(chosen) - 1) for i in range(n)])
     assert len(set(first)) >= 3          # the draw exercises fast, slowed and slowest shots

@@ -181,7 +181,18 @@ def _strokes_at(k, rows, positions, velocities, ball_pos, ball_vel, ball_spin, t
 
 
 SPEED_FACTORS = (0.85, 0.65, 0.5, 0.4, 0.3, 0.22)   # tried in turn: the fastest that clears the net (15 cm over it)
-NET_MARGIN = 0.15        # m the planned ball clears the net top by: room for the blade's error
+# m the planned ball clears the net top by, per face (+1 forehand, -1 backhand): room for
+# the blade's error. The struck ball leaves a little low and slow (forehand drive, median
+# 2 degrees and 5 %, spread -9 to +3 degrees), and forehands with topspin planned 0.15 m
+# over the net came down on the agent's own half on 16 of 97 hits; 0.35 m takes slower,
+# higher strokes. Backhands rarely fell short (0 of 60) and, slowed, broke the backhand
+# exchange of bench_rally: they keep 0.15 m (docs/results "Sixth session")
+NET_MARGIN = {+1: 0.35, -1: 0.15}
+
+
+def net_margin(skills) -> np.ndarray:
+    """(N,) the net margin of each skill's face (NET_MARGIN)."""
+    return np.array([NET_MARGIN[preference(s).face] for s in skills])
 AIM_DT = 3 * scene.TIMESTEP   # aiming flies at 40 Hz: landing within a few cm of 120 Hz, a third of the cost
 
 
@@ -190,7 +201,7 @@ def _solve_stroke(bp, bv, bw, target, skills, params: BallParams):
     rubber really gives fed back once) and the paddle that makes it. A shot
     too fast to clear the net from this contact height is slowed down (the
     skill's speed is a nominal one, as a player would loop a low ball): the
-    fastest of SPEED_FACTORS that lands and clears the net is kept, the slowest
+    fastest of SPEED_FACTORS that lands and clears the net (by net_margin) is kept, the slowest
     whatever it gives. The first factor is tried alone (most balls take it); the
     rest in one batch, as one factor at a time costs a flight's per-step overhead
     per factor (a plan for one ball is mostly that overhead). Each row is flown on
@@ -198,6 +209,7 @@ def _solve_stroke(bp, bv, bw, target, skills, params: BallParams):
     priors = [SKILL_REGISTRY.get(s).prior for s in skills]
     nominal = np.array([p.speed for p in priors])
     topspin = np.array([p.topspin for p in priors])
+    margin = net_margin(skills)
     n = len(bp)
     normal, paddle_vel, v_out = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     landing = np.full((n, 3), np.nan)
@@ -210,7 +222,7 @@ def _solve_stroke(bp, bv, bw, target, skills, params: BallParams):
         speed = nominal[rows] * np.tile(factors, len(todo))
         nrm, pv, v_model, flight = _aimed_strokes(bp[rows], bv[rows], bw[rows], target[rows], topspin[rows],
                                                   speed, params)
-        clears = flight.cross.happened & (flight.cross.pos[:, 2] > scene.NET_HEIGHT + NET_MARGIN)
+        clears = flight.cross.happened & (flight.cross.pos[:, 2] > scene.NET_HEIGHT + margin[rows])
         good = ((flight.kind == "landing") & clears).reshape(len(todo), len(factors))
         # the first good factor; in the last group, the slowest try whatever it gives
         take = good.any(1) | last
