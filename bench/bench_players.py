@@ -198,7 +198,11 @@ def single_balls(ctrl, skill: str, launches: "skills_eval.Launches", hc: "skills
                                 if "reach" in kind and mask.any()},
             "hit_not_returned": dict(sorted(endings.items())),
             "launch_faults": int(alone["fault"].sum()), "bounce_twice_alone": int(alone["bounces_twice"].sum()),
+            "without_short_balls": {"balls": int((~alone["bounces_twice"]).sum()),
+                                    "paddle_hits": int((hit & ~alone["bounces_twice"]).sum()),
+                                    "legal_returns": int((ret & ~alone["bounces_twice"]).sum())},
             "per_ball": {"hit": hit.tolist(), "returned": ret.tolist(), "fell": fell.tolist(),
+                         "short": alone["bounces_twice"].tolist(),
                          "reach_residual_m": [None if np.isnan(r) else round(float(r), 3) for r in residual],
                          "miss": [next((kind for kind, mask in kinds.items() if mask[i]), "") for i in range(n)]}}
 
@@ -300,7 +304,9 @@ def misses_text(result: dict) -> str:
             lines.append(f"{skill} {src}: missed {missed}/{c['balls']}" + (f": {kinds}" if kinds else "")
                          + f" | hit, not returned {c['paddle_hits'] - c['legal_returns']}" + (f": {ends}" if ends else "")
                          + f" | launches: {c['launch_faults']} faults, {c['bounce_twice_alone']} bounce twice "
-                           "on the table with nobody playing")
+                           "on the table with nobody playing"
+                         + (f" | without those: hits {w['paddle_hits']}/{w['balls']}, returns {w['legal_returns']}/"
+                            f"{w['balls']}" if (w := c.get("without_short_balls")) else ""))
     return "\n".join(lines)
 
 

@@ -71,6 +71,9 @@ def test_bench_players_sorts_the_interception_player_s_misses():
     assert counts["per_ball"]["miss"] == ["out of reach, left of the pelvis", "", "", "bounces twice on the table",
                                           "out of reach, right of the pelvis"]
     assert counts["misses"]["bounces twice on the table"] == counts["bounce_twice_alone"] == 1
+    assert counts["per_ball"]["short"] == [False, False, False, True, False]
+    assert counts["without_short_balls"] == {"balls": 4, "paddle_hits": 2,
+                                             "legal_returns": counts["legal_returns"]}
     left, right = counts["miss_contacts_m"]["out of reach, left of the pelvis"], \
         counts["miss_contacts_m"]["out of reach, right of the pelvis"]
     assert left[0][1] > 0.2 and right[0][1] < -0.6       # the frozen contacts, pelvis frame
