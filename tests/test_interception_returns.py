@@ -1,5 +1,5 @@
 """The planner's net margin: a forehand drive that, planned 0.15 m over the net, came down
-on the player's own half is returned legally with the forehand's margin (0.35 m); and
+on the player's own half is returned legally with the forehand drive's margin (0.35 m); and
 bench_players' classification of the interception player's misses."""
 import numpy as np
 import torch
@@ -40,9 +40,9 @@ def test_a_drive_once_returned_onto_its_own_half_now_lands_on_the_far_half(monke
     targets_rng = np.random.default_rng([0, 3, SKILLS.index("forehand_drive")])
     aims = np.stack([targets_rng.uniform(*hc.target_x, 48), targets_rng.uniform(*hc.target_y, 48)], -1)
     ball, aim = (pos[4:5], vel[4:5], spin[4:5]), aims[4:5]
-    assert planner.net_margin(["forehand_drive", "backhand_drive"]).tolist() == [0.35, 0.15]
+    assert planner.net_margin(["forehand_drive", "forehand_push", "backhand_drive"]).tolist() == [0.35, 0.15, 0.15]
     now = _return(env, ball, aim)
-    monkeypatch.setattr(planner, "NET_MARGIN", {+1: 0.15, -1: 0.15})
+    monkeypatch.setattr(planner, "NET_MARGIN", {})
     before = _return(env, ball, aim)
     assert before == (True, False, "own side")
     assert now == (True, True, "")

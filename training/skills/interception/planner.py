@@ -181,19 +181,22 @@ def _strokes_at(k, rows, positions, velocities, ball_pos, ball_vel, ball_spin, t
 
 
 SPEED_FACTORS = (0.85, 0.65, 0.5, 0.4, 0.3, 0.22)   # tried in turn: the fastest that clears the net (net_margin)
-# m the planned ball clears the net top by, per face (+1 forehand, -1 backhand): room for
-# the blade's error. The struck ball leaves a little low and slow (forehand drive, median
-# 2 degrees and 5 %, spread -9 to +3 degrees), and forehands with topspin planned 0.15 m
-# over the net came down on the agent's own half on 16 of 97 hits; 0.35 m takes slower,
-# higher strokes. Backhands rarely fell short (0 of 60), and slowed they kept the backhand
-# exchange of bench_rally going less long (tests/test_bench_rally.py: 1 round in 2 points,
-# 2 or more with 0.15 m): they keep 0.15 m (docs/results "Sixth session")
-NET_MARGIN = {+1: 0.35, -1: 0.15}
+# m the planned ball clears the net top by: room for the blade's error. The struck ball
+# leaves a little low and slow (forehand drive: median 2 degrees and 5 %, spread -9 to +3
+# degrees), and forehand drives and smashes planned 0.15 m over the net came down on the
+# agent's own half on 11 of 64 hits (bench_players, seed 0); 0.35 m takes slower, higher
+# strokes. Pushes given 0.35 m went long instead (out 1 -> 6 and 2 -> 6 on two draws), and
+# backhands rarely fell short (0 of 60) and, slowed, kept bench_rally's backhand exchange
+# going less long (tests/test_bench_rally.py: 1 round in 2 points, 2 or more with 0.15 m):
+# they keep DEFAULT_NET_MARGIN (docs/results "Sixth session")
+DEFAULT_NET_MARGIN = 0.15
+NET_MARGIN = {("forehand", "drive"): 0.35, ("forehand", "smash"): 0.35}
 
 
 def net_margin(skills) -> np.ndarray:
-    """(N,) the net margin of each skill's face (NET_MARGIN)."""
-    return np.array([NET_MARGIN[preference(s).face] for s in skills])
+    """(N,) the net margin of each skill (NET_MARGIN by side and style, else the default)."""
+    return np.array([NET_MARGIN.get((SKILL_REGISTRY.get(s).side, SKILL_REGISTRY.get(s).style), DEFAULT_NET_MARGIN)
+                     for s in skills])
 
 
 AIM_DT = 3 * scene.TIMESTEP   # aiming flies at 40 Hz: landing within a few cm of 120 Hz, a third of the cost
