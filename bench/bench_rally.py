@@ -14,7 +14,9 @@ half's middle by default), as two players practising together would.
 Printed: mean rounds per point (legal returns after the launch, the paper's
 "rounds") with a 95 % normal interval and its distribution, the share of points
 still going at ``--max-time`` (so the mean is a lower bound), falls per 100
-strokes (pelvis below 0.5 m), and the cost: wall seconds per simulated second,
+strokes (pelvis below 0.5 m) while the point is open, and beside them the falls after it
+was decided (a world whose point is over goes on until the batch's last point ends, its
+players reacting to the loose ball), and the cost: wall seconds per simulated second,
 beside the raw limit measured in the same run (the same worlds stepped with both
 players holding still).
 """
@@ -57,20 +59,36 @@ class FixedStrategy:
         return c
 
 
+class FallCounter:
+    """Falls (a pelvis going below FALLEN_PELVIS) per world and player, counted apart while
+    the world's point is open and after it was decided (the world idles on until every point
+    of its batch is over, its players reacting to the loose ball)."""
+
+    def __init__(self, n: int):
+        self.fallen = np.zeros((n, 2), bool)
+        self.decided = np.zeros(n, bool)    # at the step before
+        self.in_play = self.after = 0
+
+    def update(self, pelvis_z: np.ndarray, decided: np.ndarray) -> None:
+        """``pelvis_z`` (n, 2) table frame after this step; ``decided`` (n,) the points over now."""
+        down = pelvis_z < FALLEN_PELVIS
+        new = down & ~self.fallen
+        self.in_play += int(new[~self.decided].sum())
+        self.after += int(new[self.decided].sum())
+        self.fallen = down
+        self.decided = np.asarray(decided, bool).copy()
+
+
 def measure(points: int, num_envs: int, skill: str, target, max_time: float, seed: int) -> dict:
     controllers = physics.make_players("interception")
     game = physics.PhysicsMatch(controllers, EnvConfig(num_envs=num_envs, nthread=2, seed=seed), max_time=max_time)
     env = game.env
     strategies = [FixedStrategy(skill, target), FixedStrategy(skill, target)]
-    fallen = np.zeros((num_envs, 2), bool)
-    falls = [0]
+    falls = FallCounter(num_envs)
     steps = [0]
 
     def on_step(world):
-        pelvis = np.stack([s["pos"][:, 0, 2] for s in world.state()], 1)
-        down = pelvis < FALLEN_PELVIS
-        falls[0] += int((down & ~fallen).sum())
-        fallen[:] = down
+        falls.update(np.stack([s["pos"][:, 0, 2] for s in world.state()], 1), world.referee.done)
         steps[0] += 1
 
     start = time.perf_counter()
@@ -95,7 +113,8 @@ def measure(points: int, num_envs: int, skill: str, target, max_time: float, see
         "points": points, "skill": skill, "target": list(map(float, target)), "max_time_s": max_time,
         "seed": seed, "rounds": rounds.astype(int).tolist(), "mean_rounds": mean,
         "mean_rounds_ci95": [mean - half, mean + half], "undecided_share": float(undecided.mean()),
-        "falls": falls[0], "strokes": strokes, "falls_per_100_strokes": 100.0 * falls[0] / strokes,
+        "falls": falls.in_play, "strokes": strokes, "falls_per_100_strokes": 100.0 * falls.in_play / strokes,
+        "falls_after_the_point": falls.after,
         "wall_s": wall, "wall_per_sim_s": wall / max(simulated, 1e-9),
         "raw_wall_per_sim_s": raw, "last_batch_end_reasons": reasons,
         "provenance": {"command": " ".join(sys.argv), "python": platform.python_version()},
@@ -121,7 +140,9 @@ def main(argv=None) -> int:
     print(f"mean rounds per point {r['mean_rounds']:.2f} [{lo:.2f}, {hi:.2f}] (target >= 10; paper 10.9); "
           f"rounds {r['rounds']}")
     print(f"points still going at {args.max_time:.0f} s: {100 * r['undecided_share']:.0f} % (the mean is a lower bound)")
-    print(f"falls {r['falls']} in {r['strokes']} strokes: {r['falls_per_100_strokes']:.1f} per 100 (target <= 1)")
+    print(f"falls {r['falls']} in {r['strokes']} strokes: {r['falls_per_100_strokes']:.1f} per 100 (target <= 1), "
+          f"while the point is open; {r['falls_after_the_point']} more after it was decided (the world idles on, its "
+          "players reacting to the loose ball, until every point of the batch is over)")
     print(f"cost: {r['wall_per_sim_s']:.1f} wall s per simulated s over {args.num_envs} worlds "
           f"(raw limit, both players still: {r['raw_wall_per_sim_s']:.2f})")
     if args.out:

@@ -46,3 +46,16 @@ def test_bad_arguments_exit_2_with_one_line(capsys):
     assert run_main(bench_rally.main, ["--points", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--points" in err[0]
+
+
+def test_falls_are_counted_apart_once_the_point_is_decided():
+    counter = bench_rally.FallCounter(3)
+    up, down = 0.0, bench_rally.FALLEN_PELVIS - 0.1
+    counter.update(np.array([[up, up], [down, up], [up, up]]), np.array([False, False, True]))
+    assert (counter.in_play, counter.after) == (1, 0)
+    # world 1 stays down (no new fall); world 2 falls after its point was decided
+    counter.update(np.array([[up, up], [down, up], [down, down]]), np.array([False, False, True]))
+    assert (counter.in_play, counter.after) == (1, 2)
+    # world 0's point ends in this step: a fall in it still counts as in play
+    counter.update(np.array([[down, up], [down, up], [down, down]]), np.array([True, False, True]))
+    assert (counter.in_play, counter.after) == (2, 2)
