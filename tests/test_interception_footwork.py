@@ -96,11 +96,16 @@ def _stroke(env, ball, aim, timing):
     return hit, lift, lowest, turn
 
 
-def test_footwork_meets_a_ball_across_the_body_that_the_planted_player_missed():
+def test_footwork_meets_a_ball_across_the_body_that_the_planted_player_missed(monkeypatch):
     """Launch 50 of bench_interception's seed-1 draw comes 0.6 m left of the pelvis, across
     the body of a forehand: without the turn the paddle misses it; turned, the player
-    meets it, both feet on the floor (under 3 cm) and standing."""
+    meets it, both feet on the floor (under 3 cm) and standing. Planned with the 0.15 m net
+    margin this case was found with (with the forehand drive's 0.35 m the planted player
+    meets it too: its plan, and stroke, differ)."""
+    from training.skills.interception import planner
     from world.env import EnvConfig, TableTennisEnv
+
+    monkeypatch.setattr(planner, "NET_MARGIN", {})
 
     env = TableTennisEnv(EnvConfig(num_envs=1, opponent=False, launch_pool=4, max_time=3.0))
     rng = np.random.default_rng(1)     # the bench's draw: 64 launches, then their landing targets
