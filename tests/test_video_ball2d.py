@@ -137,6 +137,30 @@ def test_bridges_a_three_frame_gap():
     assert {seen[g].kind for g in gap} == {"bridged"}
 
 
+def test_a_dim_ball_in_a_gap_is_measured_once_the_track_finds_the_ball_again():
+    """Frames 20-21 show the ball dimmed (grey 170: a candidate too weakly
+    coloured to feed a track); when the track finds the ball again at 22 the
+    gap's candidate on the chord becomes a detection (``BallTracker._fill_gaps``),
+    not a bridged guess; the old tracker bridged both frames."""
+    rng = np.random.default_rng(0)
+    n, dim = 44, (20, 21)
+    path = ball_path(n + 1)
+    frames = []
+    for i in range(n):
+        img = background(i, rng, board_text=f"{i // 20} 0")
+        colour = (170, 170, 170) if i in dim else (238, 238, 238)
+        frames.append(draw_ball(img, path[i] - 0.25 * (path[i + 1] - path[i]),
+                                path[i] + 0.25 * (path[i + 1] - path[i]), colour=colour))
+    track = track_ball(frames, FPS)
+    rows = {int(f): i for i, f in enumerate(track.frame)}
+    assert all(g in rows for g in dim)
+    measured = [g for g in dim if track.kind[rows[g]] == "detected"]
+    assert measured == [20]
+    for g in dim:
+        assert np.hypot(track.u[rows[g]] - path[g, 0], track.v[rows[g]] - path[g, 1]) < (1.0 if g in measured else 3.0)
+    assert 0.5 < track.conf[rows[20]] <= 1.0 and track.conf[rows[21]] < 0.5
+
+
 def test_no_false_track_without_a_ball():
     frames, _, _ = make_clip(with_ball=False)
     track = track_ball(frames, FPS)

@@ -103,6 +103,8 @@ STILL_STEPS = 3           # ... once it has this many steps between detections
 SPEED_STANDING = 0.3      # a track's standing gains this per px/frame of speed (up to 15): a ball flies ...
 GATED_SPEED_STANDING = 0.15   # ... this with a camera, whose flight test tells the ball from a player's part
 FLEW_RUN = 3              # verdicts in a row the camera gate must call a track ballistic before it counts as a flight
+GAP_PX = 4.0              # px: a bridged point becomes the candidate of its frame within this of the chord ...
+GAP_SPEED = 0.1           # ... plus this per px/frame of the chord's speed (the ball seen, weak or weakly coloured)
 MEAS_SIGMA = 1.0          # px: candidate centre noise
 ACCEL_SIGMA = 1.5         # px/frame^2: process noise (jerk integrated over a frame)
 
@@ -186,6 +188,7 @@ class BallTracker:
         self.detector.reset()
         # the last three frames' candidates: (index, t, those no track took, all)
         self._cands: list[tuple[int, float, list[Candidate], list[Candidate]]] = []
+        self._past: dict[int, list[Candidate]] = {}   # the last max_bridge frames' candidates (gap fill)
         self._tracks: list[_Track] = []
         self._shown: _Track | None = None          # the track reported last
         self._shown_index = -1                      # and the frame it last reported
@@ -472,7 +475,41 @@ class BallTracker:
                     tr.unballistic_run = tr.unballistic_run + 1 if tr.ballistic is False else 0
         self._tracks = sorted(self._tracks, key=self._rank)[:MAX_TRACKS]
         self._cands = (self._cands + [(index, t, free, cands)])[-3:]
+        self._fill_gaps(index)
+        self._past[index] = cands
+        self._past = {i: cs for i, cs in self._past.items() if i > index - self.max_bridge - 1}
         return self._report(index)
+
+    def _fill_gaps(self, index) -> None:
+        """A track that found the ball again after missing it: each frame of
+        gap that has a candidate within GAP_PX (+ GAP_SPEED per px/frame) of
+        the bridged point (on the chord between the two detections, or a
+        restart's corner path), not taken by a track of more standing, gets
+        that candidate as a detection instead of the bridged point. Both ends of the
+        gap are known, so the chord is a tight prediction: the candidates a
+        track may not take (weakly coloured: a ball over a red floor; weak: a
+        streak over a line) or that lay outside its gate at a hit are the ball
+        there, seen."""
+        for tr in self._tracks:
+            if tr.missed or tr.history[-1].index != index or tr.history[-1].kind != "detected":
+                continue
+            seen = [k for k, d in enumerate(tr.history) if d.kind == "detected"]
+            for k0, k1 in zip(seen, seen[1:]):          # the gaps between two detections
+                d0, d1 = tr.history[k0], tr.history[k1]
+                if k1 - k0 < 2 or d1.index - d0.index < 2:
+                    continue
+                step = math.hypot(d1.u - d0.u, d1.v - d0.v) / (d1.index - d0.index)
+                radius = GAP_PX + GAP_SPEED * step
+                for b in tr.history[k0 + 1:k1]:
+                    near = [(math.hypot(c.u - b.u, c.v - b.v), c) for c in self._past.get(b.index, [])
+                            if tr.outranks(c.owner)]
+                    near = [(dist, c) for dist, c in near if dist <= radius]
+                    if not near:
+                        continue
+                    dist, c = min(near, key=lambda x: x[0])
+                    c.owner = tr
+                    b.u, b.v, b.kind = c.u, c.v, "detected"
+                    b.conf = 0.5 + 0.3 * c.colour + 0.2 * max(0.0, 1 - dist / radius)
 
     def _rank(self, tr) -> tuple[bool, bool, bool, float]:
         """Sort key of the tracks, best first: moving ones before still things,
