@@ -51,6 +51,9 @@ logo or lettering a pan slides by: it is never reported and ranks after
 the moving tracks. A gap a track bridges is reported
 when it finds the ball again
 (``recovered``), the points on the chord between the two detections; a
+gap frame with a candidate within GAP_PX of its chord point (one the
+tracks could not take: weakly coloured, weak, or another's of less
+standing) comes out as that candidate, detected (``_fill_gaps``); a
 track that never does reports no guesses. Confidence: detected points
 0.5..1 from the candidate's colour score and its distance to the
 prediction; bridged points 0.4 * 0.7^k at the k-th missed frame.
@@ -482,7 +485,7 @@ class BallTracker:
 
     def _fill_gaps(self, index) -> None:
         """A track that found the ball again after missing it: each frame of
-        gap that has a candidate within GAP_PX (+ GAP_SPEED per px/frame) of
+        the gap that has a candidate within GAP_PX (+ GAP_SPEED per px/frame) of
         the bridged point (on the chord between the two detections, or a
         restart's corner path), not taken by a track of more standing, gets
         that candidate as a detection instead of the bridged point. Both ends of the
