@@ -100,6 +100,7 @@ MIN_HITS = 4              # detections before a track is believed (its earlier p
 RESTART_HITS = 3          # detections a track needs to be restarted at a turn (a close-up shows a fast ball briefly)
 KINK_PX = 4.0             # px: a restart's first point may miss the corner of its two straight flights by this
 KINK_SIZE = 0.4           # ... or this times the root of its blob area, if more (a close-up's big ball)
+TURN_SPEED = 0.2          # a restart's score loses this per unit of |ln(speed out / speed in)| (a hit rarely changes it 5x) ...
 KINK_BACK = 4             # frames: a restart's corner point lies at most this far back
 STILL_DIAG_S = 0.05       # image diagonals per second: a track slower than this in the scene is a still thing ...
 STILL_STEPS = 3           # ... once it has this many steps between detections
@@ -341,7 +342,8 @@ class BallTracker:
                         size = KINK_PX if c2.weak else max(KINK_PX, KINK_SIZE * math.sqrt(c1.area))
                         if miss > size + 0.5 * gap * gap:
                             continue
-                        score = c1.colour + c2.colour - 0.05 * miss
+                        score = (c1.colour + c2.colour - 0.05 * miss
+                                 - TURN_SPEED * abs(math.log(speed / max(float(np.hypot(*tr.vel)), 0.5))))
                         if best is None or score > best[0]:
                             best = (score, ib, tb, c1, c2, v, frac)
             if best is None:
