@@ -413,3 +413,36 @@ def test_command_line(tmp_path, capsys):
     assert len(t) >= 0.9 * len(frames) and np.median(err) < 1.0        # through H.264 too
     assert main(["--video", str(tmp_path / "missing.mp4"), "--out", str(tmp_path / "x.csv")]) == 2
     assert "missing.mp4" in capsys.readouterr().err and not (tmp_path / "x.csv").exists()
+
+
+def test_a_restart_at_a_turn_keeps_the_ball_speed_of_two_equal_corners():
+    """A track lost the ball at a hit (last seen at frame 5, flying right at 10
+    px/frame); frame 6 holds the turned ball, frame 7 the ball and a far blob.
+    Both corner paths through frame 6 fit exactly (the far one at 93 px/frame
+    turning early); the restart takes the ball, whose speed out is near the
+    speed in (TURN_SPEED). The tracker before took the blob, listed first."""
+    from pipeline.video_annotation.ball2d.candidates import Candidate
+    from pipeline.video_annotation.ball2d.tracker import Detection, _Kalman, _Track
+    tracker = BallTracker(1280, 720, 25.0)
+    c0 = np.array([100.0, 100.0])
+    v_in, v_out = np.array([10.0, 0.0]), np.array([-10.0, -5.0])
+    track = _Track(_Kalman(np.array([c0 - 2 * v_in, c0 - v_in, c0])))
+    for i in range(6):
+        p = c0 + (i - 5) * v_in
+        track.hit(Detection(i, i / 25.0, float(p[0]), float(p[1]), 0.9, "detected"), 1.0)
+    track.vel = v_in.copy()
+    track.missed = 1
+    track.push(Detection(6, 6 / 25.0, 110.0, 100.0, 0.4, "bridged"))
+    c1_xy = c0 + 0.5 * v_in + 0.5 * v_out                  # the turn half way between frames 5 and 6
+    c1 = Candidate(float(c1_xy[0]), float(c1_xy[1]), 30, 1.0)
+    ball = Candidate(float(c1_xy[0] + v_out[0]), float(c1_xy[1] + v_out[1]), 30, 1.0)
+    far_v = v_in + 10 * (c1_xy - c0 - v_in)                  # on the same corner line, 10x out
+    blob = Candidate(float(c1_xy[0] + far_v[0]), float(c1_xy[1] + far_v[1]), 30, 1.0)
+    tracker._tracks = [track]
+    tracker._cands = [(6, 6 / 25.0, [c1], [c1])]
+    restarts = tracker._restarts([blob, ball], 7, 7 / 25.0)
+    assert len(restarts) == 1 and restarts[0][0] is track
+    new = restarts[0][1]
+    assert new.taken is ball
+    assert np.allclose(new.vel, v_out)
+    assert [d.kind for d in new.history if d.index >= 6] == ["detected", "detected"]

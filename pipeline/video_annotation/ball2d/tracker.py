@@ -34,7 +34,10 @@ with the track's velocity, then with c1 -> c2's; within KINK_PX, or
 KINK_SIZE times the root of c1's blob area for a big ball, plus gravity's
 drift, c0 at most KINK_BACK frames back); c1 and c2 may be taken
 back from a track of less standing; c2 may be weak (a streak over a
-table line) only right after c1 and on a corner within KINK_PX. The
+table line) only right after c1 and on a corner within KINK_PX. Of the
+corners that fit, the best by colour, less the corner's miss and TURN_SPEED
+per unit of |ln(speed out / speed in)| (a far blob can fit a corner as well
+as the ball at several times its speed). The
 restart keeps the track's points
 and standing, so the turned ball is reported from the second frame after
 the hit. Reporting: the best track (score: hits times colour, plus speed:
