@@ -137,6 +137,30 @@ def test_bridges_a_three_frame_gap():
     assert {seen[g].kind for g in gap} == {"bridged"}
 
 
+def test_a_dim_ball_in_a_gap_is_measured_once_the_track_finds_the_ball_again():
+    """Frames 20-21 show the ball dimmed (grey 170: a candidate too weakly
+    coloured to feed a track); when the track finds the ball again at 22 the
+    gap's candidate on the chord becomes a detection (``BallTracker._fill_gaps``),
+    not a bridged guess; the old tracker bridged both frames."""
+    rng = np.random.default_rng(0)
+    n, dim = 44, (20, 21)
+    path = ball_path(n + 1)
+    frames = []
+    for i in range(n):
+        img = background(i, rng, board_text=f"{i // 20} 0")
+        colour = (170, 170, 170) if i in dim else (238, 238, 238)
+        frames.append(draw_ball(img, path[i] - 0.25 * (path[i + 1] - path[i]),
+                                path[i] + 0.25 * (path[i + 1] - path[i]), colour=colour))
+    track = track_ball(frames, FPS)
+    rows = {int(f): i for i, f in enumerate(track.frame)}
+    assert all(g in rows for g in dim)
+    measured = [g for g in dim if track.kind[rows[g]] == "detected"]
+    assert measured == [20]
+    for g in dim:
+        assert np.hypot(track.u[rows[g]] - path[g, 0], track.v[rows[g]] - path[g, 1]) < (1.0 if g in measured else 3.0)
+    assert 0.5 < track.conf[rows[20]] <= 1.0 and track.conf[rows[21]] < 0.5
+
+
 def test_no_false_track_without_a_ball():
     frames, _, _ = make_clip(with_ball=False)
     track = track_ball(frames, FPS)
@@ -389,3 +413,36 @@ def test_command_line(tmp_path, capsys):
     assert len(t) >= 0.9 * len(frames) and np.median(err) < 1.0        # through H.264 too
     assert main(["--video", str(tmp_path / "missing.mp4"), "--out", str(tmp_path / "x.csv")]) == 2
     assert "missing.mp4" in capsys.readouterr().err and not (tmp_path / "x.csv").exists()
+
+
+def test_a_restart_at_a_turn_keeps_the_ball_speed_of_two_equal_corners():
+    """A track lost the ball at a hit (last seen at frame 5, flying right at 10
+    px/frame); frame 6 holds the turned ball, frame 7 the ball and a far blob.
+    Both corner paths through frame 6 fit exactly (the far one at 93 px/frame
+    turning early); the restart takes the ball, whose speed out is near the
+    speed in (TURN_SPEED). The tracker before took the blob, listed first."""
+    from pipeline.video_annotation.ball2d.candidates import Candidate
+    from pipeline.video_annotation.ball2d.tracker import Detection, _Kalman, _Track
+    tracker = BallTracker(1280, 720, 25.0)
+    c0 = np.array([100.0, 100.0])
+    v_in, v_out = np.array([10.0, 0.0]), np.array([-10.0, -5.0])
+    track = _Track(_Kalman(np.array([c0 - 2 * v_in, c0 - v_in, c0])))
+    for i in range(6):
+        p = c0 + (i - 5) * v_in
+        track.hit(Detection(i, i / 25.0, float(p[0]), float(p[1]), 0.9, "detected"), 1.0)
+    track.vel = v_in.copy()
+    track.missed = 1
+    track.push(Detection(6, 6 / 25.0, 110.0, 100.0, 0.4, "bridged"))
+    c1_xy = c0 + 0.5 * v_in + 0.5 * v_out                  # the turn half way between frames 5 and 6
+    c1 = Candidate(float(c1_xy[0]), float(c1_xy[1]), 30, 1.0)
+    ball = Candidate(float(c1_xy[0] + v_out[0]), float(c1_xy[1] + v_out[1]), 30, 1.0)
+    far_v = v_in + 10 * (c1_xy - c0 - v_in)                  # on the same corner line, 10x out
+    blob = Candidate(float(c1_xy[0] + far_v[0]), float(c1_xy[1] + far_v[1]), 30, 1.0)
+    tracker._tracks = [track]
+    tracker._cands = [(6, 6 / 25.0, [c1], [c1])]
+    restarts = tracker._restarts([blob, ball], 7, 7 / 25.0)
+    assert len(restarts) == 1 and restarts[0][0] is track
+    new = restarts[0][1]
+    assert new.taken is ball
+    assert np.allclose(new.vel, v_out)
+    assert [d.kind for d in new.history if d.index >= 6] == ["detected", "detected"]

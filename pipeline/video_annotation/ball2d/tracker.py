@@ -34,7 +34,10 @@ with the track's velocity, then with c1 -> c2's; within KINK_PX, or
 KINK_SIZE times the root of c1's blob area for a big ball, plus gravity's
 drift, c0 at most KINK_BACK frames back); c1 and c2 may be taken
 back from a track of less standing; c2 may be weak (a streak over a
-table line) only right after c1 and on a corner within KINK_PX. The
+table line) only right after c1 and on a corner within KINK_PX. Of the
+corners that fit, the best by colour, less the corner's miss and TURN_SPEED
+per unit of |ln(speed out / speed in)| (a far blob can fit a corner as well
+as the ball at several times its speed). The
 restart keeps the track's points
 and standing, so the turned ball is reported from the second frame after
 the hit. Reporting: the best track (score: hits times colour, plus speed:
@@ -51,6 +54,9 @@ logo or lettering a pan slides by: it is never reported and ranks after
 the moving tracks. A gap a track bridges is reported
 when it finds the ball again
 (``recovered``), the points on the chord between the two detections; a
+gap frame with a candidate within GAP_PX of its chord point (one the
+tracks could not take: weakly coloured, weak, or another's of less
+standing) comes out as that candidate, detected (``_fill_gaps``); a
 track that never does reports no guesses. Confidence: detected points
 0.5..1 from the candidate's colour score and its distance to the
 prediction; bridged points 0.4 * 0.7^k at the k-th missed frame.
@@ -97,12 +103,15 @@ MIN_HITS = 4              # detections before a track is believed (its earlier p
 RESTART_HITS = 3          # detections a track needs to be restarted at a turn (a close-up shows a fast ball briefly)
 KINK_PX = 4.0             # px: a restart's first point may miss the corner of its two straight flights by this
 KINK_SIZE = 0.4           # ... or this times the root of its blob area, if more (a close-up's big ball)
+TURN_SPEED = 0.2          # a restart's score loses this per unit of |ln(speed out / speed in)| (a hit rarely changes it 5x) ...
 KINK_BACK = 4             # frames: a restart's corner point lies at most this far back
 STILL_DIAG_S = 0.05       # image diagonals per second: a track slower than this in the scene is a still thing ...
 STILL_STEPS = 3           # ... once it has this many steps between detections
 SPEED_STANDING = 0.3      # a track's standing gains this per px/frame of speed (up to 15): a ball flies ...
 GATED_SPEED_STANDING = 0.15   # ... this with a camera, whose flight test tells the ball from a player's part
 FLEW_RUN = 3              # verdicts in a row the camera gate must call a track ballistic before it counts as a flight
+GAP_PX = 4.0              # px: a bridged point becomes the candidate of its frame within this of the chord ...
+GAP_SPEED = 0.1           # ... plus this per px/frame of the chord's speed (the ball seen, weak or weakly coloured)
 MEAS_SIGMA = 1.0          # px: candidate centre noise
 ACCEL_SIGMA = 1.5         # px/frame^2: process noise (jerk integrated over a frame)
 
@@ -186,6 +195,7 @@ class BallTracker:
         self.detector.reset()
         # the last three frames' candidates: (index, t, those no track took, all)
         self._cands: list[tuple[int, float, list[Candidate], list[Candidate]]] = []
+        self._past: dict[int, list[Candidate]] = {}   # the last max_bridge frames' candidates (gap fill)
         self._tracks: list[_Track] = []
         self._shown: _Track | None = None          # the track reported last
         self._shown_index = -1                      # and the frame it last reported
@@ -335,7 +345,8 @@ class BallTracker:
                         size = KINK_PX if c2.weak else max(KINK_PX, KINK_SIZE * math.sqrt(c1.area))
                         if miss > size + 0.5 * gap * gap:
                             continue
-                        score = c1.colour + c2.colour - 0.05 * miss
+                        score = (c1.colour + c2.colour - 0.05 * miss
+                                 - TURN_SPEED * abs(math.log(speed / max(float(np.hypot(*tr.vel)), 0.5))))
                         if best is None or score > best[0]:
                             best = (score, ib, tb, c1, c2, v, frac)
             if best is None:
@@ -472,7 +483,41 @@ class BallTracker:
                     tr.unballistic_run = tr.unballistic_run + 1 if tr.ballistic is False else 0
         self._tracks = sorted(self._tracks, key=self._rank)[:MAX_TRACKS]
         self._cands = (self._cands + [(index, t, free, cands)])[-3:]
+        self._fill_gaps(index)
+        self._past[index] = cands
+        self._past = {i: cs for i, cs in self._past.items() if i > index - self.max_bridge - 1}
         return self._report(index)
+
+    def _fill_gaps(self, index) -> None:
+        """A track that found the ball again after missing it: each frame of
+        the gap that has a candidate within GAP_PX (+ GAP_SPEED per px/frame) of
+        the bridged point (on the chord between the two detections, or a
+        restart's corner path), not taken by a track of more standing, gets
+        that candidate as a detection instead of the bridged point. Both ends of the
+        gap are known, so the chord is a tight prediction: the candidates a
+        track may not take (weakly coloured: a ball over a red floor; weak: a
+        streak over a line) or that lay outside its gate at a hit are the ball
+        there, seen."""
+        for tr in self._tracks:
+            if tr.missed or tr.history[-1].index != index or tr.history[-1].kind != "detected":
+                continue
+            seen = [k for k, d in enumerate(tr.history) if d.kind == "detected"]
+            for k0, k1 in zip(seen, seen[1:]):          # the gaps between two detections
+                d0, d1 = tr.history[k0], tr.history[k1]
+                if k1 - k0 < 2 or d1.index - d0.index < 2:
+                    continue
+                step = math.hypot(d1.u - d0.u, d1.v - d0.v) / (d1.index - d0.index)
+                radius = GAP_PX + GAP_SPEED * step
+                for b in tr.history[k0 + 1:k1]:
+                    near = [(math.hypot(c.u - b.u, c.v - b.v), c) for c in self._past.get(b.index, [])
+                            if tr.outranks(c.owner)]
+                    near = [(dist, c) for dist, c in near if dist <= radius]
+                    if not near:
+                        continue
+                    dist, c = min(near, key=lambda x: x[0])
+                    c.owner = tr
+                    b.u, b.v, b.kind = c.u, c.v, "detected"
+                    b.conf = 0.5 + 0.3 * c.colour + 0.2 * max(0.0, 1 - dist / radius)
 
     def _rank(self, tr) -> tuple[bool, bool, bool, float]:
         """Sort key of the tracks, best first: moving ones before still things,
