@@ -137,8 +137,17 @@ def plan(ball_pos, ball_vel, ball_spin, root_pos, root_mat, skills, targets, par
     target = np.concatenate([np.asarray(targets, float), np.full((n, 1), RADIUS)], 1)
     k = np.argmin(cost, axis=0)
     valid = np.isfinite(cost[k, np.arange(n)])
-    bp, bv, bw, normal, paddle_vel, v_out, landing = _strokes_at(k, np.arange(n), positions, velocities, ball_pos,
-                                                               ball_vel, ball_spin, target, skills, params, dt)
+    # strokes only for balls with a contact: the others (a point already over, the ball
+    # below the floor) are not used, and aiming from there only diverges
+    bp, bv, bw = positions[k, np.arange(n)], velocities[k, np.arange(n)], ball_spin.copy()
+    normal, paddle_vel, v_out = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+    landing = np.full((n, 3), np.nan)
+    rows = np.flatnonzero(valid)
+    if rows.size:
+        found = _strokes_at(k[rows], rows, positions, velocities, ball_pos, ball_vel, ball_spin, target,
+                            [skills[i] for i in rows], params, dt)
+        for whole, part in zip((bp, bv, bw, normal, paddle_vel, v_out, landing), found):
+            whole[rows] = part
     # a contact from which no stroke lands (too low behind the net, too far) gives way
     # to the next best contact at least a few steps away, while there is one
     for _ in range(RETRIES):
