@@ -300,16 +300,8 @@ class Solver:
 
     def _poses(self, tg: Targets, frames: range) -> np.ndarray:
         """Target poses (len(frames), tasks, 7) as mink's wxyz_xyz, in FrameTasks order, converted in one go."""
-        sel = np.asarray(frames)
-        poses = {}
-        for b in self.frames.names:
-            if b == "paddle":
-                pos, rot = tg.paddle_pos[sel], tg.paddle_rot[sel]
-            else:
-                pos = tg.pos[sel, KEY_INDEX[b]]
-                rot = tg.rot[sel, ROT_INDEX[b]] if b in ROT_INDEX else np.broadcast_to(np.eye(3), (len(sel), 3, 3))
-            poses[b] = np.concatenate([quat_wxyz(rot), pos], axis=-1)
-        return np.stack([poses[b] for b in self.frames.names], axis=1)
+        quats, positions, _ = self._batch_poses(tg, frames)
+        return np.concatenate([quats, positions], axis=-1)
 
     def velocity(self, smooth_target: np.ndarray | None = None, floor: bool = True) -> np.ndarray:
         """One Gauss-Newton step's joint velocity: the QP mink.solve_ik builds for the frame
