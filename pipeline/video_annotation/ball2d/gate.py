@@ -142,10 +142,7 @@ class CameraGate:
         """Whether a candidate at (u, v) with a blob ``width`` px wide (across its
         motion) may be the ball: its ray crosses the play volume and the blob is
         not much wider than the ball at the volume's nearest depth."""
-        near, far = self.depths([[u, v]])
-        if not np.isfinite(near[0]):
-            return False
-        return width <= SIZE_TOL * float(self.diameter_px(max(near[0], 0.1))) + SIZE_PX
+        return bool(self.admits_all([[u, v]], [width])[0])
 
     def admits_all(self, uv, widths) -> np.ndarray:
         """``admits`` for many candidates at once (bool (N,)): pixels uv (N, 2),

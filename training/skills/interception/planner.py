@@ -190,14 +190,10 @@ def _strokes_at(k, rows, positions, velocities, ball_pos, ball_vel, ball_spin, t
 
 
 SPEED_FACTORS = (0.85, 0.65, 0.5, 0.4, 0.3, 0.22)   # tried in turn: the fastest that clears the net (net_margin)
-# m the planned ball clears the net top by: room for the blade's error. The struck ball
-# leaves a little low and slow (forehand drive: median 2 degrees and 5 %, spread -9 to +3
-# degrees), and forehand drives and smashes planned 0.15 m over the net came down on the
-# agent's own half on 11 of 64 hits (bench_players, seed 0); 0.35 m takes slower, higher
-# strokes. Pushes given 0.35 m went long instead (out 1 -> 6 and 2 -> 6 on two draws), and
-# backhands rarely fell short (0 of 60) and, slowed, kept bench_rally's backhand exchange
-# going less long (tests/test_bench_rally.py: 1 round in 2 points, 2 or more with 0.15 m):
-# they keep DEFAULT_NET_MARGIN (docs/results "Sixth session")
+# m the planned ball clears the net top by: room for the blade's error. A struck forehand
+# drive or smash leaves a little low and slow, so it gets more room; pushes given as much
+# go long and backhands rarely fall short (the figures: docs/results/2026-12-24-players.md,
+# "Sixth session")
 DEFAULT_NET_MARGIN = 0.15
 NET_MARGIN = {("forehand", "drive"): 0.35, ("forehand", "smash"): 0.35}
 
