@@ -50,11 +50,14 @@ def here(clip):
     return _track(clip)
 
 
-def _track(path, feed=None, shot=0):
+def _track(path, feed=None, shot=0, first=0):
+    """The tracker over the clip from frame ``first``: its points by frame and its candidate counts."""
     video = open_video(path)
     tracker = BallTracker(video.width, video.height, video.fps)
     points, counts = {}, []
     for f in video:
+        if f.index < first:
+            continue
         record = feed.for_tracker(tracker, shot, f.index) if feed is not None else None
         det = tracker.update(f.image, f.time, f.index, scan=record)
         counts.append(len(tracker.candidates))
@@ -115,24 +118,8 @@ def test_a_failed_worker_leaves_the_tracker_scanning(clip, here, tmp_path, caplo
 def test_records_of_shots_not_tracked_are_passed_over(clip):
     """A shot annotate does not track (no table) is scanned by the worker too: its records are skipped."""
     with scan_worker.ScanFeed(clip, [(0, 0, 5), (1, 6, N - 1)], W, H) as feed:
-        video = open_video(clip)
-        tracker = BallTracker(W, H, FPS)
-        points = {}
-        for f in video:
-            if f.index < 6:
-                continue
-            det = tracker.update(f.image, f.time, f.index, scan=feed.for_tracker(tracker, 1, f.index))
-            for d in tracker.recovered + ([det] if det is not None else []):
-                points[d.index] = (d.kind, d.u, d.v, d.conf)
+        points, _ = _track(clip, feed, shot=1, first=6)
         assert feed.active and feed.adopted == N - 6 - 1
     # the same as a tracker over frames 6 on that scans itself
-    video = open_video(clip)
-    tracker = BallTracker(W, H, FPS)
-    own = {}
-    for f in video:
-        if f.index < 6:
-            continue
-        det = tracker.update(f.image, f.time, f.index)
-        for d in tracker.recovered + ([det] if det is not None else []):
-            own[d.index] = (d.kind, d.u, d.v, d.conf)
+    own, _ = _track(clip, first=6)
     assert points == own
