@@ -1,13 +1,14 @@
-"""The error against the capture under each uniform body scale (RetargetConfig.body_scale).
+"""The error against the capture under each body scale (RetargetConfig.body_scale).
 
-    python bench/retarget_body_scale.py --segments DATA/segments [--scales legs,height,segments,rest]
+    python bench/retarget_body_scale.py --segments DATA/segments [--scales legs,chains,height,segments,rest]
                                         [--sweep 0.96,1.0,1.04 --clips a,b]
 
 Reads the clips and segment lists `make segment` wrote (DATA/segments, its clips/), and
 retargets each clip as `make retarget WHOLE=no-strokes` does (its strokes, or the whole
-clip when it has none), once per scale. Printed per clip and scale: the scale as a
-multiple of the legs' one, the mean error against the capture scaled by that same scale
-(what the stage reports), against the leg-scaled capture (the default's measure, for
+clip when it has none), once per scale. Printed per clip and scale: the uniform scale as a
+multiple of the legs' one ("chains": 1, its root path is the legs', each segment has its
+own), the mean error against the capture scaled by that same scale (what the stage
+reports), against the leg-scaled capture (the default's measure, for
 comparison), frames the speed cap slowed, frames at the acceleration bound, foot skating
 (cm per frame in contact), the highest planted source foot above the sim floor and the
 deepest foot corner below it. ``--sweep``: the same for fixed multiples of the leg scale
@@ -46,7 +47,7 @@ def _row(name: str, label: str, motions, tg, src) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--segments", type=Path, required=True, help="a `make segment` output folder")
-    ap.add_argument("--scales", default="legs,height,segments,rest")
+    ap.add_argument("--scales", default="legs,chains,height,segments,rest")
     ap.add_argument("--sweep", default="", help="multiples of the leg scale to try on --clips")
     ap.add_argument("--clips", default="", help="clip names for --sweep (comma-separated)")
     args = ap.parse_args()

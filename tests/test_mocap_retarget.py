@@ -809,3 +809,163 @@ def test_body_scale_bench_prints_every_scale(synth, tmp_path, capsys, monkeypatc
     assert float(rows[2][2]) == pytest.approx(1.05) and float(rows[2][4]) > float(rows[2][3]), rows
     from pipeline.mocap.retarget import targets
     assert targets.body_scale.__name__ == "body_scale"     # the sweep put the scale back
+
+
+# ----------------------------------------------------------------------------- per-chain scale
+
+def _short_trunk_frames(sim, n=6):
+    """A subject 1/0.95 the sim's size whose trunk is short and leans back (every point from
+    the torso up 12 cm lower and 8 cm behind, as the CMU conversion's, scaled), knees 4 cm
+    high and 5 cm forward (long shins, bent), standing on the right foot: the whole body turned about that ankle
+    frame by frame (so the thigh and shin turn and the ankle stays put), the right elbow
+    bending: (rest keypoints, (n, 15, 3) frames)."""
+    from pipeline.mocap.retarget.maps import KEY_INDEX
+
+    rest = sim.rest_keypoints / 0.95
+    upper = [KEY_INDEX[b] for b in ("torso", "head", "right_upper_arm", "right_lower_arm", "right_hand",
+                                    "left_upper_arm", "left_lower_arm", "left_hand")]
+    rest[upper] += [-0.08, 0.0, -0.12]
+    rest[[KEY_INDEX["right_shin"], KEY_INDEX["left_shin"]]] += [0.05, 0.0, 0.04]
+    ankle = rest[KEY_INDEX["right_foot"]]
+    frames = []
+    for k in range(n):
+        pose = rest.copy()
+        elbow, hand = KEY_INDEX["right_lower_arm"], KEY_INDEX["right_hand"]
+        bend = Rotation.from_euler("x", 15.0 * k, degrees=True).as_matrix()
+        pose[hand] = pose[elbow] + bend @ (pose[hand] - pose[elbow])
+        turn = Rotation.from_euler("zyx", [25.0 * k, 4.0 * k, -3.0 * k], degrees=True).as_matrix()
+        frames.append((pose - ankle) @ turn.T + ankle)
+    return rest, np.array(frames)
+
+
+def test_chain_scale_puts_each_segment_at_the_sims_length(sim):
+    """RetargetConfig.body_scale="chains" (targets.chain_scaled): on a capture with a known
+    short, back-leaning trunk, every rebuilt segment of the trunk, neck and arms has the
+    sim's length in every frame and the capture's direction; the root is where it is put;
+    the pelvis and legs keep the root's scale as one chain (the capture's long shins stay
+    long), so the planted ankle stays put; the trunk's ratio is the known one."""
+    from pipeline.mocap.retarget.maps import KEY_INDEX
+    from pipeline.mocap.retarget.source import Source
+    from pipeline.mocap.retarget.targets import (CHAIN_SEGMENTS, ROOT_CHAIN, _point, chain_lengths, chain_ratios,
+                                                 chain_scaled)
+
+    rest, frames = _short_trunk_frames(sim)
+    n = len(frames)
+    src = Source("short_trunk", 30.0, frames, np.tile(np.eye(3), (n, 7, 1, 1)), None, "test", rest=rest)
+    ratios = chain_ratios(src, frames, sim, 0.95)
+    trunk_src = np.linalg.norm([-0.08, 0.0, (1.39 - 0.895) / 0.95 - 0.12])
+    assert ratios["trunk"] == pytest.approx(0.495 / trunk_src, rel=1e-9)
+    assert ratios["right_upper_arm"] == pytest.approx(0.95, rel=1e-9)   # the arms: only the size
+    assert ratios["trunk"] > 1.15 * ratios["right_upper_arm"]           # the trunk: size and shortness
+    assert all(ratios[k] == 0.95 for k in ROOT_CHAIN)
+    root = 0.95 * frames[:, KEY_INDEX["pelvis"]]       # the root path scaled like the legs (about 0)
+    out = chain_scaled(frames, root, ratios)
+    np.testing.assert_allclose(out[:, KEY_INDEX["pelvis"]], root, atol=1e-12)
+    sim_len = chain_lengths(sim.rest_keypoints[None])
+    for name, a, b in CHAIN_SEGMENTS:
+        vec_out, vec_src = _point(out, b) - _point(out, a), _point(frames, b) - _point(frames, a)
+        if name in ROOT_CHAIN:
+            np.testing.assert_allclose(vec_out, 0.95 * vec_src, atol=1e-12, err_msg=name)
+            continue
+        np.testing.assert_allclose(np.linalg.norm(vec_out, axis=-1), sim_len[name], atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(vec_out / np.linalg.norm(vec_out, axis=-1, keepdims=True),
+                                   vec_src / np.linalg.norm(vec_src, axis=-1, keepdims=True), atol=1e-9, err_msg=name)
+    ankle = out[:, KEY_INDEX["right_foot"]]
+    np.testing.assert_allclose(ankle, np.broadcast_to(ankle[0], ankle.shape), atol=1e-12)   # planted, not sliding
+    # each leg segment at the sim's own length would slide it: the thigh and shin turn
+    per_segment = dict(ratios, right_thigh=sim_len["right_thigh"] / chain_lengths(rest[None])["right_thigh"],
+                       right_shin=sim_len["right_shin"] / chain_lengths(rest[None])["right_shin"])
+    slid = chain_scaled(frames, root, per_segment)[:, KEY_INDEX["right_foot"]]
+    assert np.linalg.norm(slid - slid[0], axis=-1).max() > 0.01
+    # connected: in the unturned first frame the shoulders stand the sim's trunk from the hips,
+    # leaning back with the capture's trunk
+    hips, shoulders = _point(out[:1], "hips")[0], _point(out[:1], "shoulders")[0]
+    lean = np.arctan2(0.08, (1.39 - 0.895) / 0.95 - 0.12)
+    np.testing.assert_allclose(shoulders - hips, 0.495 * np.array([-np.sin(lean), 0.0, np.cos(lean)]), atol=1e-9)
+
+
+def test_chain_scale_refuses_a_segment_of_no_length(sim):
+    """Two keypoints mapped onto one joint (a hand on its elbow): one line naming the clip
+    and the segment, no division by zero."""
+    from pipeline.mocap.retarget.maps import KEY_INDEX
+    from pipeline.mocap.retarget.source import Source
+    from pipeline.mocap.retarget.targets import build_targets
+
+    rest, frames = _short_trunk_frames(sim)
+    rest[KEY_INDEX["left_hand"]] = rest[KEY_INDEX["left_lower_arm"]]
+    src = Source("odd_map", 30.0, frames, np.tile(np.eye(3), (len(frames), 7, 1, 1)), None, "test", rest=rest)
+    with pytest.raises(RetargetError, match=r"clip 'odd_map': capture segments of no length: left_forearm"):
+        build_targets(src, sim, RetargetConfig(body_scale="chains"))
+
+
+def test_chain_scale_in_the_targets_and_the_report(synth, sim, bvh_result, tmp_path, capsys):
+    """Through build_targets, the solve and the stage: the root path, pelvis and legs where
+    the legs put them (targets and measured capture as under "legs"), the measured capture's
+    arms at the sim's lengths, the ratios recorded; the quality report says which scale it
+    used and keeps the same motion's error against the leg-scaled capture beside it."""
+    from pipeline.mocap.retarget.maps import KEY_INDEX
+    from pipeline.mocap.retarget.quality import clip_report, format_report
+    from pipeline.mocap.retarget.source import map_source
+    from pipeline.mocap.retarget.targets import build_targets
+
+    skel, motion, segs = synth
+    clip = bvh_clip(skel, motion)
+    src = map_source(clip, sim)
+    legs, chains = (build_targets(src, sim, RetargetConfig(body_scale=how)) for how in ("legs", "chains"))
+    lower = [KEY_INDEX[b] for b in ("pelvis", "right_thigh", "right_shin", "right_foot",
+                                    "left_thigh", "left_shin", "left_foot")]
+    np.testing.assert_allclose(chains.pos[:, lower], legs.pos[:, lower], atol=1e-12)
+    np.testing.assert_allclose(chains.raw[:, lower], legs.raw[:, lower], atol=1e-12)
+    np.testing.assert_allclose(chains.raw_leg, legs.raw, atol=1e-12)   # the leg-scaled capture, kept
+    assert np.abs(chains.raw[:, KEY_INDEX["head"]] - legs.raw[:, KEY_INDEX["head"]]).max() > 0.005
+    for parent, child in (("right_upper_arm", "right_lower_arm"), ("right_lower_arm", "right_hand"),
+                          ("left_upper_arm", "left_lower_arm"), ("left_lower_arm", "left_hand")):
+        length = np.linalg.norm(chains.raw[:, KEY_INDEX[child]] - chains.raw[:, KEY_INDEX[parent]], axis=-1)
+        np.testing.assert_allclose(length, np.linalg.norm(sim.offset[child]), atol=1e-5, err_msg=child)
+    assert chains.scale["body_scale"] == "chains" and chains.scale["body"] == legs.scale["body"]
+    assert chains.scale["chain_ratios"]["right_shin"] == 1.0 and chains.scale["chain_ratios"]["trunk"] != 1.0
+    assert "chain_ratios" not in legs.scale and legs.raw_leg is None
+
+    motions, tg, src2 = retarget_clip(clip, segs[:1], RetargetConfig(body_scale="chains"), sim=sim)
+    report = clip_report(motions, tg, src2, 1.0)
+    q = motions[0].quality
+    assert report["body_scale"] == "chains" and q["mean_capture_error_cm"] < 3.0
+    assert q["mean_capture_error_legs_cm"] != q["mean_capture_error_cm"]
+    assert clip_report(bvh_result[0], bvh_result[1], bvh_result[2], 1.0)["body_scale"] == "legs"
+    assert "vs legs" in format_report({"take": report}) and "(scale chains)" in format_report({"take": report})
+
+    # the stage's flag: the report written says which scale
+    _save_take(tmp_path, clip, segs[:1], "take.bvh")
+    out = tmp_path / "motions"
+    rc = retarget_main(["--clips", str(tmp_path / "clips"), "--segments", str(tmp_path / "segments"),
+                        "--out", str(out), "--no-sheet", "--body-scale", "chains"])
+    assert rc == 0, capsys.readouterr().err
+    written = json.loads((out / "quality" / "retarget_quality.json").read_text())["clips"]["take"]
+    assert written["body_scale"] == "chains" and written["scale"]["body_scale"] == "chains"
+    assert written["mean_capture_error_cm"] == pytest.approx(report["mean_capture_error_cm"], abs=1e-6)
+
+
+def test_real_short_trunks_under_the_chain_scale():
+    """The two short-trunked CMU-skeleton walks (seventh pass of
+    docs/results/2026-12-24-mocap-real.md): under 4 cm from the capture scaled per chain,
+    0.2-1 cm further than under the default from the leg-scaled capture (the figure kept
+    beside it), no capped frame, no foot through the floor, the default's foot skating."""
+    import os
+    from pathlib import Path
+
+    root = Path(os.environ.get("TT_MOCAP_REAL", "/work/data/mocap_real"))
+    if not (root / "pybvh_cmu_12_01_walk.bvh").is_file():
+        pytest.skip(f"real captures not found in {root} (set TT_MOCAP_REAL)")
+    from pipeline.mocap.ingest import read_capture
+    from pipeline.mocap.retarget.cli import _whole_segment
+
+    sim = SimHumanoid()
+    # the default's figures on them (legs): error against the capture, skating cm / frame
+    for name, legs_error, legs_skate in (("pybvh_cmu_12_01_walk", 6.54, 0.061), ("xia_neutral_01_000", 5.80, 0.048)):
+        clip = read_capture(root / f"{name}.bvh")
+        art = base.Artifact("mocap_clip", clip.meta, clip.arrays)
+        q = retarget_clip(art, [_whole_segment(art)], RetargetConfig(body_scale="chains"), sim=sim)[0][0].quality
+        assert q["mean_capture_error_cm"] < 4.0, (name, q)
+        assert legs_error + 0.2 < q["mean_capture_error_legs_cm"] < legs_error + 1.0, (name, q)
+        assert q["speed_capped_frames"] == 0 and q["max_floor_penetration_cm"] < 0.5, (name, q)
+        assert abs(q["foot_skating_cm_per_frame"] - legs_skate) < 0.005, (name, q)

@@ -348,6 +348,10 @@ def main(argv=None) -> int:
     ap.add_argument("--export-bvh", action="store_true", help="also write every stroke motion as OUT/bvh/<name>.bvh")
     ap.add_argument("--jobs", type=int, default=1, help="processes to solve in, each clip's strokes dealt among "
                     "them (the same motions as one process; default 1)")
+    ap.add_argument("--body-scale", choices=["legs", "chains", "height", "segments", "rest"],
+                    default=RetargetConfig.body_scale, help="how the capture is scaled for the IK targets and the "
+                    "error against it: one uniform scale from the legs (default), each segment to the humanoid's "
+                    "length (chains), or a whole-body uniform one (height, segments, rest)")
     ap.add_argument("-v", "--verbose", action="count", default=0)
     args = ap.parse_args(argv)
     setup_logging(args.verbose)
@@ -359,7 +363,7 @@ def main(argv=None) -> int:
     if args.fps <= 0:
         print("error: --fps must be > 0", file=sys.stderr)
         return 2
-    cfg = RetargetConfig(train_fps=args.fps, iterations=args.iterations)
+    cfg = RetargetConfig(train_fps=args.fps, iterations=args.iterations, body_scale=args.body_scale)
     args.segments = args.segments or str(stage_dir("segments"))
     args.clips = args.clips or str(Path(args.segments) / "clips")
     args.out = args.out or str(stage_dir("motions"))

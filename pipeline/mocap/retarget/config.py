@@ -52,6 +52,9 @@ class RetargetConfig:
     body_scale: str = "legs"        # the one uniform scale of the capture (targets and measure):
                                     # "legs" (sim leg length / capture's), "height" (legs + trunk),
                                     # "segments" (least squares over the segment lengths),
-                                    # "rest" (similarity fit of the rest pose; C3D: "segments")
+                                    # "rest" (similarity fit of the rest pose; C3D: "segments"),
+                                    # or "chains": the root path, pelvis and legs by the legs, each
+                                    # segment of the trunk, neck, shoulders and arms to the sim's
+                                    # length, root outward (targets.chain_scaled)
     contact_height: float = 0.03    # m above the flat-foot height: a foot below it and
     contact_speed: float = 0.3      # slower than this (m/s, horizontal) is in contact

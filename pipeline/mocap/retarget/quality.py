@@ -22,8 +22,9 @@ FLAG_PROPORTION = 0.2              # a capture segment (scaled) this far from th
 
 def quality(sim: SimHumanoid, arrays: dict, tg: Targets, frames: range, fps: float,
             cfg: RetargetConfig | None = None) -> dict:
-    """Error against the capture (cm: each mapped body from the uniformly scaled source joint
-    or marker centre, per body), against the IK targets, foot skating, floor penetration,
+    """Error against the capture (cm: each mapped body from the scaled source joint or marker
+    centre, per body; scaled as RetargetConfig.body_scale says, and against the leg-scaled
+    capture too), against the IK targets, foot skating, floor penetration,
     limit violations, joint accelerations and whether they reach the speed cap's bound."""
     cfg = cfg or RetargetConfig()
     sel = np.asarray(frames)
@@ -111,6 +112,9 @@ def clip_report(motions: list[Motion], tg: Targets, src: Source, seconds: float)
     flags = sorted(flags)
     return {"map": src.map_name, "joints": src.joints, "fps": src.fps, "segments": len(motions), "frames": frames,
             "frames_per_s": frames / seconds if seconds > 0 else 0.0, "scale": tg.scale,
+            # which scaled capture "capture error" is measured against (RetargetConfig.body_scale);
+            # the _legs_ figure is the same motion against the leg-scaled capture, whatever was chosen
+            "body_scale": tg.scale["body_scale"],
             "mean_capture_error_cm": mean("mean_capture_error_cm"),
             "max_capture_error_cm": worst("max_capture_error_cm"),
             "mean_capture_error_legs_cm": mean("mean_capture_error_legs_cm"),
@@ -132,6 +136,7 @@ def clip_report(motions: list[Motion], tg: Targets, src: Source, seconds: float)
 
 _COLUMNS = (("clip", "{:<16}", None), ("segs", "{:>4}", "segments"), ("frames", "{:>7}", "frames"),
             ("capture", "{:>7.2f}", "mean_capture_error_cm"), ("cap max", "{:>7.2f}", "max_capture_error_cm"),
+            ("vs legs", "{:>7.2f}", "mean_capture_error_legs_cm"),
             ("target", "{:>7.2f}", "mean_keypoint_error_cm"), ("paddle", "{:>6.2f}", "mean_paddle_error_cm"),
             ("skate", "{:>6.3f}", "foot_skating_cm_per_frame"), ("pen cm", "{:>6.3f}", "max_floor_penetration_cm"),
             ("lim", "{:>4}", "joint_limit_violations"), ("max acc", "{:>8.0f}", "max_joint_acc"),
@@ -140,11 +145,14 @@ _COLUMNS = (("clip", "{:<16}", None), ("segs", "{:>4}", "segments"), ("frames", 
 
 def format_report(report: dict) -> str:
     """A plain table: 'capture' is the mean distance (cm) of the mapped bodies from the scaled
-    capture, 'target' from the IK targets (the capture rebuilt in the sim's proportions);
+    capture (scaled as RetargetConfig.body_scale says, named after the map), 'vs legs' from the
+    capture scaled uniformly by the legs (the same figure under the default scale), 'target'
+    from the IK targets (the capture rebuilt in the sim's proportions);
     skating in cm per frame in contact; then the map and the flags."""
     head = " ".join(f"{c:>{len(f.format(0)) if k else 16}}" if k else f"{c:<16}" for c, f, k in _COLUMNS)
     lines = [head + "  map / flags"]
     for name, r in report.items():
         row = " ".join(f.format(name[:16]) if k is None else f.format(r[k]) for c, f, k in _COLUMNS)
-        lines.append(f"{row}  {r['map']}" + (f" [{', '.join(r['flags'])}]" if r["flags"] else ""))
+        scale = f" (scale {r['body_scale']})" if r.get("body_scale", "legs") != "legs" else ""
+        lines.append(f"{row}  {r['map']}{scale}" + (f" [{', '.join(r['flags'])}]" if r["flags"] else ""))
     return "\n".join(lines)

@@ -2,11 +2,13 @@
 
 The root path is scaled about the clip's mean root position (so the stroke keeps its
 place at the table) and the source floor by one uniform scale (the leg-length ratio by
-default; RetargetConfig.body_scale picks a whole-body least-squares one instead); every limb is then
+default; RetargetConfig.body_scale picks a whole-body least-squares one instead, or "chains":
+the root path, pelvis and legs by the legs, then each segment of the trunk, neck and arms to
+the sim's length); every limb is then
 rebuilt from the source bone directions with the sim's own bone lengths, and the parts
 that are rigid in the sim (hips, shoulders, neck) hang off the target pelvis and chest
 orientations. Elbows, hands, knees (and the ankles across the floor) are then pulled to
-the uniformly scaled capture (RetargetConfig's *_capture_blend), the hands no further
+the scaled capture (RetargetConfig's *_capture_blend), the hands no further
 than the sim arm reaches; the IK finds the reachable compromise. A flat source foot maps
 to a flat sim foot on the floor (z = 0). The pelvis keypoint is the sim pelvis origin's
 place above the source hip joints, not the exporter's root joint.
@@ -17,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.mocap.retarget.config import RetargetConfig
+from pipeline.mocap.retarget.config import RetargetConfig, RetargetError
 from pipeline.mocap.retarget.maps import KEY_INDEX, ROT_INDEX
 from pipeline.mocap.retarget.rotations import unit
 from pipeline.mocap.retarget.sim_humanoid import FEET, SimHumanoid
@@ -163,9 +165,77 @@ def rest_scale(rest: np.ndarray, sim: SimHumanoid) -> float:
     return float((sv * sign).sum() / (x ** 2).sum())
 
 
+# The segments of the per-chain scale (RetargetConfig.body_scale = "chains"), root outward:
+# (name, from point, to point). Points are keypoints or the midpoints "hips" (of the two
+# thigh keypoints) and "shoulders" (of the two upper arms): anatomical points the capture
+# and the sim share, whatever spine and collar joints an exporter puts between them. A
+# point is rebuilt once its "from" point is (the order below); the midpoints of rebuilt
+# points are rebuilt midpoints.
+CHAIN_SEGMENTS = (
+    ("right_hip", "pelvis", "right_thigh"), ("left_hip", "pelvis", "left_thigh"),          # the pelvis
+    ("right_thigh", "right_thigh", "right_shin"), ("right_shin", "right_shin", "right_foot"),  # each leg
+    ("left_thigh", "left_thigh", "left_shin"), ("left_shin", "left_shin", "left_foot"),
+    ("spine", "hips", "torso"), ("trunk", "hips", "shoulders"),                               # the trunk
+    ("neck", "shoulders", "head"),                                                          # neck / head
+    ("right_shoulder", "shoulders", "right_upper_arm"), ("left_shoulder", "shoulders", "left_upper_arm"),
+    ("right_upper_arm", "right_upper_arm", "right_lower_arm"), ("right_forearm", "right_lower_arm", "right_hand"),
+    ("left_upper_arm", "left_upper_arm", "left_lower_arm"), ("left_forearm", "left_lower_arm", "left_hand"),
+)
+_MIDPOINTS = {"hips": ("right_thigh", "left_thigh"), "shoulders": ("right_upper_arm", "left_upper_arm")}
+
+
+def _point(p: np.ndarray, name: str) -> np.ndarray:
+    """A keypoint or one of the midpoints, from (..., 15, 3) keypoints."""
+    if name in _MIDPOINTS:
+        a, b = _MIDPOINTS[name]
+        return 0.5 * (p[..., KEY_INDEX[a], :] + p[..., KEY_INDEX[b], :])
+    return p[..., KEY_INDEX[name], :]
+
+
+def chain_lengths(p: np.ndarray) -> dict:
+    """Each CHAIN_SEGMENTS segment's length, median over the frames of (N, 15, 3) keypoints."""
+    return {name: float(np.median(np.linalg.norm(_point(p, b) - _point(p, a), axis=-1)))
+            for name, a, b in CHAIN_SEGMENTS}
+
+
+def chain_scaled(p: np.ndarray, root: np.ndarray, ratio: dict) -> np.ndarray:
+    """The capture scaled per segment: the root (pelvis keypoint) put at ``root`` (N, 3), then
+    each segment's far point at its near point's new place plus the capture's own vector
+    times that segment's ``ratio`` (sim length / capture length). The chains stay connected
+    (every point hangs off a rebuilt one) and each segment's direction is the capture's."""
+    placed = {"pelvis": root}
+    for name, a, b in CHAIN_SEGMENTS:   # root outward: every near point is placed already
+        if a not in placed:             # a midpoint of two placed keypoints ("hips")
+            placed[a] = 0.5 * (placed[_MIDPOINTS[a][0]] + placed[_MIDPOINTS[a][1]])
+        placed[b] = placed[a] + ratio[name] * (_point(p, b) - _point(p, a))
+    return np.stack([placed[body] for body in KEY_INDEX], axis=1)
+
+
+# The root's chain: the pelvis (to each hip joint) and both legs keep the root path's scale,
+# the legs' own ratio (sim leg length / the capture's), as one chain. Each leg segment at its
+# own ratio slides a planted foot: the foot's place then depends on the thigh's and the
+# shin's angles, which turn through a stance (foot skating 0.061 -> 0.100 cm/frame on the
+# real CMU walk, docs/results/2026-12-24-mocap-real.md, seventh pass).
+ROOT_CHAIN = ("right_hip", "left_hip", "right_thigh", "right_shin", "left_thigh", "left_shin")
+
+
+def chain_ratios(src: Source, p: np.ndarray, sim: SimHumanoid, root_scale: float) -> dict:
+    """Each segment's scale: ``root_scale`` on the root's chain (ROOT_CHAIN), elsewhere the
+    segment's sim length over the capture's, the capture's from its rest pose (BVH; all
+    rotations zero) where it has one, else the median over the frames (markers)."""
+    sim_len = chain_lengths(sim.rest_keypoints[None])
+    src_len = chain_lengths(src.rest[None] if src.rest is not None else p)
+    bad = [k for k, v in src_len.items() if k not in ROOT_CHAIN and not v > 1e-6]
+    if bad:
+        raise ValueError(f"capture segments of no length: {', '.join(bad)} (points mapped onto one joint)")
+    return {k: root_scale if k in ROOT_CHAIN else sim_len[k] / src_len[k] for k in sim_len}
+
+
 def body_scale(src: Source, p: np.ndarray, sim: SimHumanoid, how: str, s_leg: float, s_height: float) -> float:
-    """The one uniform scale of the capture, for the targets and the measure alike (see RetargetConfig.body_scale)."""
-    if how == "legs":
+    """The one uniform scale of the capture, for the targets and the measure alike (see
+    RetargetConfig.body_scale); "chains" scales each segment on its own about a root path
+    scaled by the legs (``chain_scaled``), so its uniform scale is the legs'."""
+    if how in ("legs", "chains"):
         return s_leg
     if how == "height":
         return s_height
@@ -173,7 +243,7 @@ def body_scale(src: Source, p: np.ndarray, sim: SimHumanoid, how: str, s_leg: fl
         return segments_scale(p, sim)
     if how == "rest":
         return rest_scale(src.rest, sim)
-    raise ValueError(f"unknown body scale {how!r} (legs, height, segments, rest)")
+    raise ValueError(f"unknown body scale {how!r} (legs, chains, height, segments, rest)")
 
 
 def _scaled_capture(src: Source, sim: SimHumanoid, cfg: RetargetConfig, scale: float):
@@ -200,6 +270,13 @@ def build_targets(src: Source, sim: SimHumanoid, cfg: RetargetConfig) -> Targets
     # The one uniform scale of the capture, for the targets and the error against the capture alike
     s = body_scale(src, p_leg, sim, cfg.body_scale, s_leg, s_height)
     p, flat, floor, anchor, scaled = _scaled_capture(src, sim, cfg, s)
+    ratios = None
+    if cfg.body_scale == "chains":   # trunk, neck and arms segment by segment to the sim's lengths
+        try:
+            ratios = chain_ratios(src, p, sim, s)
+        except ValueError as exc:
+            raise RetargetError(f"clip {src.clip!r}: {exc}") from None
+        scaled = chain_scaled(p, scaled[:, KEY_INDEX["pelvis"]], ratios)
 
     T = np.zeros_like(p)
     R = src.rot
@@ -259,6 +336,8 @@ def build_targets(src: Source, sim: SimHumanoid, cfg: RetargetConfig) -> Targets
     scale = {"leg": s_leg, "height": s_height, "body": s, "body_scale": cfg.body_scale,
              "proportions": proportions(p, sim, s),
              "anchor_xy": anchor[:2].tolist(), "source_floor_z": floor, "subject_height_m": humanoid.HEIGHT / s_height}
+    if ratios is not None:   # each segment's scale as a multiple of the legs' (1: the legs' own)
+        scale["chain_ratios"] = {k: round(v / s_leg, 4) for k, v in ratios.items()}
     # the same motion against the leg-scaled capture too, when another scale was chosen (a check)
     return Targets(T, R.copy(), paddle_pos, paddle_rot, raw, contact, scale, src.fps,
-                   raw_leg if s != s_leg else None)
+                   raw_leg if (s != s_leg or ratios is not None) else None)
