@@ -14,8 +14,11 @@ default pose, a launch every 90 steps. The budget is 33.3 ms per step (real time
 Page (headless Chromium over DevTools, WebGL on SwiftShader, 960x540; the server as
 ``python -m viewer`` in its own process): ready time (navigation start to the world
 drawn and the artifact list filled) beside a bare page that only loads three.js and
-draws an empty frame; the replay frame rate of a 1-minute recorded match beside the
-bare page's frame rate (the browser's own ceiling), and the CPU ms of all of the
+draws an empty frame; the replay frame rate of a 1-minute recorded match (frames drawn
+per second over --replay-seconds of it) beside the bare page's frame rate (the browser's
+own ceiling), each twice: as the display paces it (60 Hz at most) and with Chromium's
+frame-rate limit and vsync off (as fast as the page draws: how far above 60 it could
+go), and the CPU ms of all of the
 browser's processes per drawn frame beside the bare page's (frame rates stop at the
 display's 60 Hz, the CPU per frame does not); input to paddle latency (a
 pointer event's timestamp to the first frame drawn after the server's answer), with
@@ -126,9 +129,35 @@ def cpu_per_frame(browser: Browser, frames_expression: str, seconds: float = 2.0
     return 1e3 * cpu / max(1, frames)
 
 
-def page_figures(address: str, rounds: int, figures: Path | None, scale: str = "auto") -> dict:
-    out = {k: [] for k in ("ready_ms", "bare_ready_ms", "replay_fps", "render_ms", "pixel_ratio", "draw_calls",
-                           "browser_cpu_ms_per_frame", "bare_fps", "bare_cpu_ms_per_frame", "latency_ms", "ack_ms",
+# Chromium without its frame-rate limit and vsync: requestAnimationFrame runs as fast as the
+# page can draw, so the replay's rate says how far above the display's 60 Hz it could go
+UNCAPPED = ("--disable-frame-rate-limit", "--disable-gpu-vsync")
+
+
+def frames_per_second(browser: Browser, frames_expression: str, seconds: float) -> float:
+    """Frames drawn per second of the wall clock over ``seconds``."""
+    frames, start = browser.evaluate(frames_expression), time.perf_counter()
+    time.sleep(seconds)
+    return (browser.evaluate(frames_expression) - frames) / (time.perf_counter() - start)
+
+
+def open_replay(page: Browser, address: str, scale: str) -> None:
+    """The viewer page on the 1-minute recorded match, broadcast view, once the auto
+    resolution has settled."""
+    page.open(address + ("" if scale == "auto" else f"?scale={scale}"))
+    page.wait_for("window.viewer && window.viewer.readyMs")
+    number = page.evaluate("(async () => (await window.viewer.loadArtifactList())"
+                           ".findIndex(a => a.kind === 'rally_recording'))()")
+    page.evaluate(f"window.viewer.openArtifact({number}).then(() => true)")
+    page.evaluate("window.viewer.world.setView('broadcast'), true")
+    time.sleep(3.5)     # auto resolution may step down twice, once a second
+
+
+def page_figures(address: str, rounds: int, figures: Path | None, scale: str = "auto",
+                 replay_seconds: float = 10.0) -> dict:
+    out = {k: [] for k in ("ready_ms", "bare_ready_ms", "replay_fps", "replay_fps_uncapped", "render_ms",
+                           "pixel_ratio", "pixel_ratio_uncapped", "draw_calls", "browser_cpu_ms_per_frame",
+                           "bare_fps", "bare_fps_uncapped", "bare_cpu_ms_per_frame", "latency_ms", "ack_ms",
                            "frame_ms")}
     for r in range(rounds):
         with Browser() as bare:
@@ -136,16 +165,20 @@ def page_figures(address: str, rounds: int, figures: Path | None, scale: str = "
             out["bare_ready_ms"].append(bare.wait_for("window.readyMs"))
             time.sleep(1.0)
             out["bare_cpu_ms_per_frame"].append(cpu_per_frame(bare, "window.framesDrawn"))
-            out["bare_fps"].append(bare.evaluate("window.fps"))
+            out["bare_fps"].append(frames_per_second(bare, "window.framesDrawn", 3.0))
+        with Browser(flags=UNCAPPED) as bare:
+            bare.open(address + "static/bare.html")
+            bare.wait_for("window.readyMs")
+            time.sleep(1.0)
+            out["bare_fps_uncapped"].append(frames_per_second(bare, "window.framesDrawn", 3.0))
+        with Browser(flags=UNCAPPED) as page:
+            open_replay(page, address, scale)
+            out["replay_fps_uncapped"].append(frames_per_second(page, "window.viewer.stats.frames", replay_seconds))
+            out["pixel_ratio_uncapped"].append(page.evaluate("window.viewer.world.renderer.getPixelRatio()"))
         with Browser() as page:
-            page.open(address + ("" if scale == "auto" else f"?scale={scale}"))
-            out["ready_ms"].append(page.wait_for("window.viewer && window.viewer.readyMs"))
-            number = page.evaluate("(async () => (await window.viewer.loadArtifactList())"
-                                   ".findIndex(a => a.kind === 'rally_recording'))()")
-            page.evaluate(f"window.viewer.openArtifact({number}).then(() => true)")
-            page.evaluate("window.viewer.world.setView('broadcast'), true")
-            time.sleep(3.5)     # auto resolution may step down twice, once a second
-            out["replay_fps"].append(page.evaluate("window.viewer.stats.fps"))
+            open_replay(page, address, scale)
+            out["ready_ms"].append(page.evaluate("window.viewer.readyMs"))
+            out["replay_fps"].append(frames_per_second(page, "window.viewer.stats.frames", replay_seconds))
             out["render_ms"].append(page.evaluate("window.viewer.stats.renderMs"))
             out["pixel_ratio"].append(page.evaluate("window.viewer.world.renderer.getPixelRatio()"))
             out["draw_calls"].append(page.evaluate("window.viewer.world.renderer.info.render.calls"))
@@ -179,8 +212,10 @@ def main() -> int:
                     help="without --skills: the untrained pose or the planned strokes")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--figures", type=Path, default=None, help="write the screenshots here (from the first scale)")
+    ap.add_argument("--replay-seconds", type=float, default=10.0,
+                    help="how long each replay frame rate is counted (the match is 60 s long)")
     ap.add_argument("--scales", nargs="+", default=["auto"],
-                    help="page resolution: auto (halved under 30 frames/s) or a pixel ratio, e.g. 1 0.5")
+                    help="page resolution: auto (lowered a quarter at a time, down to half, under 55 frames/s) or a pixel ratio, e.g. 1 0.5")
     args = ap.parse_args()
     torch.set_num_threads(1)
     print(f"load average before: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
@@ -203,7 +238,8 @@ def main() -> int:
             address = server.stdout.readline().split()[2]
             if args.figures:
                 args.figures.mkdir(parents=True, exist_ok=True)
-            pages = {scale: page_figures(address, args.rounds, args.figures if i == 0 else None, scale)
+            pages = {scale: page_figures(address, args.rounds, args.figures if i == 0 else None, scale,
+                                         args.replay_seconds)
                      for i, scale in enumerate(args.scales)}
             with urllib_open(address + "api/stats") as reply:
                 stats = json.load(reply)

@@ -133,6 +133,30 @@ def test_replay_advances_on_screen(served, tmp_path):
     page.screenshot(tmp_path / "replay_motion.png")
 
 
+def test_replay_blends_between_track_frames(served):
+    """Half-way between two frames of a 30 Hz track each body is drawn half-way (a body
+    that jumps further than a reset's 0.5 m is cut, not blended); on a frame, exactly there."""
+    page, _, entries, _, _ = served
+    number = next(i for i, e in enumerate(entries) if e.kind == "rally_recording")
+    page.evaluate(f"window.viewer.openArtifact({number}).then(() => true)")
+    drawn = page.evaluate("""(() => {
+      const r = window.viewer.replay, t = r.track, w = window.viewer.world, stride = 7 * t.n_bodies;
+      const where = () => w.bodies.map((b) => b.position.toArray());
+      r.playing = false;
+      r.time = 40.5 / t.fps; r.advance(0); const half = where(), blend = r.blend, frame = r.frame;
+      r.seek(41); r.advance(0); const on = where();
+      const at = (k) => w.bodies.map((_, b) => Array.from(t.poses.slice(k * stride + 7 * b, k * stride + 7 * b + 3)));
+      return {half, on, blend, frame, a: at(40), b: at(41)};
+    })()""")
+    assert drawn["frame"] == 40 and drawn["blend"] == pytest.approx(0.5)
+    half, on, a, b = (np.array(drawn[k]) for k in ("half", "on", "a", "b"))
+    assert np.abs(on - b).max() < 1e-6                              # on a frame: that frame's pose
+    step = np.linalg.norm(b - a, axis=1)
+    expected = np.where((step > 0.5)[:, None], a, (a + b) / 2)
+    assert np.abs(half - expected).max() < 1e-6
+    assert (step[step <= 0.5] > 1e-3).any()                         # some body moved between the frames
+
+
 def crossing(ball, velocity, plane_x=live.PLANE_X - 0.1):
     """Where a ball coming to the person crosses the blade's plane (the world's ball model,
     spin unknown): the scripted person aims there, as the page's answer lags the ball."""
