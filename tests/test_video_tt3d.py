@@ -139,3 +139,16 @@ def test_bench_end_to_end_on_a_written_benchmark(tmp_path, capsys):
     assert not score["failed"] and score["error_m"] < 0.03
     assert bench.main(["--root", str(tmp_path / "none")]) == 2
     assert "side.yaml: cannot read" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not (REAL / "back.yaml").exists(), reason="TT3D benchmark not present")
+def test_real_long_lob_from_the_back_is_found():
+    """Track 015 of the noisy back view, a 1.1 s lob with its bounce near the end: its
+    right start reprojects worse than the mirror ones (a floor bounce 3-5 m beyond the
+    table) until fitted; the multi-start fit must still find it (was 5.2 m off)."""
+    from pipeline.video_annotation.ball3d.reconstruct import reconstruct_ball_3d
+    cam = tt3d.read_camera(REAL / "back.yaml")
+    track = tt3d.read_track(next(p for p in tt3d.track_paths(REAL, "back", noisy=True) if p.stem == "015"))
+    traj = reconstruct_ball_3d(cam, track.times, track.uv)
+    assert np.linalg.norm(traj.pos - track.truth, axis=1).mean() < 0.5
+    assert len(traj.bounces) == 1 and abs(traj.bounces[0].position[0]) < TABLE_LENGTH / 2

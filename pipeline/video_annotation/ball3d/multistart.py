@@ -30,7 +30,8 @@ from pipeline.video_annotation.ball3d.guess import linear_in_rays, plausible
 from world.ball import FLOOR_Z, GRAVITY, HALF_L, HALF_W, RADIUS, BallParams, acceleration
 from world.ballistics import fly_through
 
-N_STARTS = 6            # grid starts of each family scouted by least squares
+N_STARTS = 12           # grid starts of each family scouted by least squares (a long lob's right start
+                        # reprojects worse than mirror ones until fitted: drag over 1 s; 6 missed it)
 N_REFINE = 2            # the best scouts then fitted to convergence
 SCOUT_ITERS = 15        # batched Levenberg-Marquardt iterations of every start
 MIN_SIDE = 2            # observations each side of a grid bounce time
