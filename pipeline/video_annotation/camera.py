@@ -72,6 +72,30 @@ TABLE_KEYPOINTS: dict[str, tuple[float, float, float]] = {
 F_GRID = np.geomspace(200.0, 20000.0, 60)      # px: focal lengths tried by the search
 
 
+def project_points(fx, fy, cx, cy, R, t, dist, X) -> np.ndarray:
+    """``Camera.project`` of the camera (fx, fy, cx, cy, R, t, dist) without
+    building one: the calibrations' least squares call it thousands of times a
+    shot, and a Camera per call cost more than the projection."""
+    Xc = np.asarray(X, float) @ R.T + t
+    z = Xc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = Xc[..., 0] / z
+        y = Xc[..., 1] / z
+    if len(dist) and np.any(dist[:5]):
+        d = np.zeros(5)
+        d[:len(dist)] = dist[:5]
+        k1, k2, p1, p2, k3 = d
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        x, y = (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
+    uv = np.empty(z.shape + (2,))
+    uv[..., 0] = fx * x + cx
+    uv[..., 1] = fy * y + cy
+    uv[z <= 0] = np.nan
+    return uv
+
+
 class CameraFileError(ValueError):
     """A camera file that cannot be read or has a bad field."""
 
@@ -144,22 +168,7 @@ class Camera:
 
     def project(self, X) -> np.ndarray:
         """Pixels (..., 2) of table-frame points (..., 3); NaN behind the camera."""
-        Xc = self.to_camera(X)
-        z = Xc[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = Xc[..., 0] / z
-            y = Xc[..., 1] / z
-        d = np.zeros(5)
-        d[:len(self.dist)] = self.dist[:5]
-        k1, k2, p1, p2, k3 = d
-        if d.any():
-            r2 = x * x + y * y
-            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            x, y = (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
-                    y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
-        uv = np.stack([self.fx * x + self.cx, self.fy * y + self.cy], -1)
-        uv[z <= 0] = np.nan
-        return uv
+        return project_points(self.fx, self.fy, self.cx, self.cy, self.R, self.t, self.dist, X)
 
     def to_dict(self) -> dict:
         return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
@@ -370,7 +379,11 @@ def _camera_of(p, width, height, cx, cy, fit_k1) -> Camera:
 
 
 def _project_params(p, X, width, height, cx, cy, fit_k1):
-    return _camera_of(p, width, height, cx, cy, fit_k1).project(X)
+    """``_camera_of(p, ...).project(X)``, the same numbers without the Camera."""
+    R = cv2.Rodrigues(np.asarray(p[1:4], float).reshape(3, 1))[0]
+    f = float(p[0])
+    return project_points(f, f, float(cx), float(cy), R, np.asarray(p[4:7], float),
+                          np.asarray((p[7],) if fit_k1 else (), float), X)
 
 
 def _refine(p0, X, uv, size, cx, cy, fit_k1, fixed_centre=None):
@@ -497,7 +510,11 @@ def track_camera(prev_camera: Camera, image_points, labels: Sequence[str] | None
         return np.concatenate([[f], rv, t])
 
     def res(q):
-        r = (cam_of(unpack(q)).project(X) - uv).ravel()
+        p = unpack(q)                         # cam_of(p).project(X) without the Camera
+        R = cv2.Rodrigues(np.asarray(p[1:4], float).reshape(3, 1))[0]
+        fx = float(p[0])
+        r = (project_points(fx, fx * fy_over_fx, float(c.cx), float(c.cy), R, np.asarray(p[4:7], float), dist, X)
+             - uv).ravel()
         return np.where(np.isfinite(r), r, 1e4)
 
     q0 = np.concatenate([[c.fx] if fit_focal else [], c.rvec, [] if fixed_centre else c.t])

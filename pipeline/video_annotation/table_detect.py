@@ -144,6 +144,22 @@ class TableDetection:
     reason: str                                # what was not measured ("" if all)
     view: str = "side"                         # "side" or "end"
     lines: np.ndarray | None = None            # (4, 3) edge lines a u + b v + c = 0, in order round the table
+    colour: "TableColour | None" = None        # the top's colour model (tables found by contrast_region)
+    tracked: bool = False                      # found by the cheap update (tracked_region), not a full search
+
+
+@dataclasses.dataclass
+class TableColour:
+    """What a full colour search learnt of a table of any colour, for the cheap
+    update between full searches (``tracked_region``): the k-means centres
+    (Lab, as cv2 gives them at the 1/scale copy), the table's cluster, the
+    top's median Lab colour and the distance to it that counts as top, and
+    the surround's median Lab colour."""
+    centres: np.ndarray
+    cluster: int
+    lab_median: np.ndarray
+    tolerance: float
+    surround: np.ndarray
 
 
 def check_image(image) -> np.ndarray:
@@ -197,7 +213,7 @@ def _hull_of(cc, labels):
     return hull, float(region.sum())
 
 
-def contrast_region(bgr, image_area):
+def _contrast_search(bgr, image_area):
     """The table top of any colour (grey, black, green, ...): a region of one
     colour that contrasts with its surround. Colours are clustered (k-means in
     Lab on a ~320 px wide copy); per cluster the pieces that do not touch the
@@ -215,8 +231,8 @@ def contrast_region(bgr, image_area):
     hs, ws = lab.shape[:2]
     cv2.setRNGSeed(0)                   # k-means++ seeding: the same frame gives the same clusters
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 1.0)
-    _, labels, _ = cv2.kmeans(lab.reshape(-1, 3).astype(np.float32), SEG_CLUSTERS, None, crit, 1,
-                              cv2.KMEANS_PP_CENTERS)
+    _, labels, centres = cv2.kmeans(lab.reshape(-1, 3).astype(np.float32), SEG_CLUSTERS, None, crit, 1,
+                                    cv2.KMEANS_PP_CENTERS)
     labels = labels.reshape(hs, ws)
     ker = np.ones((3, 3), np.uint8)
     min_piece = 0.001 * hs * ws
@@ -274,9 +290,17 @@ def contrast_region(bgr, image_area):
                 continue
             score = area * solidity
             if score > best_score:
-                best, best_score, surround = region, score, outer
+                best, best_score, surround, best_k = region, score, outer, k
     if best is None:
         raise TableNotFound(why)
+    return _top_of(bgr, best, scale, surround, centres, best_k)
+
+
+def _top_of(bgr, best, scale, surround, centres, cluster):
+    """The full-size top mask (uint8 0/1), its median HSV colour, the surround's
+    median Lab colour and the TableColour model from the region ``best`` found
+    at 1/scale size (pixels of the k-means cluster ``cluster`` of ``centres``)."""
+    h, w = bgr.shape[:2]
     region = cv2.resize(best, (w, h), interpolation=cv2.INTER_NEAREST) > 0
     step = max(1, int(math.sqrt(region.sum() / 20000)))
     # the colour work in the region's box only (grown by the dilation's reach), on
@@ -297,7 +321,45 @@ def contrast_region(bgr, image_area):
     hsv = cv2.cvtColor(bgr[box], cv2.COLOR_BGR2HSV)
     top = np.zeros((h, w), np.uint8)
     top[box] = top_box
-    return top, np.median(hsv[::step, ::step][top_box[::step, ::step]], axis=0), surround
+    model = TableColour(np.asarray(centres, np.float32), int(cluster), med, max(COLOUR_TOL, 4.0 * spread),
+                        np.asarray(surround, float))
+    return top, np.median(hsv[::step, ::step][top_box[::step, ::step]], axis=0), surround, model
+
+
+def contrast_region(bgr, image_area):
+    """The table top of any colour (see ``_contrast_search``): its mask (uint8
+    0/1) at full size, its median HSV colour and the surround's median Lab colour."""
+    return _contrast_search(bgr, image_area)[:3]
+
+
+def tracked_region(bgr, quad, model: "TableColour", margin):
+    """The table top near a tracked quadrilateral ``quad`` (crop pixels) without
+    the colour clustering: each pixel of the 1/scale copy given to the nearest
+    of the last full search's k-means centres (``model``), the table's cluster
+    kept within ``margin`` px of the quad, then the same full-size colour step
+    as ``contrast_region``. A few ms against k-means' tens; the caller falls
+    back to the full search where this finds no table or its edges do not fit.
+    Same returns as ``_contrast_search``."""
+    h, w = bgr.shape[:2]
+    scale = max(1, int(round(w / SEG_WIDTH)))
+    small = cv2.resize(bgr, (w // scale, h // scale), interpolation=cv2.INTER_AREA)
+    lab = cv2.cvtColor(small, cv2.COLOR_BGR2Lab).astype(np.float32)
+    hs, ws = lab.shape[:2]
+    # nearer the table's centre c than any other c_j: 2 x.(c_j - c) < |c_j|^2 - |c|^2,
+    # one linear map for all j (cv2.transform) instead of the distances to every centre
+    c = model.centres[model.cluster].astype(np.float64)
+    others = np.delete(model.centres.astype(np.float64), model.cluster, axis=0)
+    gap = cv2.transform(lab, (2.0 * (others - c)).astype(np.float32))
+    bound = (others ** 2).sum(1) - c @ c
+    region = (gap < bound.astype(np.float32)).all(-1).astype(np.uint8)
+    region = cv2.morphologyEx(region, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    near = np.zeros((hs, ws), np.uint8)
+    cv2.fillConvexPoly(near, np.round(quad / scale).astype(np.int32), 1)
+    reach = 2 * int(math.ceil(margin / scale)) + 1
+    region &= cv2.dilate(near, np.ones((reach, reach), np.uint8))
+    if region.sum() * scale * scale < MIN_AREA_FRAC * h * w:
+        raise TableNotFound(f"the tracked table's colour covers too little ({int(region.sum()) * scale * scale} px)")
+    return _top_of(bgr, region, scale, model.surround, model.centres, model.cluster)
 
 
 def _inscribed_quad(hull) -> np.ndarray:
@@ -621,10 +683,14 @@ def _net_points(image, T, Hm, view, camera, shape):
 
 # --------------------------------------------------------------------------
 def detect_table(image_bgr, prev: TableDetection | None = None, camera: Camera | None = None,
-                 view: str | None = None) -> TableDetection:
+                 view: str | None = None, cheap: bool = True) -> TableDetection:
     """Table keypoints in one frame (see the module doc). ``prev`` (the last
     detection) fixes the view; ``camera`` (a rough calibration of this frame)
-    gives the true vertical for the net; ``view`` forces "side" or "end"."""
+    gives the true vertical for the net; ``view`` forces "side" or "end".
+    ``cheap`` (with a ``prev`` that has a colour model): the table of any
+    colour found by the cheap update near prev's quadrilateral
+    (``tracked_region``, no colour clustering; the result's ``tracked`` is
+    True), the full search where that fails; False: the full search only."""
     image = check_image(image_bgr)
     if camera is not None:
         if not isinstance(camera, Camera):
@@ -647,6 +713,11 @@ def detect_table(image_bgr, prev: TableDetection | None = None, camera: Camera |
         corners = [prev.points.get(k) for k in _CYCLE]
         quad = np.array(corners, float) if all(c is not None for c in corners) else None
         if x1 - x0 >= 32 and y1 - y0 >= 32:
+            if cheap and quad is not None and prev.colour is not None:
+                try:
+                    return _detect(image, (x0, y0, x1, y1), camera, view, quad, colour=prev.colour)
+                except TableNotFound:
+                    pass
             try:
                 return _detect(image, (x0, y0, x1, y1), camera, view, quad)
             except TableNotFound:
@@ -668,17 +739,19 @@ def _contrast_region_of(image, box):
     else:
         x0, y0, x1, y1 = box
         try:
-            found = contrast_region(image[y0:y1, x0:x1], image.shape[0] * image.shape[1])
+            found = _contrast_search(image[y0:y1, x0:x1], image.shape[0] * image.shape[1])
         except TableNotFound as exc:
             found = exc
         _REGION_MEMO[:] = [image, box, found]
     if isinstance(found, TableNotFound):
         raise TableNotFound(str(found))
-    top, med, floor = found
-    return top.copy(), med, floor
+    top, med, floor, model = found
+    return top.copy(), med, floor, model
 
 
-def _detect(image, box, camera, view, prev_quad=None) -> TableDetection:
+def _detect(image, box, camera, view, prev_quad=None, colour=None) -> TableDetection:
+    """One detection in ``box``; ``colour`` (with ``prev_quad``): a table of any
+    colour by the cheap update (``tracked_region``) instead of the full search."""
     x0, y0, x1, y1 = box
     h, w = image.shape[:2]
     crop = image[y0:y1, x0:x1]
@@ -692,6 +765,8 @@ def _detect(image, box, camera, view, prev_quad=None) -> TableDetection:
             raise TableNotFound(f"the table touches the {what}")
         return quad
 
+    half = PROFILE_HALF * max(1.0, w / 1280)
+    model = None
     try:
         top, med = _table_region(hsv, h * w)
         quad = framed(_quad_from_mask(top) if prev_quad is None else prev_quad - off)
@@ -699,13 +774,16 @@ def _detect(image, box, camera, view, prev_quad=None) -> TableDetection:
     except TableNotFound as not_blue:
         # not a blue table (or a blue floor): one of any colour that contrasts with its surround
         try:
-            top, med, floor = _contrast_region_of(image, box)
+            if colour is not None and prev_quad is not None:
+                # the edges' profiles reach `half` either side of the last quad: no further
+                top, med, floor, model = tracked_region(crop, prev_quad - off, colour, half + 4.0)
+            else:
+                top, med, floor, model = _contrast_region_of(image, box)
             quad = framed(_quad_from_mask(top, inscribed=True) if prev_quad is None else prev_quad - off)
         except TableNotFound as other:
             raise TableNotFound(f"{not_blue}; {other}") from None
         blue = False
     white = (hsv[..., 1] < 60) & (hsv[..., 2] > max(150, med[2]))
-    half = PROFILE_HALF * max(1.0, w / 1280)
     reach = 2 * int(half * 0.7) + 1                  # white within this of the top counts as an edge line
     if not blue:
         # painted edge lines of any colour (white, pink): brighter than both the
@@ -733,7 +811,7 @@ def _detect(image, box, camera, view, prev_quad=None) -> TableDetection:
     points.update(net)
     lines[:, 2] -= lines[:, :2] @ off                  # back to full-image pixels
     return TableDetection({k: (float(p[0] + x0), float(p[1] + y0)) for k, p in points.items()},
-                          score, note, view, lines)
+                          score, note, view, lines, model, colour is not None and model is not None)
 
 
 # --------------------------------------------------------------------------
@@ -877,6 +955,48 @@ def _check_plausible(cam: Camera) -> None:
                                f"{MAX_CAMERA_M:.0f} m of the table")
 
 
+def _extrapolate(c0: Camera, c1: Camera, s: float) -> Camera:
+    """The camera s times c0 -> c1's step on from c1 (rotation about c1's
+    centre at the same angular rate, focal length at the same rate): where a
+    panning camera will be at the next key frame."""
+    step = Rotation.from_matrix(c1.R @ c0.R.T).as_rotvec()
+    R = Rotation.from_rotvec(s * step).as_matrix() @ c1.R
+    f = c1.fx * (c1.fx / c0.fx) ** s
+    return Camera(c1.width, c1.height, f, f * c1.fy / c1.fx, c1.cx, c1.cy, R, -R @ c1.centre, c1.dist)
+
+
+def _predicted(state, idx):
+    """The last key frame's detection and camera moved to key frame ``idx`` by
+    the last two key cameras' motion (``_extrapolate``), so the edge search
+    starts where the table will be in a pan; the last ones as they are where
+    there is no earlier key camera or the prediction leaves the image."""
+    det, cam = state["det"], state["cam"]
+    if state.get("prev") is None:
+        return det, cam
+    i0, c0 = state["prev"]
+    pred = _extrapolate(c0, cam, (idx - state["idx"]) / (state["idx"] - i0))
+    names = list(det.points)
+    uv = pred.project(np.array([TABLE_KEYPOINTS[k] for k in names], float))
+    if not (np.isfinite(uv).all() and (uv >= 0).all() and (uv[:, 0] < cam.width).all()
+            and (uv[:, 1] < cam.height).all()):
+        return det, cam
+    moved = dataclasses.replace(det, points={k: (float(u), float(v)) for k, (u, v) in zip(names, uv)}, lines=None)
+    return moved, pred
+
+
+def _tracked_key(image, state, cheap, idx):
+    """A key frame's table near where the last one will be (``detect_table``
+    with prev, ``_predicted``) and the predicted camera tracked onto it;
+    CalibrationError where it does not fit."""
+    prev, cam = _predicted(state, idx)
+    det = detect_table(check_image(image), prev=prev, camera=cam, cheap=cheap)
+    cal = _track_leaving_one_out(cam, det.points)
+    if not (cal.rms_px <= MAX_RMS_PX):
+        raise CalibrationError(f"reprojection rms {cal.rms_px:.2f} px > {MAX_RMS_PX} px")
+    _check_plausible(cal.camera)
+    return det, cal
+
+
 def calibrate_shot(frames: Iterable, fps: float, every: int = 5) -> ShotCalibration:
     """Per-frame cameras of one shot (see the module doc)."""
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
@@ -884,7 +1004,7 @@ def calibrate_shot(frames: Iterable, fps: float, every: int = 5) -> ShotCalibrat
     if not isinstance(every, int) or every < 1:
         raise ValueError(f"every must be a positive whole number of frames, got {every!r}")
     out = ShotCalibration({}, {}, [])
-    state = {"idx": None, "cam": None, "det": None}
+    state = {"idx": None, "cam": None, "det": None, "prev": None}     # prev: the key frame before (index, camera)
     pending: list[int] = []                     # frames since the last key frame
     last = None                                 # the latest of them (index, image): the shot's end
 
@@ -894,11 +1014,13 @@ def calibrate_shot(frames: Iterable, fps: float, every: int = 5) -> ShotCalibrat
                 det, cal = _calibrate_first(check_image(image))
             else:
                 try:
-                    det = detect_table(check_image(image), prev=state["det"], camera=state["cam"])
-                    cal = _track_leaving_one_out(state["cam"], det.points)
-                    if not (cal.rms_px <= MAX_RMS_PX):
-                        raise CalibrationError(f"reprojection rms {cal.rms_px:.2f} px > {MAX_RMS_PX} px")
-                    _check_plausible(cal.camera)
+                    try:
+                        det, cal = _tracked_key(image, state, True, idx)
+                    except (TableNotFound, CalibrationError):
+                        if not (state["det"].colour is not None):
+                            raise
+                        # the cheap update did not fit: the full search near the last table
+                        det, cal = _tracked_key(image, state, False, idx)
                 except (TableNotFound, CalibrationError) as tracked:
                     # the tracked camera does not fit (a first calibration from
                     # the four corners alone leaves the focal length loose, so
@@ -929,7 +1051,8 @@ def calibrate_shot(frames: Iterable, fps: float, every: int = 5) -> ShotCalibrat
             for j in pending:
                 out.cameras[j] = _interpolate(state["cam"], cal.camera, (j - state["idx"]) / span)
         pending.clear()
-        state.update(idx=idx, cam=cal.camera, det=det)
+        state.update(prev=None if state["cam"] is None else (state["idx"], state["cam"]), idx=idx, cam=cal.camera,
+                     det=det)
         out.cameras[idx] = cal.camera
         out.reprojection_rms_px[idx] = cal.rms_px
         out.detections[idx] = det
