@@ -534,12 +534,13 @@ def _falls(p, d, start=0):
     return d[k - 1] + t * (d[k] - d[k - 1])
 
 
-def _post_along(image, p0, tang, up, line, max_width, reach=12.0, depth=3.0):
+def _post_along(grey, p0, tang, up, line, max_width, reach=12.0, depth=3.0):
     """The post top near p0 on the net's top line: the centre of the dark run
-    (a post is darker than what is beside it) sampled ``depth`` px under the line."""
+    (a post is darker than what is beside it) sampled ``depth`` px under the line
+    of ``grey`` (the crop's grey levels, float32)."""
     t = np.arange(-reach, reach + 0.25, 0.5)
     pts = p0[None] + t[:, None] * tang[None] - depth * up[None]
-    g = _sample(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32), pts)
+    g = _sample(grey, pts)
     # darker than what is on either side (background outside, the net inside)
     dark = g < min(np.median(g[:6]), np.median(g[-6:])) - 25.0
     if not dark.any():
@@ -552,12 +553,14 @@ def _post_along(image, p0, tang, up, line, max_width, reach=12.0, depth=3.0):
     return q - (line[:2] @ q + line[2]) * line[:2]                     # back onto the top line
 
 
-def _tape_tops(image, mids, camera, d):
+def _tape_tops(image, mids, camera, d, lightness=None):
     """Points of the net's top edge in the end view from its white tape:
     along the net's base line, upwards, the first run brighter than half way
     from the profile's median to its brightest (at least TAPE_CONTRAST
-    lighter), its upper edge (the half-way crossing)."""
-    lightness = cv2.cvtColor(image, cv2.COLOR_BGR2Lab)[..., 0].astype(np.float32)
+    lighter), its upper edge (the half-way crossing). ``lightness``: the
+    image's Lab lightness (float32) where the caller has it already."""
+    if lightness is None:
+        lightness = cv2.cvtColor(image, cv2.COLOR_BGR2Lab)[..., 0].astype(np.float32)
     tops = []
     for s in np.linspace(0.1, 0.9, 40):
         b = mids[-1] + s * (mids[1] - mids[-1])
@@ -578,9 +581,10 @@ def _tape_tops(image, mids, camera, d):
     return tops
 
 
-def _net_points(image, T, Hm, view, camera, shape):
+def _net_points(image, T, Hm, view, camera, shape, lightness=None):
     """Net keypoints: label -> (u, v), and a note on what was not measured.
-    T: the table top's mask (float32 0/1, no white lines)."""
+    T: the table top's mask (float32 0/1, no white lines); ``lightness``: the
+    image's Lab lightness where the caller has it (``_tape_tops``)."""
     h, w = shape
 
     def H(x, y):
@@ -612,13 +616,14 @@ def _net_points(image, T, Hm, view, camera, shape):
         if len(tops) < 10:
             # the net's mesh like the top (a dark table): its white top tape
             # instead, the upper edge of the first bright run above the base
-            tops = _tape_tops(image, mids, camera, d)
+            tops = _tape_tops(image, mids, camera, d, lightness)
         if len(tops) < 10:
             return out, "net top edge not found"
         line, ok = _fit_line(np.array(tops), keep_px=1.0)
         if line is None or ok.mean() < 0.5:
             return out, "net top edge not straight"
         tang = np.array([line[1], -line[0]])
+        grey = None                             # the crop's grey levels, once for both posts
         for s in (-1, 1):
             for base, y, label in ((bases[s], POST_Y, f"net_post_top_{names[s]}"),
                                    (mids[s], HALF_W, f"net_top_{names[s]}")):
@@ -630,7 +635,9 @@ def _net_points(image, T, Hm, view, camera, shape):
             # the post itself: the dark run along the top line, just under it
             label = f"net_post_top_{names[s]}"
             if label in out:
-                post = _post_along(image, out[label], tang, up, line, max(4.0, 0.06 * scale),
+                if grey is None:
+                    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+                post = _post_along(grey, out[label], tang, up, line, max(4.0, 0.06 * scale),
                                    reach=max(12.0, 0.12 * scale))
                 if post is not None:
                     out[label] = post
@@ -807,7 +814,7 @@ def _detect(image, box, camera, view, prev_quad=None, colour=None) -> TableDetec
     points, view = _label_corners(corners, view)
     src = np.array([TABLE_KEYPOINTS[k][:2] for k in points], np.float32)
     Hm = cv2.getPerspectiveTransform(src, np.array(list(points.values()), np.float32))
-    net, note = _net_points(crop, top.astype(np.float32), Hm, view, camera, (ch, cw))
+    net, note = _net_points(crop, top.astype(np.float32), Hm, view, camera, (ch, cw), None if blue else lightness)
     points.update(net)
     lines[:, 2] -= lines[:, :2] @ off                  # back to full-image pixels
     return TableDetection({k: (float(p[0] + x0), float(p[1] + y0)) for k, p in points.items()},
