@@ -78,15 +78,22 @@ def test_a_pan_too_fast_for_the_last_quad_is_followed_cheaply_and_within_a_px_of
         assert _px_apart(shot.cameras[i], c) < 2.0, i
 
 
-def test_a_jump_the_cheap_update_cannot_follow_falls_back_to_the_full_search():
+def test_a_jump_the_cheap_update_cannot_follow_falls_back_to_the_full_search(monkeypatch):
     """The view jumps between two key frames (the table 150 px off where the
     pan so far puts it): the cheap update finds no table there, the full
-    search does, and the camera is right."""
+    search does, and the camera is right. Each box of a frame is clustered
+    once: the first calibration's frame, then the jump's box near the last
+    table and its whole frame."""
     cams = _pan(9, 0.01)
     cams[8] = Camera.look_at(EYE, (0.9, 0.3, 0.0), F, *SIZE)
     assert np.abs(cams[8].project(X[:4]) - cams[7].project(X[:4])).max() > 150
     imgs = [_grey_on_red(c, i) for i, c in enumerate(cams)]
+    searches = []
+    full_search = table_detect._contrast_search
+    monkeypatch.setattr(table_detect, "_contrast_search",
+                        lambda bgr, area: searches.append(bgr.shape[:2]) or full_search(bgr, area))
     shot = calibrate_shot(imgs, fps=25, every=4)
+    assert len(searches) == 3 and searches[0] == searches[2] == imgs[0].shape[:2], searches
     assert not shot.failures
     assert shot.detections[4].tracked and not shot.detections[8].tracked
     assert _px_apart(shot.cameras[8], cams[8]) < 2.0

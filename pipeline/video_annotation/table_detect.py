@@ -60,7 +60,12 @@ shot's camera per frame: ``camera.calibrate_from_table`` on the first frame
 whose detection calibrates (rms <= MAX_RMS_PX; the detection is redone with
 that camera's vertical and calibrated again), then every ``every`` frames
 ``camera.track_camera`` (pan, tilt, zoom about the fixed camera centre) warm-
-started from the last camera (where that does not fit: the pose refitted at
+started from the camera the last two key cameras extrapolate to
+(``_extrapolate``: a pan at the same rate), on the table found by the cheap
+update (step 1b without the clustering: ``tracked_region`` gives each pixel
+to the nearest of the last full search's colour clusters near the
+extrapolated table, and the edges start from it; the full search where it
+finds no table, or where its table's camera does not fit; where that does not fit: the pose refitted at
 the last focal length with the centre free, else the key frame calibrated
 afresh; a tracked key frame that misses MAX_RMS_PX leaves its worst keypoint
 out where the rest then fit within LEFT_OUT_RMS_PX), the frames between
@@ -732,24 +737,26 @@ def detect_table(image_bgr, prev: TableDetection | None = None, camera: Camera |
     return _detect(image, (0, 0, w, h), camera, view)
 
 
-_REGION_MEMO: list = []     # [image, box, result or TableNotFound]: the last contrast_region
+_REGION_MEMO: list = [None, {}]     # [image, {box: result or TableNotFound}]: the last image's searches
 
 
 def _contrast_region_of(image, box):
     """``contrast_region`` of ``image``'s crop ``box``, computed once per image
-    and box: a key frame that tracking does not fit is searched again, and a
-    first calibration detects twice (its second pass along the first camera's
-    vertical), the same frame each time; k-means is most of the search. One
-    entry (the last image), so memory stays flat."""
-    if _REGION_MEMO and _REGION_MEMO[0] is image and _REGION_MEMO[1] == box:
-        found = _REGION_MEMO[2]
-    else:
+    and box: a key frame that tracking does not fit is searched again (near
+    the last table, then the whole frame), and a first calibration detects
+    twice (its second pass along the first camera's vertical), the same frame
+    each time; k-means is most of the search. The last image's only (a few
+    boxes), so memory stays flat."""
+    if _REGION_MEMO[0] is not image:
+        _REGION_MEMO[:] = [image, {}]
+    found = _REGION_MEMO[1].get(box)
+    if found is None:
         x0, y0, x1, y1 = box
         try:
             found = _contrast_search(image[y0:y1, x0:x1], image.shape[0] * image.shape[1])
         except TableNotFound as exc:
             found = exc
-        _REGION_MEMO[:] = [image, box, found]
+        _REGION_MEMO[1][box] = found
     if isinstance(found, TableNotFound):
         raise TableNotFound(str(found))
     top, med, floor, model = found
@@ -997,10 +1004,14 @@ def _tracked_key(image, state, cheap, idx):
     CalibrationError where it does not fit."""
     prev, cam = _predicted(state, idx)
     det = detect_table(check_image(image), prev=prev, camera=cam, cheap=cheap)
-    cal = _track_leaving_one_out(cam, det.points)
-    if not (cal.rms_px <= MAX_RMS_PX):
-        raise CalibrationError(f"reprojection rms {cal.rms_px:.2f} px > {MAX_RMS_PX} px")
-    _check_plausible(cal.camera)
+    try:
+        cal = _track_leaving_one_out(cam, det.points)
+        if not (cal.rms_px <= MAX_RMS_PX):
+            raise CalibrationError(f"reprojection rms {cal.rms_px:.2f} px > {MAX_RMS_PX} px")
+        _check_plausible(cal.camera)
+    except CalibrationError as exc:
+        exc.cheap_table = det.tracked          # only then may the full search find another table
+        raise
     return det, cal
 
 
@@ -1023,10 +1034,12 @@ def calibrate_shot(frames: Iterable, fps: float, every: int = 5) -> ShotCalibrat
                 try:
                     try:
                         det, cal = _tracked_key(image, state, True, idx)
-                    except (TableNotFound, CalibrationError):
-                        if not (state["det"].colour is not None):
+                    except CalibrationError as exc:
+                        # the cheap update's table did not fit: the full search near the last
+                        # table (where detect_table fell back to it already, or found none
+                        # with either, it would find the same again)
+                        if not getattr(exc, "cheap_table", False):
                             raise
-                        # the cheap update did not fit: the full search near the last table
                         det, cal = _tracked_key(image, state, False, idx)
                 except (TableNotFound, CalibrationError) as tracked:
                     # the tracked camera does not fit (a first calibration from
