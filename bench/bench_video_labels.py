@@ -30,6 +30,10 @@ pipeline.video_annotation.ball2d`` runs it; with --cameras DIR, each frame's
 camera from an annotate output gates it as annotate does), its frames/s (wall
 and CPU), its precision and recall, and the candidate recall (labelled visible
 balls with a candidate within 5 px), instead of annotate.
+With --table-only [--repeat N]: the table pass alone (``calibrate_shot`` over
+the main shots as annotate runs it), its CPU seconds less the decoder's, the
+least of N runs, how often each part of the search ran (full colour
+clusterings, cheap updates, fresh calibrations), and its cameras scored.
 A clip that is absent: one line, exit 0 (the clips are not in the repository).
 """
 from __future__ import annotations
@@ -284,6 +288,74 @@ def ball_only(args, labels, video, fps_decode) -> int:
     return 0
 
 
+def table_only(args, labels, video, fps_decode) -> int:
+    """The table pass alone (``table_detect.calibrate_shot`` over each main
+    shot, as annotate's pass 2 runs it), ``--repeat`` times: its CPU seconds
+    less the decoder's (the time in the reader's frame generator; the
+    pictures' conversion to BGR at key frames counts as the table's, as in
+    annotate's stages), the least of the repeats (the machine is shared:
+    the others only add), with how often each part of the search ran, and
+    the cameras scored against the labels."""
+    from pipeline.video_annotation import table_detect
+    from pipeline.video_annotation.annotate import CALIBRATE_EVERY
+    from pipeline.video_annotation.shots import detect_shots
+    main_shots = [s for s in detect_shots(video, video.fps) if s.kind == "main"]
+    counts: dict[str, int] = {}
+    parts = {"_detect": "detections", "_contrast_search": "colour clusterings (k-means)",
+             "contrast_region": "colour clusterings (k-means)", "tracked_region": "cheap updates",
+             "calibrate_from_table": "fresh calibrations", "track_camera": "camera trackings"}
+    for name, what in parts.items():          # counted (functions of the code under test; older code lacks some)
+        if hasattr(table_detect, name):
+            def counted(*a, _f=getattr(table_detect, name), _what=what, **k):
+                counts[_what] = counts.get(_what, 0) + 1
+                return _f(*a, **k)
+            setattr(table_detect, name, counted)
+    best, n = None, sum(s.end - s.start + 1 for s in main_shots)
+    for _ in range(args.repeat):
+        counts.clear()
+        decode = [0.0]
+
+        def timed(it):
+            while True:
+                c0 = time.process_time()
+                f = next(it, None)
+                decode[0] += time.process_time() - c0
+                if f is None:
+                    return
+                yield f
+        frames = timed(iter(video))
+        cameras, keys, failures = {}, 0, 0
+        start, cpu0 = time.perf_counter(), time.process_time()
+        def shot_frames(shot):                 # the shot's frames from the one decode, in order
+            for f in frames:
+                if f.index >= shot.start:
+                    yield f
+                if f.index >= shot.end:
+                    return
+        for shot in main_shots:
+            cal = table_detect.calibrate_shot(shot_frames(shot), video.fps, every=CALIBRATE_EVERY)
+            cameras.update(cal.cameras)
+            keys, failures = keys + len(cal.reprojection_rms_px), failures + len(cal.failures)
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu0 - decode[0]
+        best = (cpu, wall, decode[0]) if best is None or cpu < best[0] else best
+    tables = video_labels.score_tables(labels, cameras, n)
+    print(f"table pass alone ({len(main_shots)} main shot(s), {n} frames, key frames every {CALIBRATE_EVERY}; least of "
+          f"{args.repeat} runs): {best[0]:.2f} CPU s less the decoder's {best[2]:.2f} -> {1000 * best[0] / n:.1f} ms "
+          f"per frame ({n / best[0]:.1f} frames per CPU second; decode alone above); {best[1]:.1f} s wall")
+    print("table pass: " + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) +
+          f"; {keys} key frames calibrated, {failures} not")
+    print(f"table: cameras in {tables['frames_with_camera']} of {n} main-view frames; reprojection at "
+          f"{tables['points']} labelled keypoints: median {tables['median_px']:.2f} px, max {tables['max_px']:.2f} px, "
+          f"{100 * tables['within_2px']:.0f} % within 2 px")
+    if args.json:
+        from data_schemas.base import atomic_write_bytes
+        figures = {"clip": args.video.name, "decode_fps": fps_decode, "table_cpu_s": best[0], "table_wall_s": best[1],
+                   "frames": n, "repeat": args.repeat, "counts": counts, "key_frames": keys, "failures": failures,
+                   "tables": tables}
+        atomic_write_bytes(args.json, (json.dumps(figures, indent=1) + "\n").encode())
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--video", type=Path, required=True)
@@ -295,6 +367,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cameras", type=Path, default=None,
                     help="with --ball-only: an annotate output folder whose shot*_cameras.csv gate the tracker "
                          "(as annotate does)")
+    ap.add_argument("--table-only", action="store_true",
+                    help="the table pass alone (calibrate_shot over the main shots), its CPU less the decoder's")
+    ap.add_argument("--repeat", type=int, default=3, help="with --table-only: runs, the least CPU reported")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
     ap.add_argument("--jobs", type=int, default=1, choices=(1, 2),
                     help="annotate's processes (its --jobs; 2 scans the ball candidates in a worker process)")
@@ -312,6 +387,10 @@ def main(argv=None) -> int:
 
     if args.ball_only:
         return ball_only(args, labels, video, fps_decode)
+    if args.table_only:
+        if args.repeat < 1:
+            raise InputError(f"--repeat must be at least 1, got {args.repeat}")
+        return table_only(args, labels, video, fps_decode)
     tmp = None
     out = args.annotate_out
     if out is None:

@@ -238,3 +238,21 @@ def test_bench_candidate_recall_and_the_cameras_gate(tiny):
     assert gated["gated_frames"] == 18 and gated["candidate_recall"] == 0.0
     proc = _bench("--video", tiny["video"], "--labels", tiny["labels"], "--ball-only", "--cameras", tiny["root"])
     assert proc.returncode == 2 and "no shot*_cameras.csv" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_bench_table_only_on_the_tiny_clip(tiny):
+    """--table-only: the table pass alone over the main shot, its CPU less the
+    decoder's, the parts of the search counted, the cameras scored (a 320 px
+    clip with a plain quad and no net: its camera a few px off the labels)."""
+    out_json = tiny["root"] / "table_only.json"
+    proc = _bench("--video", tiny["video"], "--labels", tiny["labels"], "--table-only", "--repeat", "2",
+                  "--json", out_json)
+    assert proc.returncode == 0, proc.stderr
+    assert "table pass alone" in proc.stdout and "raw limit: decode alone" in proc.stdout
+    fig = json.loads(out_json.read_text())
+    assert fig["frames"] == N and fig["repeat"] == 2 and fig["table_cpu_s"] > 0
+    assert fig["counts"]["detections"] >= fig["key_frames"] >= 4       # every 5 frames and the last
+    assert fig["tables"]["calibrated_share"] == 1.0
+    assert fig["tables"]["median_px"] < 3.0
+    proc = _bench("--video", tiny["video"], "--labels", tiny["labels"], "--table-only", "--repeat", "0")
+    assert proc.returncode == 2 and "--repeat" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
