@@ -63,9 +63,9 @@ def test_floor_point_inverts_projection():
     assert players.floor_point(CAM, (640.0, -2000.0)) is None      # above the horizon
 
 
-def scene_image(with_player):
+def scene_image(with_player, at=(-2.2, 0.1)):
     """A grey floor, the table drawn from CAM, and (optionally) a skin-coloured
-    person-sized box standing at (-2.2, 0.1)."""
+    person-sized box standing at ``at`` (x, y)."""
     img = np.full((720, 1280, 3), (100, 90, 90), np.uint8)
     import cv2
     from pipeline.video_annotation.camera import TABLE_KEYPOINTS as K
@@ -73,8 +73,8 @@ def scene_image(with_player):
                                                 "corner_xneg_ypos")]))
     cv2.fillConvexPoly(img, np.round(quad).astype(np.int32), (115, 50, 12))
     if with_player:
-        foot = CAM.project(np.array([-2.2, 0.1, FLOOR_Z]))
-        head = CAM.project(np.array([-2.2, 0.1, FLOOR_Z + players.HEAD_TOP]))
+        foot = CAM.project(np.array([*at, FLOOR_Z]))
+        head = CAM.project(np.array([*at, FLOOR_Z + players.HEAD_TOP]))
         h = foot[1] - head[1]
         cv2.rectangle(img, (int(foot[0] - 0.15 * h), int(head[1])), (int(foot[0] + 0.15 * h), int(foot[1])),
                       (100, 150, 205), -1)
@@ -125,3 +125,16 @@ def test_paddle_at_contact_interpolated_ready():
 def test_bad_images(image):
     with pytest.raises(ValueError, match="uint8 BGR image"):
         players.PlayerFinder().blobs(image)
+
+
+def test_a_step_is_bounded_by_the_time_since_the_last_measure():
+    """0.9 m in one 40 ms frame is another blob (refused); 0.9 m after 0.36 s unseen is a
+    player's footwork (2.5 m/s: kept), where a fixed per-frame bound refused it."""
+    finder = players.PlayerFinder()
+    here, there = finder.blobs(scene_image(True), CAM), finder.blobs(scene_image(True, (-2.2, 1.0)), CAM)
+    quick = players.track_players({0: here, 1: there}, {0: CAM, 1: CAM}, {0: 0.0, 1: 0.04})
+    assert quick.measured[:, 0].tolist() == [True, False]
+    frames = {0: here, **{f: [] for f in range(1, 9)}, 9: there}
+    later = players.track_players(frames, {f: CAM for f in frames}, {f: f / 25 for f in frames})
+    assert later.measured[[0, 9], 0].tolist() == [True, True]
+    assert np.linalg.norm(later.roots[9, 0, :2] - (-2.2, 1.0)) < 0.15

@@ -36,7 +36,8 @@ blob is a player candidate when its floor point lies in a player's area
 (SIZE_RANGE of HEAD_TOP's image height; a scoreboard is not): the end it
 stands at (sign of x) says which player (side -1:
 x < 0, the agent of the mirrored demonstrations, or +1). Per side the largest
-candidate, or with a previous position the nearest within MAX_STEP_M; a
+candidate, or with a previous position the nearest within MAX_STEP_M (or
+PLAYER_SPEED times the time since it, over a gap); a
 frame without one is a miss, filled by linear interpolation over gaps up to
 MAX_GAP_S (longer gaps stay NaN). Root = floor point + PELVIS_HEIGHT
 (world.humanoid: floor to pelvis of the standing humanoid).
@@ -76,7 +77,8 @@ FOOT_DEPTH = 0.10         # m: sole edge nearest the camera -> point below the p
 HEAD_TOP = 1.65           # m above the floor: the humanoid's 1.70 m stature, knees bent in the ready stance
 SIZE_RANGE = (0.5, 1.4)   # blob height / the image height of a person standing there
 HIDDEN_MIN = 0.4          # ... with the feet hidden: at least the upper body
-MAX_STEP_M = 0.6          # m: a player moves less than this between tracked frames
+MAX_STEP_M = 0.6          # m: a player moves less than this between tracked frames ...
+PLAYER_SPEED = 3.0        # m/s: ... or than this speed over a gap (footwork peaks near 3 m/s)
 MAX_GAP_S = 0.5           # s: longest gap filled by interpolation
 AREA_X = (HALF_L - 0.6, HALF_L + 4.0)   # |x| of a player's floor point, m
 AREA_Y = 3.5
@@ -249,7 +251,8 @@ def track_players(blobs: dict, cameras: dict, times: dict) -> PlayerTrack:
                 continue
             if last[k] is not None and t[i] - last[k][1] <= MAX_GAP_S:
                 # the nearest to where he was; a jump further is a miss
-                near = [c for c in cands[k] if np.linalg.norm(c[1][:2] - last[k][0][:2]) <= MAX_STEP_M]
+                reach = max(MAX_STEP_M, PLAYER_SPEED * (t[i] - last[k][1]))
+                near = [c for c in cands[k] if np.linalg.norm(c[1][:2] - last[k][0][:2]) <= reach]
                 if not near:
                     continue
                 b, p = min(near, key=lambda c: np.linalg.norm(c[1][:2] - last[k][0][:2]))
