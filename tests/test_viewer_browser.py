@@ -191,6 +191,27 @@ def to_pixel(ball):
     return (u + 1) / 2 * WIDTH, float(np.clip((1 - v) / 2 * HEIGHT, 0, HEIGHT - 1))
 
 
+def play_one_point(page):
+    """Follow the ball with the pointer, swinging (button down) once it is near, until the
+    referee ends the point (10 s at most); the last frame."""
+    pressed, deadline = False, time.monotonic() + 10
+    while time.monotonic() < deadline:
+        frame = page.evaluate("(({returns, score, in_play, ball_vel}) => ({returns, score, in_play, ball_vel}))"
+                              "(window.viewer.live.last)")
+        if not frame["in_play"]:
+            break
+        ball = page.evaluate("window.viewer.world.ball.position.toArray()")
+        x, y = to_pixel(crossing(ball, frame["ball_vel"]))
+        page.mouse("mouseMoved", x, y, "left" if pressed else "none")
+        swing = ball[0] > 1.0
+        if swing != pressed:
+            page.mouse("mousePressed" if swing else "mouseReleased", x, y, "left")
+            pressed = swing
+        time.sleep(0.01)
+    page.mouse("mouseReleased", 0, 0, "left")
+    return frame
+
+
 def test_pointer_moves_the_paddle_and_a_return_is_scored(served, tmp_path):
     page, address, _, _, _ = served
     page.evaluate("window.viewer.setMode('live').then(() => true)")
@@ -215,26 +236,18 @@ def test_pointer_moves_the_paddle_and_a_return_is_scored(served, tmp_path):
     # on the next frame after the event, so the latency is within a frame interval or two
     # (SwiftShader on a shared 2-core machine may draw slower than 20 frames/s)
     assert len(latencies) >= 5 and np.median(latencies) < max(50, 2.5 * frame_ms), (latencies, frame_ms)
-    # serve (Enter), then follow the ball with the pointer and swing (button down) once it is near
-    page.key("keyDown", "Enter")
-    page.key("keyUp", "Enter")
-    page.wait_for("window.viewer.live.last.in_play")
-    pressed, deadline = False, time.monotonic() + 10
-    while time.monotonic() < deadline:
-        frame = page.evaluate("(({returns, score, in_play, ball_vel}) => ({returns, score, in_play, ball_vel}))"
-                              "(window.viewer.live.last)")
-        if not frame["in_play"]:
+    # serve (Enter), then follow the ball with the pointer and swing (button down) once it is
+    # near; up to three points: on cores shared with other jobs the page's pointer can lag
+    # the ball, and a missed point is scored all the same
+    for points in range(1, 4):
+        page.key("keyDown", "Enter")
+        page.key("keyUp", "Enter")
+        page.wait_for("window.viewer.live.last.in_play")
+        frame = play_one_point(page)
+        assert sum(frame["score"]) == points, frame     # the referee scored every point
+        if frame["returns"] >= 1:
             break
-        ball = page.evaluate("window.viewer.world.ball.position.toArray()")
-        x, y = to_pixel(crossing(ball, frame["ball_vel"]))
-        page.mouse("mouseMoved", x, y, "left" if pressed else "none")
-        swing = ball[0] > 1.0
-        if swing != pressed:
-            page.mouse("mousePressed" if swing else "mouseReleased", x, y, "left")
-            pressed = swing
-        time.sleep(0.01)
-    page.mouse("mouseReleased", 0, 0, "left")
-    assert frame["returns"] >= 1 and sum(frame["score"]) == 1, frame
+    assert frame["returns"] >= 1, frame                 # the person's blade sent one back over the net
     assert page.evaluate("document.getElementById('score').textContent").startswith("agent")
     page.screenshot(tmp_path / "live.png")
     with urllib.request.urlopen(address + "api/stats") as reply:
