@@ -79,7 +79,8 @@ def _stroke(env, ball, aim, timing):
     the largest turn commanded)."""
     from world.referee import AGENT
 
-    ctrl = InterceptionController(timing=timing).bind(env)
+    # the world's start: the case was found there (the ready place 0.15 m in reaches it planted)
+    ctrl = InterceptionController(timing=timing, ready_place=(0.0, 0.0)).bind(env)
     env.reset(None, ball_state=ball)
     ctrl.reset([0])
     feet = [humanoid.BODY_NAMES.index(f"{side}_foot") for side in footwork.SIDES]

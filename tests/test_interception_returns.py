@@ -15,7 +15,7 @@ from world.referee import AGENT, BOUNCED, OPP, REASONS
 def _return(env, ball, aim, skill="forehand_drive"):
     """One ball, full physics, until the return's bounce or the referee's decision:
     (hit, legally returned, the referee's reason when the point was lost)."""
-    ctrl = InterceptionController().bind(env)
+    ctrl = InterceptionController(ready_place=(0.0, 0.0)).bind(env)    # the world's start, where it was found
     env.reset(None, ball_state=ball)
     ctrl.reset([0])
     env.set_targets(0, aim)
@@ -65,7 +65,8 @@ def test_bench_players_sorts_the_interception_player_s_misses():
     aims = np.stack([targets_rng.uniform(*hc.target_x, 48), targets_rng.uniform(*hc.target_y, 48)], -1)
     pick = [0, 1, 2, 3, 24]
     src = skills_eval.Launches("five", pos[pick], vel[pick], spin[pick], 5)
-    counts = bench_players.single_balls(InterceptionController(), "forehand_drive", src, hc, env,
+    # at the world's start (the ready place moves these balls' contacts)
+    counts = bench_players.single_balls(InterceptionController(ready_place=(0.0, 0.0)), "forehand_drive", src, hc, env,
                                         np.random.default_rng(0), targets=aims[pick])
     assert counts["per_ball"]["hit"] == [False, True, True, False, False]
     assert counts["per_ball"]["miss"] == ["out of reach, left of the pelvis", "", "", "bounces twice on the table",
@@ -78,6 +79,6 @@ def test_bench_players_sorts_the_interception_player_s_misses():
         counts["miss_contacts_m"]["out of reach, right of the pelvis"]
     assert left[0][1] > 0.2 and right[0][1] < -0.6       # the frozen contacts, pelvis frame
     residual = counts["per_ball"]["reach_residual_m"]
-    assert residual[3] is None          # the short ball: no plan read before its second bounce
+    assert residual[3] > 0.5            # the short ball: planned before its second bounce, far out of reach
     assert residual[1] < bench_players.REACHED and residual[2] < bench_players.REACHED   # the met ones in reach
     assert residual[0] > bench_players.REACHED and residual[4] > 0.1

@@ -99,7 +99,8 @@ def test_interception_player_steps_only_when_asked():
     ball_state = (pos[37:38], vel[37:38], spin[37:38])
     for reach in (float("inf"), 0.5):
         env = TableTennisEnv(EnvConfig(num_envs=1, opponent=False, max_time=3.0, launch_pool=4))
-        ctrl = InterceptionController(timing=dataclasses.replace(StrokeTiming(), step_reach=reach)).bind(env)
+        ctrl = InterceptionController(timing=dataclasses.replace(StrokeTiming(), step_reach=reach),
+                                      ready_place=(0.0, 0.0)).bind(env)     # the world's start, where it was found
         env.reset(None, ball_state=ball_state)
         ctrl.reset([0])
         env.set_targets(0, targets)

@@ -124,6 +124,9 @@ class TableTennisEnv:
         self._ball_mocap = int(self.model.body_mocapid[self.model.body(scene.BALL_BODY).id])
         self.ball = ball.BallSim(n, cfg.ball)
         self.referee = Referee(n)
+        # where each player stands at a reset, from its start (AGENT_START / OPP_START): m towards
+        # the table and to its own left (set_start_offset; a player may choose its ready place)
+        self.start_offsets = np.zeros((len(self.players), 2))
         self.targets = np.zeros((n, len(self.players), 2))   # landing targets (x, y) per player
         self.targets[:, AGENT] = (0.7, 0.0)
         if cfg.opponent:
@@ -151,6 +154,12 @@ class TableTennisEnv:
                 pose = np.clip(pose, humanoid.JOINT_RANGES[:, 0], humanoid.JOINT_RANGES[:, 1])
             self._qpos[np.ix_(ids, p.qpos_adr)] = pose
             self._ctrl[np.ix_(ids, p.actuator_ids)] = pose
+        for player, (forward, left) in enumerate(self.start_offsets):
+            a = self.players[player].root_qpos_adr
+            if (forward or left) and a >= 0:    # the agent faces +x, the opponent -x
+                facing = 1.0 if player == AGENT else -1.0
+                self._qpos[ids, a] += facing * forward
+                self._qpos[ids, a + 1] += facing * left
         if ball_state is None:   # a launch from the pool
             pick = self.rng.integers(0, len(self._pool[0]), ids.size)
             ball_state = tuple(a[pick] for a in self._pool)
@@ -188,6 +197,11 @@ class TableTennisEnv:
         self._qvel[np.ix_(ids, p.dof_adr)] = dof_vel
         self._ctrl[np.ix_(ids, p.actuator_ids)] = dof_pos
         self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
+
+    def set_start_offset(self, player: int, forward: float, left: float) -> None:
+        """Where ``player`` stands from the next reset on: ``forward`` m towards the table
+        and ``left`` m to its own left of its start (the scene's AGENT_START / OPP_START)."""
+        self.start_offsets[player] = (float(forward), float(left))
 
     def set_targets(self, player: int, xy) -> None:
         """Landing targets (N, 2) (table frame) that player's y is measured to."""

@@ -31,7 +31,7 @@ from training.skills.interception.controller import InterceptionController
 
 
 def _plan_in_worker(args):
-    return planner.plan(*args[:-1], side=args[-1])
+    return planner.plan(*args[:-2], side=args[-2], bounced=args[-1])
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -96,11 +96,12 @@ class BackgroundPlanningController(InterceptionController):
             plan.valid = plan.valid & (plan.time > 0)
             ready.append(world)
             plans.append(plan)
+        bounced = self._bounced()
         for world in ids:
             if world not in self.pending:
                 args = (ball_pos[world:world + 1], ball_vel[world:world + 1], ball_spin[world:world + 1],
                         root_pos[world:world + 1], root_mat[world:world + 1], [SKILLS[skill[world]]],
-                        target[world:world + 1], self.env.ball.params, self.side)
+                        target[world:world + 1], self.env.ball.params, self.side, bounced[world:world + 1])
                 self.pending[world] = (self.pool.submit(_plan_in_worker, args), self.generation[world], now)
         if not ready:
             return np.zeros(0, int), None

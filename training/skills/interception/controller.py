@@ -30,7 +30,7 @@ from training.skills.interception.paddle_ik import CHAIN_INDEX, NORMAL_WEIGHT, P
 from training.skills.interception.style import Style
 from training.skills.interception.tracking import PaddleTracker
 from world import humanoid, scene
-from world.referee import AGENT
+from world.referee import AGENT, BOUNCED
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +71,8 @@ class StrokeTiming:
 
 
 BACKSWING_RANGE = (0.1, 0.45)   # m behind the contact
+TABLE_APPROACH = 0.1      # m in front of the end line over which the paddle path's floor rises
+TABLE_CLEARANCE = 0.1     # m over the table top: the blade's radius and a little
 MIN_WINDUP = 0.15               # s: the shortest forward swing
 CONTACT_IK_ITERS = 20     # the two best starts, solved to the end
 SCREEN_IK_ITERS = 4       # every start, to rank them
@@ -83,6 +85,11 @@ READY_NORMAL = np.array([1.0, 0.0, 0.0])    # the forehand face looks at the tab
 READY_STANCE = {"right_hip_x": -0.12, "left_hip_x": 0.12, "right_ankle_x": 0.12, "left_ankle_x": -0.12,
                 "right_hip_y": -0.3, "left_hip_y": -0.3, "right_knee": 0.6, "left_knee": 0.6,
                 "right_ankle_y": -0.3, "left_ankle_y": -0.3}
+
+
+# where the player waits for a ball, from the world's start (0.63 m behind the end line):
+# m towards the table, m to its left (docs/results/2026-12-24-players.md, "Seventh session")
+READY_PLACE = (0.15, 0.0)
 
 
 FOOT_BODIES = [humanoid.BODY_NAMES.index(f"{side}_foot") for side in footwork.SIDES]
@@ -119,7 +126,7 @@ class InterceptionController:
     def __init__(self, skills=SKILLS, timing: StrokeTiming = StrokeTiming(), ik_iters: int = 6,
                  replan_every: int = 5, predictive: bool = True, player: int = AGENT,
                  stance: dict | None = None, style: Style | None = None,
-                 step_timing: stepping.StepTiming = stepping.StepTiming()):
+                 step_timing: stepping.StepTiming = stepping.StepTiming(), ready_place: tuple = READY_PLACE):
         self.skills = tuple(skills)
         # the skills' whole-body postures around the contact (training.skills.interception.style);
         # None: the body off the paddle chain holds the ready pose, every skill alike
@@ -131,6 +138,7 @@ class InterceptionController:
         stance = {} if stance is None else stance
         self.player = player
         self.side = -1 if player == AGENT else 1     # the half of the table this player defends
+        self.ready_place = tuple(float(v) for v in ready_place)
         # the body simulated ahead corrects the PD lag (training.skills.interception.tracking)
         self.tracker = PaddleTracker() if predictive else None
         self.tracker_time = (self.tracker.horizon_steps * scene.TIMESTEP) if predictive else 0.0
@@ -150,8 +158,10 @@ class InterceptionController:
         self.n = 0
 
     def bind(self, env) -> "InterceptionController":
-        """Read the ball and this player's body from this environment (world.env.TableTennisEnv)."""
+        """Read the ball and this player's body from this environment (world.env.TableTennisEnv),
+        and stand at ``ready_place`` from its next reset on."""
         self.env = env
+        env.set_start_offset(self.player, *self.ready_place)
         self._ensure(env.n)
         return self
 
@@ -228,7 +238,11 @@ class InterceptionController:
         # the model is the world's own: a plan made once holds; it is redone a few times
         # (every replan_every steps) only because the pelvis sways under the swing
         due = (np.round(self.clock / dt).astype(int) % self.replan_every) == 0
-        replan = incoming & ~self.met & (~self.have_plan | (due & (time_left > self.timing.freeze)))
+        # once the ball has bounced the plan made before holds (until this session the
+        # planner found no contact there, so none was replanned; a ball first planned
+        # after its bounce, a late plan, is planned from there)
+        replan = incoming & ~self.met & (~self.have_plan | (due & (time_left > self.timing.freeze)
+                                                             & ~self._bounced()))
         body = env.player_state(self.player)
         ids, plan = self._plans(np.flatnonzero(replan), ball_pos, ball_vel, ball_spin, root_pos, root_mat, skill,
                                 target)
@@ -321,7 +335,13 @@ class InterceptionController:
             return ids, None
         names = [SKILLS[k] for k in skill[ids]]
         return ids, planner.plan(ball_pos[ids], ball_vel[ids], ball_spin[ids], root_pos[ids], root_mat[ids], names,
-                                 target[ids], self.env.ball.params, side=self.side)
+                                 target[ids], self.env.ball.params, side=self.side, bounced=self._bounced()[ids])
+
+    def _bounced(self) -> np.ndarray:
+        """(N,) the ball coming at this player has already bounced on its half (as the
+        player sees it; read from the world's referee)."""
+        ref = self.env.referee
+        return (ref.phase == BOUNCED) & (ref.striker != self.player)
 
     # ------------------------------------------------------------------
     def _plan_turn(self, ids, state, root_pos, skill) -> None:
@@ -471,7 +491,24 @@ class InterceptionController:
         else:
             goal = contact + velocity * min(t - self.plan_time[i], timing.follow)
             face = normal
-        return goal, face
+        return self._above_table(goal, root_pos, root_mat, float(self.point[i][2])), face
+
+    def _above_table(self, goal, root_pos, root_mat, contact_z: float) -> np.ndarray:
+        """The path's point (pelvis frame) lifted over the table top where it lies over
+        the table: the ready paddle is below the table's height, and a swing towards a
+        contact over the table (a short ball) ran into the table's edge. The floor ramps
+        up over TABLE_APPROACH m in front of the end line to TABLE_CLEARANCE m, never above
+        the contact's own height (the path may come in level with a low contact)."""
+        world = root_pos + root_mat @ goal
+        over = scene.TABLE_LENGTH / 2 + TABLE_APPROACH - self.side * world[0]
+        if over <= 0 or abs(world[1]) > scene.TABLE_WIDTH / 2 + TABLE_APPROACH:
+            return goal
+        ramp = min(1.0, over / TABLE_APPROACH)
+        floor = min(TABLE_CLEARANCE * ramp * ramp * (3 - 2 * ramp), contact_z)   # the table top is z = 0
+        if world[2] >= floor:
+            return goal
+        world[2] = floor
+        return root_mat.T @ (world - root_pos)
 
     def _targets(self, i: int, root_pos, root_mat) -> np.ndarray:
         timing = self.timing

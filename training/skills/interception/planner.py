@@ -104,10 +104,13 @@ def invert_impact(v_in, w_in, v_out, params: BallParams, iters: int = 8):
 
 
 def plan(ball_pos, ball_vel, ball_spin, root_pos, root_mat, skills, targets, params: BallParams,
-         horizon: float = 1.4, dt: float = PREDICT_DT, side: int = -1) -> Interception:
+         horizon: float = 1.4, dt: float = PREDICT_DT, side: int = -1, bounced=None) -> Interception:
     """Plan the contact for N balls. ``skills``: N skill names; ``targets``:
     (N, 2) landing points on the far half (table frame); ``side``: the half the
-    player defends (-1: x < 0, the agent; +1 the opponent)."""
+    player defends (-1: x < 0, the agent; +1 the opponent); ``bounced``: (N,) bool,
+    the ball has already bounced on that half (its next bounce ends the window:
+    without it, a plan made between the bounces of a short ball took the second
+    bounce for the first and met the ball after it, a lost point)."""
     ball_pos, ball_vel, ball_spin = (np.atleast_2d(np.asarray(a, float)) for a in (ball_pos, ball_vel, ball_spin))
     n = len(ball_pos)
     steps = int(np.ceil(horizon / dt))
@@ -124,12 +127,17 @@ def plan(ball_pos, ball_vel, ball_spin, root_pos, root_mat, skills, targets, par
     short = np.maximum(reach.residual(local, face[None]) - REACH_TOLERANCE, 0.0)
     cost = cost + OUT_OF_REACH_COST * (short / 0.1) ** 2
     allowed = np.zeros_like(cost, bool)
+    bounced = np.zeros(n, bool) if bounced is None else np.asarray(bounced, bool).reshape(n)
     for i, found in enumerate(events):
-        bounce = [t for (t, kind, _, half) in found if kind == "bounce" and half == side]
-        if not bounce:
-            continue
-        first = int(np.ceil(bounce[0] / dt)) + 1
-        ends = [t for (t, kind, _, _) in found if kind in ("floor", "out") or (kind == "bounce" and t > bounce[0])]
+        if bounced[i]:     # playable from now until it lands again
+            opens = 0.0
+        else:
+            bounce = [t for (t, kind, _, half) in found if kind == "bounce" and half == side]
+            if not bounce:
+                continue
+            opens = bounce[0]
+        first = int(np.ceil(opens / dt)) + 1
+        ends = [t for (t, kind, _, _) in found if kind in ("floor", "out") or (kind == "bounce" and t > opens)]
         last = int(np.floor(min(ends) / dt)) if ends else steps
         # above the table plane and in front of the body (a ball behind it is lost)
         allowed[first:last + 1, i] = (positions[first:last + 1, i, 2] > RADIUS) & (local[first:last + 1, i, 0] > 0.05)
