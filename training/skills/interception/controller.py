@@ -10,7 +10,9 @@ into the chain's joint targets, the rest of the body holds the ready posture (or
 with a style, plays the commanded skill's reference posture: ``style``). For a
 forehand the legs turn the pelvis on its feet towards a contact off the skill's
 side (``footwork``); with ``StrokeTiming.step_reach`` set (off by default), a forehand
-contact far across the body first gets a side step (``stepping``).
+contact far across the body first gets a side step (``stepping``). The player waits at
+its ``ready_place`` (READY_PLACE: nearer the table than the world's start, so that short
+balls are met over the table), which ``bind`` sets in the world for its next resets.
 
 It reads the ball's state (position, velocity, spin) and the pelvis from the
 environment it is bound to (``bind(env)``), as a player who sees the ball and
@@ -238,9 +240,9 @@ class InterceptionController:
         # the model is the world's own: a plan made once holds; it is redone a few times
         # (every replan_every steps) only because the pelvis sways under the swing
         due = (np.round(self.clock / dt).astype(int) % self.replan_every) == 0
-        # once the ball has bounced the plan made before holds (until this session the
-        # planner found no contact there, so none was replanned; a ball first planned
-        # after its bounce, a late plan, is planned from there)
+        # once the ball has bounced the plan made before it holds (replanning every ball
+        # there cost hits: docs/results, "Seventh session"); a ball without a plan yet
+        # is planned from there
         replan = incoming & ~self.met & (~self.have_plan | (due & (time_left > self.timing.freeze)
                                                              & ~self._bounced()))
         body = env.player_state(self.player)
