@@ -209,6 +209,41 @@ def _patch(win, bright):
     return patch
 
 
+def _full_size(reduced: np.ndarray, window: tuple[slice, slice], ds: int) -> np.ndarray:
+    """A full-size window (row and column slices, steps of 1) of a mask kept at
+    1 / ds of the size: ``reduced[row // ds, column // ds]`` at each of its pixels,
+    by repeating the reduced pixels ds times each way (not a gather per pixel)."""
+    (y0, y1), (x0, x1) = (window[0].start, window[0].stop), (window[1].start, window[1].stop)
+    part = reduced[y0 // ds:(y1 - 1) // ds + 1, x0 // ds:(x1 - 1) // ds + 1]
+    if ds > 1:
+        part = part.repeat(ds, 0).repeat(ds, 1)[y0 % ds:y0 % ds + y1 - y0, x0 % ds:x0 % ds + x1 - x0]
+    if part.shape != (y1 - y0, x1 - x0):
+        raise ValueError(f"window {window} is not inside the mask's full size ({reduced.shape} x {ds})")
+    return part
+
+
+def _colour_classes(small: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(loose, strict): uint8 masks (0 / 255) of the pixels of ``small`` (BGR)
+    in the ball's colour classes, loose ones (a blob's pixels worth a look) and
+    ``_colour``'s own, at ``mask``'s pixels (the moving ones: the scan reads the
+    classes nowhere else) and 0 elsewhere. The colours are converted at those
+    pixels only (a few per cent of the frame; OpenCV's conversion of a pixel
+    does not depend on its neighbours)."""
+    at = np.flatnonzero(mask.reshape(-1))
+    loose, strict = np.zeros(mask.shape, np.uint8), np.zeros(mask.shape, np.uint8)
+    if len(at):
+        hsv = cv2.cvtColor(np.ascontiguousarray(small.reshape(-1, 3)[at]).reshape(-1, 1, 3), cv2.COLOR_BGR2HSV)
+        found = cv2.inRange(hsv, (4, 120, 110), (24, 255, 255))          # loose: refined in the scan
+        found |= cv2.inRange(hsv, (0, 0, 150), (180, 80, 255))
+        found |= cv2.inRange(hsv, (95, 0, 140), (130, 140, 255))
+        loose.reshape(-1)[at] = found.reshape(-1)
+        found = cv2.inRange(hsv, (4, 145, 120), (24, 255, 255))          # _colour's classes, reduced size
+        found |= cv2.inRange(hsv, (0, 0, 170), (180, 50, 255))
+        found |= cv2.inRange(hsv, (95, 0, 150), (130, 130, 255))
+        strict.reshape(-1)[at] = found.reshape(-1)
+    return loose, strict
+
+
 def _change_colour(now: np.ndarray, before: np.ndarray) -> np.ndarray:
     """uint8 mask of pixels whose change from ``before`` to ``now`` (BGR) is
     the change an orange ball brings (the ball's colour minus the
@@ -217,10 +252,17 @@ def _change_colour(now: np.ndarray, before: np.ndarray) -> np.ndarray:
     its own colour is washed out; a player getting brighter (shading, skin,
     wood) raises blue too. (A white ball's change looks like a player's
     brightening over the blue table, so white is judged by its colour only.)"""
-    d = now.astype(np.int16) - before.astype(np.int16)
-    db, dg, dr = d[..., 0], d[..., 1], d[..., 2]
-    orange = (dr > DIFF_THRESH) & (20 * db < -3 * dr) & (5 * dg > -dr)
-    return orange.astype(np.uint8) * 255
+    # red up by over DIFF_THRESH first (the saturating rise says so at once): few pixels
+    # pass, and the exact test runs on those only (a full-frame int16 pass cost more)
+    out = np.zeros(now.shape[:2], np.uint8)
+    if not out.size:
+        return out
+    cand = np.flatnonzero(cv2.subtract(now, before)[..., 2].reshape(-1) > DIFF_THRESH)
+    if len(cand):
+        d = now.reshape(-1, 3)[cand].astype(np.int16) - before.reshape(-1, 3)[cand].astype(np.int16)
+        db, dg, dr = d[:, 0], d[:, 1], d[:, 2]
+        out.reshape(-1)[cand[(20 * db < -3 * dr) & (5 * dg > -dr)]] = 255
+    return out
 
 
 def _white_change(now: np.ndarray, before: np.ndarray) -> np.ndarray:
@@ -473,10 +515,7 @@ class CandidateDetector:
                 two, one = self._moved(two, self._shifts[0]), self._moved(one, self._shifts[1])
         self._aligned = (two, one)
         _, mask = cv2.threshold(moving, DIFF_THRESH, 255, cv2.THRESH_BINARY)
-        hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
-        coloured = cv2.inRange(hsv, (4, 120, 110), (24, 255, 255))          # loose: refined below
-        coloured |= cv2.inRange(hsv, (0, 0, 150), (180, 80, 255))
-        coloured |= cv2.inRange(hsv, (95, 0, 140), (130, 140, 255))
+        coloured, strict = _colour_classes(small, mask)
         # what changed the way a passing ball changes a pixel: the orange way, or, in a
         # textured (real) scene, the white way (a white ball blurred over a red floor or
         # white boards is a pink or pale streak, in no colour class of its own)
@@ -491,9 +530,6 @@ class CandidateDetector:
         side = np.maximum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) * ds
         keep = np.flatnonzero((area >= MIN_AREA) & (area <= self.max_area) & (side <= 4 * math.sqrt(self.max_area))) + 1
         out = []
-        strict = cv2.inRange(hsv, (4, 145, 120), (24, 255, 255))           # _colour's classes, reduced size
-        strict |= cv2.inRange(hsv, (0, 0, 170), (180, 50, 255))
-        strict |= cv2.inRange(hsv, (95, 0, 150), (130, 130, 255))
         for k in keep:
             # ball coloured itself, or what changed there changed the way a
             # passing ball changes a pixel (a blurred streak keeps little colour)
@@ -592,8 +628,7 @@ class CandidateDetector:
         ds = self.ds
 
         def moved():                                # computed only when needed
-            m = moving[np.arange(y0, y1)[:, None] // ds, np.arange(x0, x1)[None] // ds]
-            return cv2.dilate(m, np.ones((3, 3), np.uint8)) > 0
+            return cv2.dilate(_full_size(moving, sl, ds), np.ones((3, 3), np.uint8)) > 0
 
         found = _object(win, moved)
         if found is None:
@@ -610,11 +645,13 @@ class CandidateDetector:
         px = patch[blob]
         if len(px) > 4:
             px = px[np.argsort(px.sum(1))[-max(2, len(px) // 3):]]
-        hsv = cv2.cvtColor(px.reshape(-1, 1, 3), cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(float)
-        hue, sat, val = hsv[:, 0], hsv[:, 1], hsv[:, 2]
+        # compared as uint8 (the same tests as on floats: the bounds are whole numbers), and
+        # the classes as cv2.inRange's boxes (it runs for most candidate windows)
+        hsv = cv2.cvtColor(px.reshape(-1, 1, 3), cv2.COLOR_BGR2HSV)
         # orange stays saturated even half blurred into the table; skin and
         # wood of the same hue are much less saturated
-        orange = (hue >= 4) & (hue <= 24) & (sat >= 145) & (val >= 120)
+        ball = cv2.inRange(hsv, (4, 145, 120), (24, 255, 255))
         # white, or white blurred into a blue table (bluish, brighter than the table)
-        white = ((sat <= 50) & (val >= 170)) | ((hue >= 95) & (hue <= 130) & (sat <= 130) & (val >= 150))
-        return float(np.mean(orange | white))
+        ball |= cv2.inRange(hsv, (0, 0, 170), (255, 50, 255))
+        ball |= cv2.inRange(hsv, (95, 0, 150), (130, 130, 255))
+        return np.count_nonzero(ball) / len(px)       # np.mean's value
