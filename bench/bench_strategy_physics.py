@@ -2,7 +2,7 @@
 
     python bench/bench_strategy_physics.py RUN [--points 32] [--seed 123] [--rows iteration_0 iteration_N PPO Ours_vs_PPO]
     python bench/bench_strategy_physics.py RUN --mode cooperation [--rows iteration_0 iteration_N self_0 self_N]
-        [--max-time 15]
+        [--max-time 15] [--strokes FILE.npz]
 
 Both humanoids on the interception players (training.skills.interception), 16
 worlds (training.strategy.physics.PhysicsMatch, 15 s per point at most, servers
@@ -23,7 +23,9 @@ Each cell prints the mean rounds per point (valid returns after the serve)
 with a 95 % normal interval, their distribution, the share of points still
 going at ``--max-time`` (the mean is then a lower bound), the share of our
 strokes that landed and of the agent's first strokes (the launched ball) that
-did.
+did. ``--strokes FILE.npz`` also writes each cell's strokes (both players') as a rollout
+table (FILE_ROW.npz: the incoming ball, the command, the outcome, whether the other
+player returned it), for per-stroke looks at why points end.
 """
 from __future__ import annotations
 
@@ -41,7 +43,7 @@ import torch  # noqa: E402
 from core.cli import InputError, run_main  # noqa: E402
 from world.env import EnvConfig  # noqa: E402
 from training.strategy import config as strategy_config  # noqa: E402
-from training.strategy import opponents, physics, stroke_model  # noqa: E402
+from training.strategy import opponents, physics, rally_rollouts, rollout_table, stroke_model  # noqa: E402
 from training.strategy.eval import mean_ci, wilson  # noqa: E402
 from training.strategy.train import load_policy, read_run  # noqa: E402
 
@@ -71,7 +73,12 @@ def main(argv=None) -> int:
     ap.add_argument("--rows", nargs="+", choices=sorted(set(ROWS) | set(COOPERATION_ROWS)),
                     help="iteration_N is the run's last iteration; default: every row of --mode")
     ap.add_argument("--max-time", type=float, default=15.0, help="s per point before it is called undecided")
+    ap.add_argument("--strokes", type=Path, help="--mode cooperation: also write every stroke of every cell "
+                                                 "(a rollout table per row, training.strategy.rollout_table, "
+                                                 "FILE with the row's name before .npz)")
     args = ap.parse_args(argv)
+    if args.strokes is not None and (args.mode != "cooperation" or args.strokes.suffix != ".npz"):
+        raise InputError(f"--strokes {args.strokes}: only with --mode cooperation, and a file name ending in .npz")
     allowed = ROWS if args.mode == "competition" else COOPERATION_ROWS
     args.rows = args.rows or list(allowed)
     if set(args.rows) - set(allowed):
@@ -120,7 +127,7 @@ def cooperation(args, cfg, ck: dict, n_it: int) -> int:
         raise InputError(f"{args.run}: no checkpoint {', '.join(missing)} (train cooperation against that op)")
     torch.set_num_threads(1)
     game = physics.PhysicsMatch(physics.make_players("interception"), EnvConfig(num_envs=16, nthread=1, seed=args.seed),
-                                max_time=args.max_time)
+                                max_time=args.max_time, track_balls=args.strokes is not None)
     rng = np.random.default_rng(args.seed)
     print(f"# {args.run}: cooperation, {args.points} points per cell, seed {args.seed}, interception players, "
           f"16 worlds, {args.max_time:g} s per point at most")
@@ -142,6 +149,13 @@ def cooperation(args, cfg, ck: dict, n_it: int) -> int:
                           "our_first_strokes_landed": float(np.mean(rec["outcome"][first] == stroke_model.SUCCESS))
                           if first.any() else None,
                           "wall_s": round(time.time() - t, 1)}), flush=True)
+        if args.strokes is not None:
+            path = args.strokes.with_name(f"{args.strokes.stem}_{name}.npz")
+            rollout_table.save(path, rally_rollouts.table_from_records(rec), {
+                "players": "interception", "skills_folder": None, "seed": args.seed,
+                "skills": list(stroke_model.SKILL_REGISTRY.names), "produced_by": "bench/bench_strategy_physics.py",
+                "run": str(args.run), "row": name, "checkpoint": ours_key, "opponent": theirs_key or "random op",
+                "points": args.points, "max_time": args.max_time})
     return 0
 
 

@@ -11,7 +11,11 @@ one, so that every stroke is predicted once by a model that never saw it.
 Printed per skill and over all: the simulated success rate with a 95 % normal
 interval, the mean predicted probability, and the gap in points (the issue's
 target: within 5); the held-out log-loss beside the constant-rate one (what the
-features buy); and calibration by predicted-probability bin. The fit itself costs
+features buy); and calibration by predicted-probability bin. A table with rally balls
+(training.strategy.rally_rollouts, version 2) adds the rows of launched and of rally
+balls, how a model fitted on the launched balls alone predicts the rally balls, and
+how often the other player returned a stroke that landed, per skill and by the
+target's side. The fit itself costs
 milliseconds: no raw limit applies (the rollouts are the expensive part, measured
 by training.strategy.train's log).
 """
@@ -80,6 +84,38 @@ def main(argv=None) -> int:
         if (table["skill"] == k).any():
             row(table["skill"] == k, name)
     row(np.ones(len(y), bool), "all")
+    rally = table["source"] == rollout_table.RALLY
+    if rally.any() and (~rally).any():
+        row(~rally, "launched balls")
+        row(rally, "rally balls")
+        for k, name in enumerate(names):
+            if (rally & (table["skill"] == k)).any():
+                row(rally & (table["skill"] == k), f"rally balls, {name}")
+        launched_only = stroke_model.StrokeModel.fit(
+            {c: np.asarray(v)[~rally] for c, v in table.items()}, source="physics",
+            fallback=stroke_model.StrokeModel.fit(stroke_model.prior_rollouts(1500, np.random.default_rng(args.seed))))
+        p_lo = launched_only.success_prob(table["pos"][rally], table["vel"][rally], table["spin"][rally],
+                                          table["skill"][rally], table["target"][rally])
+        print(f"rally balls predicted by a model fitted on the launched balls only: {p_lo.mean():.3f} "
+              f"(simulated {y[rally].mean():.3f}, gap {100 * (p_lo.mean() - y[rally].mean()):+.1f} points; "
+              f"log-loss {log_loss(y[rally], p_lo):.4f} vs held out {log_loss(y[rally], pred[rally]):.4f})")
+    nxt = table["next_returned"]
+    known = nxt >= 0
+    if known.any():
+        print("whether the other player returned a stroke that landed (strokes, returned share [95 %]):")
+
+        def share(mask, label):
+            if mask.sum():
+                r = nxt[mask].mean()
+                half = 1.96 * np.sqrt(r * (1 - r) / mask.sum())
+                print(f"  {label}: {mask.sum()}, {r:.3f} [{max(r - half, 0):.3f}, {min(r + half, 1):.3f}]")
+
+        for k, name in enumerate(names):
+            share(known & (table["skill"] == k), name)
+        ty = np.abs(table["target"][:, 1])
+        for lo, hi in ((0, 0.25), (0.25, 0.5), (0.5, 0.8)):
+            share(known & (ty >= lo) & (ty < hi), f"target |y| in [{lo}, {hi})")
+        share(known, "all")
     print(f"held-out log-loss {log_loss(y, pred):.4f} (a constant rate: {log_loss(y, np.full(len(y), y.mean())):.4f})")
     bins = np.digitize(pred, [0.2, 0.4, 0.6, 0.8])
     print("calibration, predicted bin: strokes, simulated, predicted")

@@ -47,3 +47,11 @@ def test_cooperation_keys():
                     "iteration_N": ("cooperation_vs_random_iter5", None),
                     "self_0": ("cooperation_vs_video_iter0", "cooperation_vs_video_iter0"),
                     "self_N": ("cooperation_vs_video_iter5", "cooperation_vs_video_iter5")}
+
+
+def test_stroke_logs_only_for_cooperation_and_npz(tmp_path, capsys):
+    for argv in (["--strokes", str(tmp_path / "s.npz")], ["--mode", "cooperation", "--strokes", str(tmp_path / "s.txt")]):
+        assert bench.run_main(bench.main, [str(tmp_path), *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "--strokes" in err and "only with --mode cooperation" in err and len(err.splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []

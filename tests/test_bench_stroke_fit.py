@@ -34,3 +34,25 @@ def test_bad_input_is_one_line(tmp_path, capsys):
     assert bench.run_main(bench.main, [str(tmp_path / "absent.npz")]) == 2
     assert "no such rollout table" in capsys.readouterr().err
     assert bench.run_main(bench.main, [str(tmp_path / "absent.npz"), "--folds", "1"]) == 2
+
+
+def test_a_table_with_rally_balls_reports_them_apart(tmp_path, capsys):
+    from test_strategy_stroke_model import _known, _table
+
+    rng = np.random.default_rng(4)
+    n = 3000
+    target = np.stack([rng.uniform(0.1, 1.3, n), rng.uniform(-0.7, 0.7, n)], 1)
+    table = _table(_known(), rng, n, target)
+    table["source"] = (np.arange(n) % 3 == 0).astype(int)          # a third rally balls
+    landed = table["outcome"] == 0
+    # the other player returns a ball aimed at the middle, misses one aimed wide
+    table["next_returned"] = np.where(landed, (np.abs(target[:, 1]) < 0.25).astype(int), -1)
+    path = rollout_table.save(tmp_path / "r.npz", table, {"players": "interception", "seed": 4,
+                                                          "skills": list(SKILL_REGISTRY.names)})
+    assert bench.main([str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"| rally balls | {n // 3} |" in out and f"| launched balls | {n - n // 3} |" in out
+    assert "fitted on the launched balls only" in out
+    mid = [line for line in out.splitlines() if "target |y| in [0, 0.25)" in line][0]
+    wide = [line for line in out.splitlines() if "target |y| in [0.5, 0.8)" in line][0]
+    assert mid.split(": ")[1].split(", ")[1].startswith("1.000") and wide.split(": ")[1].split(", ")[1].startswith("0.000")

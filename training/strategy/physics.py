@@ -162,10 +162,16 @@ class PhysicsMatch:
 
     controllers: (agent controller, opponent controller); env_cfg: the world
     (num_envs = points played at once; opponent is forced on); max_time: s per
-    point before it is called undecided; registry: the skills the strategies command."""
+    point before it is called undecided; registry: the skills the strategies command;
+    track_balls: the records also hold, per stroke, what stroke_rollouts records
+    (``ball_in`` (9: the incoming ball's pos, vel, spin at the control step before the
+    paddle contact, or where it came closest to the paddle for a miss), ``landing``,
+    ``speed``, ``topspin``, all in the striker's own frame; NaN where not a success;
+    ``capped``: the stroke was still open when the point hit max_time), for
+    rollout tables of rally balls (training.strategy.rally_rollouts) and per-stroke logs."""
 
     def __init__(self, controllers, env_cfg: EnvConfig | None = None, max_time: float = 15.0,
-                 registry: SkillRegistry = SKILL_REGISTRY):
+                 registry: SkillRegistry = SKILL_REGISTRY, track_balls: bool = False):
         if len(controllers) != 2:
             raise ValueError("PhysicsMatch needs two controllers (agent, opponent)")
         self.controllers = controllers
@@ -177,6 +183,7 @@ class PhysicsMatch:
         self.max_steps = int(np.ceil(max_time / self.env.control_dt)) + 1
         self.registry = registry
         self.maps = [skill_map(c, registry) for c in controllers]
+        self.track_balls = track_balls
 
     def play(self, strategies, n: int, rng: np.random.Generator, first_server: int = AGENT,
              on_step=None) -> match.MatchResult:
@@ -221,6 +228,13 @@ class PhysicsMatch:
         hit = np.zeros((N, 2), bool)          # paddle contact since that decision
         net = np.zeros(N, bool)               # net touched since the last decision
         rec = {k: [] for k in ("rally", "player", "stroke", "o", "c", "outcome")}
+        track = self.track_balls
+        if track:   # per world and player, the open stroke's ball (world frame until closed)
+            rec.update({k: [] for k in ("ball_in", "landing", "speed", "topspin", "capped")})
+            best = np.full((N, 2), np.inf)
+            state_in = np.full((N, 2, 9), np.nan)
+            state_out = np.full((N, 2, 6), np.nan)
+            landing = np.full((N, 2, 2), np.nan)
         strokes_in_rally = np.zeros(N, int)
         returns = self.returns = np.zeros(N, int)   # valid returns per world so far (match_video labels them)
         obs = env.observe()
@@ -231,6 +245,18 @@ class PhysicsMatch:
                 if k >= 0:
                     rec["outcome"][k] = outcome[w] if np.ndim(outcome) else outcome
                     pending[w, player] = -1
+                    if track:
+                        _close_ball(k, w, player, rec["outcome"][k] == stroke_model.SUCCESS)
+
+        def _close_ball(k, w, player, ok):
+            flip = mirror if player == OPP else (lambda a: a)   # the striker's own frame
+            b = state_in[w, player]
+            rec["ball_in"][k] = np.concatenate([flip(b[:3]), flip(b[3:6]), flip(b[6:])])
+            if ok:
+                v_out, w_out = flip(state_out[w, player, :3]), flip(state_out[w, player, 3:])
+                rec["landing"][k] = landing[w, player] * ([1, 1] if player == AGENT else [-1, -1])
+                rec["speed"][k] = float(np.linalg.norm(v_out[:2]))
+                rec["topspin"][k] = float(stroke_model.topspin_of(v_out[None], w_out[None])[0])
 
         for _ in range(self.max_steps):
             open_ = active & ~ref.done
@@ -258,13 +284,30 @@ class PhysicsMatch:
                                      ("c", c[j])):
                         rec[key].append(val)
                     rec["outcome"].append(stroke_model.MISS)
+                    if track:
+                        rec["ball_in"].append(np.full(9, np.nan))
+                        rec["landing"].append(np.full(2, np.nan))
+                        rec["speed"].append(np.nan)
+                        rec["topspin"].append(np.nan)
+                        rec["capped"].append(False)
                     strokes_in_rally[w] += 1
+                if track:
+                    best[ws, p] = np.inf
+                    state_in[ws, p] = state_out[ws, p] = np.nan
+                    landing[ws, p] = np.nan
                 hit[ws, p] = False
                 net[ws] = False
                 receiver_seen[ws] = p
             actions = [ctl.act(obs[p], torch.as_tensor(self.maps[p][skill[:, p]]),
                                torch.as_tensor(target[:, p], dtype=torch.float32))
                        for p, ctl in enumerate(self.controllers)]
+            if track:   # the ball before this step, and where it comes closest to each open striker's paddle
+                before = np.concatenate([env.ball.pos, env.ball.vel, env.ball.spin], 1)
+                paddles = [st["paddle"] for st in env.state()]
+                for p in (AGENT, OPP):
+                    d = np.linalg.norm(env.ball.pos - paddles[p], axis=1)
+                    closer = (pending[:, p] >= 0) & ~hit[:, p] & (d < best[:, p])
+                    best[closer, p], state_in[closer, p] = d[closer], before[closer]
             res = env.step(*actions)
             obs = res.obs
             if on_step is not None:
@@ -272,13 +315,24 @@ class PhysicsMatch:
             ev = res.events
             who = ev["paddle"].numpy()
             for p in (AGENT, OPP):
+                if track:
+                    now = (pending[:, p] >= 0) & ~hit[:, p] & (who == p)
+                    state_in[now, p] = before[now]
+                    state_out[now, p] = np.concatenate([env.ball.vel[now], env.ball.spin[now]], 1)
                 hit[:, p] |= who == p
             net |= ev["net_touch"].numpy()
             for p in (AGENT, OPP):   # a stroke that landed on the other half
                 ok = np.flatnonzero(active & (pending[:, p] >= 0) & (ref.striker == p) & (ref.phase == BOUNCED))
+                if track:
+                    landing[ok, p] = ev["table_pos"].numpy()[ok, :2]
                 close(ok, p, stroke_model.SUCCESS)
                 returns[ok] += 1
             ended = np.flatnonzero(active & res.done.numpy())
+            if track:   # a point the world's clock ended (no winner): its open strokes have no outcome
+                for w in ended[ref.winner[ended] < 0]:
+                    for p in (AGENT, OPP):
+                        if pending[w, p] >= 0:
+                            rec["capped"][pending[w, p]] = True
             for p in (AGENT, OPP):
                 # the winner's open stroke never faced a good ball (the other's went wrong): void
                 won = ended[ref.winner[ended] == p]
@@ -286,6 +340,9 @@ class PhysicsMatch:
                 close(ended, p, _failure(hit[:, p], net))
             active[ended] = False
         for p in (AGENT, OPP):   # rallies still open at the step cap
+            if track:   # their open strokes never got an outcome: a rollout table drops them
+                for w in np.flatnonzero(active & (pending[:, p] >= 0)):
+                    rec["capped"][pending[w, p]] = True
             close(np.flatnonzero(active), p, _failure(hit[:, p], net))
         winner = np.where(ref.done, ref.winner, -1)[:m].copy()
         keep = (np.asarray(rec["rally"], int) < m) & (np.asarray(rec["outcome"], int) != VOID)

@@ -9,6 +9,13 @@ wall time each on 2 cores); training.strategy.train writes them beside the model
 out again. The file holds plain arrays only (read with allow_pickle=False) and a
 meta record: kind, version, the players and skills that made it, the seed, the
 stroke count and the skill names in index order.
+
+Version 2 adds two columns, for rally balls (training.strategy.rally_rollouts):
+``source`` (LAUNCHED: the incoming ball came from the launch distribution; RALLY: it
+was the other player's return) and ``next_returned`` (1 / 0: the other player did /
+did not return this stroke's ball; -1: unknown or not a success). A version-1 table
+(launched balls only) still loads, as launched balls with next_returned -1; save
+always writes version 2.
 """
 from __future__ import annotations
 
@@ -23,14 +30,35 @@ from data_schemas.base import atomic_write_bytes
 from data_schemas.skills import SKILL_REGISTRY, SkillRegistry
 from training.strategy import stroke_model
 
-KIND, VERSION = "stroke_rollouts", 1
+KIND, VERSION = "stroke_rollouts", 2
+READABLE = (1, 2)
+LAUNCHED, RALLY = 0, 1      # source: where a stroke's incoming ball came from
 # column -> trailing shape; pos/vel/spin/landing/speed/topspin may hold NaN (misses, failures)
 SHAPES = {"pos": (3,), "vel": (3,), "spin": (3,), "skill": (), "target": (2,), "outcome": (),
           "landing": (2,), "speed": (), "topspin": ()}
+SHAPES_V2 = {"source": (), "next_returned": ()}
+COLUMNS = (*stroke_model.ROLLOUT_COLUMNS, *SHAPES_V2)
+
+
+def with_v2_columns(table: dict) -> dict:
+    """``table`` with the version-2 columns: those of a launched-only table filled in
+    (source LAUNCHED, next_returned -1) where absent."""
+    n = len(table["skill"])
+    out = dict(table)
+    out.setdefault("source", np.full(n, LAUNCHED))
+    out.setdefault("next_returned", np.full(n, -1))
+    return out
+
+
+def concatenate(tables) -> dict:
+    """One table of the rows of ``tables`` (each with or without the version-2 columns), in order."""
+    tables = [with_v2_columns(t) for t in tables]
+    return {k: np.concatenate([np.asarray(t[k]) for t in tables]) for k in COLUMNS}
 
 
 def save(path, table: dict, meta: dict) -> Path:
-    arrays = {k: np.asarray(table[k]) for k in stroke_model.ROLLOUT_COLUMNS}
+    table = with_v2_columns(table)
+    arrays = {k: np.asarray(table[k]) for k in COLUMNS}
     head = {"kind": KIND, "version": VERSION, "strokes": int(len(arrays["skill"])), **meta}
     buf = io.BytesIO()
     np.savez_compressed(buf, meta=np.array(json.dumps(head)), **arrays)
@@ -51,15 +79,17 @@ def load(path, registry: SkillRegistry = SKILL_REGISTRY) -> tuple[dict, dict]:
         meta = json.loads(str(arrays.pop("meta")))
     except (KeyError, ValueError):
         raise ValueError(f"{path}: no readable meta record") from None
-    if not isinstance(meta, dict) or meta.get("kind") != KIND or meta.get("version") != VERSION:
-        raise ValueError(f"{path}: not a {KIND} table of version {VERSION}")
+    if not isinstance(meta, dict) or meta.get("kind") != KIND or meta.get("version") not in READABLE:
+        raise ValueError(f"{path}: not a {KIND} table of version {' or '.join(map(str, READABLE))}")
+    version = meta["version"]
     if meta.get("skills") != list(registry.names):
         raise ValueError(f"{path}: its skills {meta.get('skills')} are not this code's {list(registry.names)}")
-    missing = [k for k in SHAPES if k not in arrays]
+    shapes = {**SHAPES, **(SHAPES_V2 if version >= 2 else {})}
+    missing = [k for k in shapes if k not in arrays]
     if missing:
         raise ValueError(f"{path}: missing column(s) {', '.join(missing)}")
     n = len(arrays["skill"])
-    for key, tail in SHAPES.items():
+    for key, tail in shapes.items():
         a = arrays[key]
         if a.shape != (n, *tail) or a.dtype.kind not in "iuf":
             raise ValueError(f"{path}: column {key} has shape {a.shape} ({a.dtype}), expected {(n, *tail)} numbers")
@@ -72,4 +102,13 @@ def load(path, registry: SkillRegistry = SKILL_REGISTRY) -> tuple[dict, dict]:
     if meta.get("strokes") != n:
         raise ValueError(f"{path}: meta says {meta.get('strokes')} strokes, the columns hold {n}")
     arrays["skill"], arrays["outcome"] = skill.astype(int), outcome.astype(int)
+    if version >= 2:
+        source, nxt = arrays["source"], arrays["next_returned"]
+        if not (np.all(np.isin(source, (LAUNCHED, RALLY))) and np.all(np.isin(nxt, (-1, 0, 1)))):
+            raise ValueError(f"{path}: a source is not {LAUNCHED} (launched) or {RALLY} (rally), or a next_returned "
+                             f"not -1, 0 or 1")
+        if np.any((nxt >= 0) & (arrays["outcome"] != stroke_model.SUCCESS)):
+            raise ValueError(f"{path}: next_returned is given for a stroke that did not land")
+        arrays["source"], arrays["next_returned"] = source.astype(int), nxt.astype(int)
+    arrays = {k: v for k, v in with_v2_columns(arrays).items() if k in COLUMNS}
     return arrays, meta
