@@ -1,6 +1,6 @@
 """How well the stroke model predicts the physics it was fitted on: k-fold held-out success (issue #21).
 
-    python bench/bench_stroke_fit.py RUN/rollouts.npz [--folds 4] [--seed 0]
+    python bench/bench_stroke_fit.py RUN/rollouts.npz [--folds 4] [--seed 0] [--feeder-points 0]
 
 A rollout table of the physical players (training.strategy.rollout_table, written
 by training.strategy.train beside a physics stroke model) is split into k folds,
@@ -15,7 +15,9 @@ features buy); and calibration by predicted-probability bin. A table with rally 
 (training.strategy.rally_rollouts, version 2) adds the rows of launched and of rally
 balls, how a model fitted on the launched balls alone predicts the rally balls, and
 how often the other player returned a stroke that landed, per skill and by the
-target's side. The fit itself costs
+target's side; ``--feeder-points N`` plays the collection's players (rally_rollouts.Feeder)
+on the stroke model fitted on the table and prints their rounds and next-returned shares
+beside the physics rows': does the stroke model reproduce the physics rallies? The fit itself costs
 milliseconds: no raw limit applies (the rollouts are the expensive part, measured
 by training.strategy.train's log).
 """
@@ -50,6 +52,43 @@ def held_out_predictions(table: dict, folds: int, seed: int) -> np.ndarray:
     return pred
 
 
+def feeder_match(table: dict, meta: dict, points: int, seed: int) -> None:
+    """The collection's players (rally_rollouts.Feeder, the table's explore share) on the
+    stroke model fitted on the whole table (training.strategy.match.Match): rounds per
+    point and the next-returned shares per skill, beside the physics rows'."""
+    from training.strategy import match, rally_rollouts
+
+    prior = stroke_model.StrokeModel.fit(stroke_model.prior_rollouts(1500, np.random.default_rng(seed)))
+    model = stroke_model.StrokeModel.fit(table, source="physics", fallback=prior)
+    explore = float(meta.get("explore", 0.5))
+    feeder = rally_rollouts.Feeder(explore)
+    res = match.Match(model).play((feeder, feeder), points, np.random.default_rng(seed))
+    rec = res.records
+    ok = rec["outcome"] == stroke_model.SUCCESS
+    order = np.lexsort((rec["stroke"], rec["rally"]))
+    rally, outcome = rec["rally"][order], rec["outcome"][order]
+    nxt_same = np.r_[rally[1:] == rally[:-1], False]
+    nxt_ok = np.r_[outcome[1:] == stroke_model.SUCCESS, False]
+    landed = outcome == stroke_model.SUCCESS
+    skill = np.argmax(rec["c"][order][:, :len(stroke_model.SKILL_REGISTRY)], 1)
+    launched = table["source"] == rollout_table.LAUNCHED
+    collected = int(meta.get("collected_strokes", len(table["skill"])))
+    mine = np.zeros(len(launched), bool)
+    mine[len(launched) - collected:] = True          # the rows this collection played (merged rows come first)
+    phys_rounds = (table["outcome"][mine] == stroke_model.SUCCESS).sum() / max((launched & mine).sum(), 1)
+    print(f"the collection's players (Feeder, explore {explore:g}) on the stroke model fitted on this table, "
+          f"{points} points: rounds per point {res.rounds.mean():.2f} (physics, this collection's "
+          f"{int((launched & mine).sum())} points: {phys_rounds:.2f}); strokes that landed {ok.mean():.3f} "
+          f"(physics {np.mean(table['outcome'][mine] == stroke_model.SUCCESS):.3f})")
+    print("  next returned after a landed stroke, stroke model vs physics (strokes):")
+    nxt = table["next_returned"]
+    for k, name in enumerate(stroke_model.SKILL_REGISTRY.names):
+        m = landed & nxt_same & (skill == k)
+        pm = (nxt >= 0) & (table["skill"] == k) & mine
+        if m.any() and pm.any():
+            print(f"  {name}: {nxt_ok[m].mean():.3f} ({m.sum()}) vs {nxt[pm].mean():.3f} ({pm.sum()})")
+
+
 def log_loss(y, p):
     p = np.clip(p, 1e-9, 1 - 1e-9)
     return float(-np.mean(y * np.log(p) + (1 - y) * np.log(1 - p)))
@@ -60,6 +99,9 @@ def main(argv=None) -> int:
     ap.add_argument("rollouts", type=Path, help="a rollouts.npz (training.strategy.train's, physics source)")
     ap.add_argument("--folds", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--feeder-points", type=int, default=0,
+                    help="with rally balls: also play this many points of the collection's players on the fitted "
+                         "stroke model and print their rounds and next-returned shares beside the physics'")
     args = ap.parse_args(argv)
     if args.folds < 2:
         raise InputError(f"--folds {args.folds}: needs at least 2")
@@ -116,6 +158,8 @@ def main(argv=None) -> int:
         for lo, hi in ((0, 0.25), (0.25, 0.5), (0.5, 0.8)):
             share(known & (ty >= lo) & (ty < hi), f"target |y| in [{lo}, {hi})")
         share(known, "all")
+    if args.feeder_points:
+        feeder_match(table, meta, args.feeder_points, args.seed)
     print(f"held-out log-loss {log_loss(y, pred):.4f} (a constant rate: {log_loss(y, np.full(len(y), y.mean())):.4f})")
     bins = np.digitize(pred, [0.2, 0.4, 0.6, 0.8])
     print("calibration, predicted bin: strokes, simulated, predicted")

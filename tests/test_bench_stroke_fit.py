@@ -49,8 +49,10 @@ def test_a_table_with_rally_balls_reports_them_apart(tmp_path, capsys):
     table["next_returned"] = np.where(landed, (np.abs(target[:, 1]) < 0.25).astype(int), -1)
     path = rollout_table.save(tmp_path / "r.npz", table, {"players": "interception", "seed": 4,
                                                           "skills": list(SKILL_REGISTRY.names)})
-    assert bench.main([str(path)]) == 0
+    assert bench.main([str(path), "--feeder-points", "300"]) == 0
     out = capsys.readouterr().out
+    rounds = float(out.split("rounds per point ")[1].split(" ")[0])
+    assert 0.2 < rounds < 20 and "forehand_drive: " in out.split("stroke model vs physics")[1]
     assert f"| rally balls | {n // 3} |" in out and f"| launched balls | {n - n // 3} |" in out
     assert "fitted on the launched balls only" in out
     mid = [line for line in out.splitlines() if "target |y| in [0, 0.25)" in line][0]
