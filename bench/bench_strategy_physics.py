@@ -24,8 +24,9 @@ with a 95 % normal interval, their distribution, the share of points still
 going at ``--max-time`` (the mean is then a lower bound), the share of our
 strokes that landed and of the agent's first strokes (the launched ball) that
 did. ``--strokes FILE.npz`` also writes each cell's strokes (both players') as a rollout
-table (FILE_ROW.npz: the incoming ball, the command, the outcome, whether the other
-player returned it), for per-stroke looks at why points end.
+table per player (FILE_ROW_ours.npz, FILE_ROW_theirs.npz: the incoming ball, the
+command, the outcome, whether the other player returned it), for per-stroke looks at
+why points end.
 """
 from __future__ import annotations
 
@@ -150,12 +151,14 @@ def cooperation(args, cfg, ck: dict, n_it: int) -> int:
                           if first.any() else None,
                           "wall_s": round(time.time() - t, 1)}), flush=True)
         if args.strokes is not None:
-            path = args.strokes.with_name(f"{args.strokes.stem}_{name}.npz")
-            rollout_table.save(path, rally_rollouts.table_from_records(rec), {
-                "players": "interception", "skills_folder": None, "seed": args.seed,
-                "skills": list(stroke_model.SKILL_REGISTRY.names), "produced_by": "bench/bench_strategy_physics.py",
-                "run": str(args.run), "row": name, "checkpoint": ours_key, "opponent": theirs_key or "random op",
-                "points": args.points, "max_time": args.max_time})
+            table, player = rally_rollouts.table_from_records(rec, with_player=True)
+            for side, label in ((0, "ours"), (1, "theirs")):   # the agent's strokes, the other player's
+                path = args.strokes.with_name(f"{args.strokes.stem}_{name}_{label}.npz")
+                rollout_table.save(path, {k: v[player == side] for k, v in table.items()}, {
+                    "players": "interception", "skills_folder": None, "seed": args.seed,
+                    "skills": list(stroke_model.SKILL_REGISTRY.names), "produced_by": "bench/bench_strategy_physics.py",
+                    "run": str(args.run), "row": name, "strokes_of": label, "checkpoint": ours_key,
+                    "opponent": theirs_key or "random op", "points": args.points, "max_time": args.max_time})
     return 0
 
 

@@ -64,8 +64,9 @@ def test_table_from_records_marks_the_source_and_whether_the_next_player_returne
     assert np.isnan(table["speed"][2:]).all() and np.isnan(table["landing"][2:]).all()
     np.testing.assert_array_equal(table["vel"][1], np.arange(12.0, 15.0))
     capped = dict(_records(), capped=np.array([False, False, True, False]))   # point 0's third stroke: the time cap
-    table = rally_rollouts.table_from_records(capped)
+    table, player = rally_rollouts.table_from_records(capped, with_player=True)
     assert table["next_returned"].tolist() == [1, -1, -1] and table["skill"].tolist() == [0, 3, 2]
+    assert player.tolist() == [1, 0, 0]
 
 
 def test_collection_with_still_players_is_seeded_and_validated(tmp_path):

@@ -68,10 +68,11 @@ class Feeder:
         return c
 
 
-def table_from_records(records: dict, registry: SkillRegistry = SKILL_REGISTRY) -> dict:
+def table_from_records(records: dict, registry: SkillRegistry = SKILL_REGISTRY, with_player: bool = False):
     """A version-2 rollout table (rollout_table.COLUMNS) of a tracked PhysicsMatch's
     records (PhysicsMatch(track_balls=True)): one row per stroke, less those still open
-    at the time cap (no outcome; the stroke before one has next_returned -1)."""
+    at the time cap (no outcome; the stroke before one has next_returned -1). With
+    ``with_player``: (table, the striker of each row)."""
     k = len(registry)
     c = np.asarray(records["c"], float).reshape(-1, k + 2)
     ball_in = np.asarray(records["ball_in"], float).reshape(-1, 9)
@@ -96,7 +97,8 @@ def table_from_records(records: dict, registry: SkillRegistry = SKILL_REGISTRY) 
              "source": np.where(stroke > 0, rollout_table.RALLY, rollout_table.LAUNCHED),
              "next_returned": next_returned}
     # a stroke still open at the time cap has no outcome: not a row
-    return {k: np.asarray(v)[~capped] for k, v in table.items()}
+    table = {k: np.asarray(v)[~capped] for k, v in table.items()}
+    return (table, np.asarray(records["player"], int)[~capped]) if with_player else table
 
 
 def collect(controllers, points: int, rng: np.random.Generator, env_cfg: EnvConfig, explore: float = 0.5,
