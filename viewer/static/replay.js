@@ -50,25 +50,28 @@ export class Replay {
     const t = this.track, w = this.world, stride = 7 * t.n_bodies;
     const still = t.poses.length === stride;   // one pose for every frame (a capture's track)
     const at = (j) => (still ? 0 : j * stride);
+    const between = blend >= 1e-3;             // drawn between frames k and k + 1
+    const posesBetween = between && !still;
     this.frame = k;
     this.blend = blend;
-    if (still || blend < 1e-3) w.setPoses(t.poses, at(k));
-    else w.setPoses(blendPoses(t.poses, at(k), at(k + 1), stride, blend, this.pose), 0);
+    if (posesBetween) w.setPoses(blendPoses(t.poses, at(k), at(k + 1), stride, blend, this.pose), 0);
+    else w.setPoses(t.poses, at(k));
     if (t.points) {
       const n = 3 * t.n_points;
-      w.moveMarkers(blend < 1e-3 ? t.points : lerp(t.points, n * k, n * (k + 1), n, blend), blend < 1e-3 ? n * k : 0);
+      if (between) w.moveMarkers(lerp(t.points, n * k, n * (k + 1), n, blend), 0);
+      else w.moveMarkers(t.points, n * k);
     }
-    const ballAt = (j) => { const i = at(j) + 7 * w.doc.ball_body; return t.poses.slice(i, i + 3); };
-    const head = (still || blend < 1e-3) ? ballAt(k) : this.pose.slice(7 * w.doc.ball_body, 7 * w.doc.ball_body + 3);
-    const trail = [head];   // back from the frame shown, up to a jump (a new serve)
+    const ball = 7 * w.doc.ball_body;
+    const ballAt = (j) => t.poses.slice(at(j) + ball, at(j) + ball + 3);
+    const trail = [posesBetween ? this.pose.slice(ball, ball + 3) : ballAt(k)];   // back from the frame shown, up to a jump (a new serve)
     for (let j = k; j >= Math.max(0, k - 23); j--) {
       const p = ballAt(j), q = trail[0];
-      if (Math.hypot(p[0] - q[0], p[1] - q[1], p[2] - q[2]) > 0.5) break;
-      if (j < k || blend >= 1e-3) trail.unshift(p);
+      if (Math.hypot(p[0] - q[0], p[1] - q[1], p[2] - q[2]) > JUMP) break;
+      if (j < k || between) trail.unshift(p);
     }
     w.setTrail(trail);
     if (t.paddle) {
-      const p = blend < 1e-3 || still ? t.paddle.slice(7 * k, 7 * k + 7) : blendPoses(t.paddle, 7 * k, 7 * k + 7, 7, blend);
+      const p = posesBetween ? blendPoses(t.paddle, 7 * k, 7 * k + 7, 7, blend) : t.paddle.slice(7 * k, 7 * k + 7);
       w.setPaddle(p.slice(0, 3), p.slice(3, 7));
     }
   }
