@@ -96,6 +96,14 @@ def project_points(fx, fy, cx, cy, R, t, dist, X) -> np.ndarray:
     return uv
 
 
+def project_params(p, fy_over_fx, cx, cy, dist, X) -> np.ndarray:
+    """``project_points`` of the parameter vector p = (f, rvec (3), t (3)) the
+    calibrations' least squares solve for (fy = f * fy_over_fx)."""
+    R = cv2.Rodrigues(np.asarray(p[1:4], float).reshape(3, 1))[0]
+    f = float(p[0])
+    return project_points(f, f * fy_over_fx, float(cx), float(cy), R, np.asarray(p[4:7], float), dist, X)
+
+
 class CameraFileError(ValueError):
     """A camera file that cannot be read or has a bad field."""
 
@@ -380,10 +388,7 @@ def _camera_of(p, width, height, cx, cy, fit_k1) -> Camera:
 
 def _project_params(p, X, width, height, cx, cy, fit_k1):
     """``_camera_of(p, ...).project(X)``, the same numbers without the Camera."""
-    R = cv2.Rodrigues(np.asarray(p[1:4], float).reshape(3, 1))[0]
-    f = float(p[0])
-    return project_points(f, f, float(cx), float(cy), R, np.asarray(p[4:7], float),
-                          np.asarray((p[7],) if fit_k1 else (), float), X)
+    return project_params(p, 1.0, cx, cy, np.asarray((p[7],) if fit_k1 else (), float), X)
 
 
 def _refine(p0, X, uv, size, cx, cy, fit_k1, fixed_centre=None):
@@ -510,11 +515,8 @@ def track_camera(prev_camera: Camera, image_points, labels: Sequence[str] | None
         return np.concatenate([[f], rv, t])
 
     def res(q):
-        p = unpack(q)                         # cam_of(p).project(X) without the Camera
-        R = cv2.Rodrigues(np.asarray(p[1:4], float).reshape(3, 1))[0]
-        fx = float(p[0])
-        r = (project_points(fx, fx * fy_over_fx, float(c.cx), float(c.cy), R, np.asarray(p[4:7], float), dist, X)
-             - uv).ravel()
+        # cam_of(p).project(X) without the Camera
+        r = (project_params(unpack(q), fy_over_fx, c.cx, c.cy, dist, X) - uv).ravel()
         return np.where(np.isfinite(r), r, 1e4)
 
     q0 = np.concatenate([[c.fx] if fit_focal else [], c.rvec, [] if fixed_centre else c.t])
