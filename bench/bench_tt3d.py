@@ -2,7 +2,7 @@
 
     python bench/bench_tt3d.py --root DIR [--views side oblique back] [--first N]
                                [--noise clean noisy] [--json OUT]
-                               [--table-e E] [--table-friction MU]
+                               [--table-e E] [--table-friction MU] [--n-starts N]
 
 DIR is the benchmark's ``data/evaluation`` folder (cogsys-tuebingen/tt3d; kept
 outside this repository: it comes without a licence). For every view and noise
@@ -35,6 +35,7 @@ os.environ.setdefault("TT_PROGRESS", "0")
 import numpy as np  # noqa: E402
 
 from pipeline.video_annotation import tt3d  # noqa: E402
+from pipeline.video_annotation.ball3d import multistart  # noqa: E402
 from pipeline.video_annotation.ball3d.reconstruct import reconstruct_ball_3d  # noqa: E402
 from pipeline.video_annotation.ball3d.track import TrackError  # noqa: E402
 from world.ball import BallParams  # noqa: E402
@@ -81,6 +82,8 @@ def main(argv=None) -> int:
     ap.add_argument("--first", type=int, default=None, help="only the first N tracks per view")
     ap.add_argument("--table-e", type=float, default=None, help="table restitution (default the model's)")
     ap.add_argument("--table-friction", type=float, default=None, help="table friction (default the model's)")
+    ap.add_argument("--n-starts", type=int, default=multistart.N_STARTS,
+                    help="grid starts scouted per family (multistart.N_STARTS; default the module's)")
     ap.add_argument("--json", type=Path, help="write every track's score here")
     ap.add_argument("--verbose", action="store_true", help="the fit's warnings too")
     args = ap.parse_args(argv)
@@ -92,6 +95,8 @@ def main(argv=None) -> int:
     except tt3d.TT3DError as exc:
         print(f"bench_tt3d: {exc}", file=sys.stderr)
         return 2
+    multistart.N_STARTS = args.n_starts
+    print(f"multistart: {args.n_starts} grid starts scouted per family")
     params = BallParams(table_restitution=args.table_e)
     if args.table_friction is not None:
         params = dataclasses.replace(params, table_friction=args.table_friction)

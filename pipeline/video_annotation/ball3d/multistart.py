@@ -105,12 +105,13 @@ def grid_starts(camera, tau, xn, frame, params: BallParams = BallParams()):
     return out
 
 
-def best_starts(camera, tau, obs, uv, starts, params, n=N_STARTS):
+def best_starts(camera, tau, obs, uv, starts, params, n=None):
     """Per family of starts (uncoupled, coupled), the n whose full-model
     flights reproject best (capped mean px error), their bounce times at
     least a frame apart."""
     if not starts:
         return []
+    n = N_STARTS if n is None else n      # read at call time (bench_tt3d --n-starts sets it)
     S = np.stack([s for _, s, _ in starts])
     pos = fly_through(S, tau, params)[0][:, obs]
     err = np.linalg.norm(camera.project(pos) - uv, axis=-1)
