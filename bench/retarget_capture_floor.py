@@ -9,7 +9,8 @@ clip when it has none; default settings). Printed per clip: the mean error again
 (leg-scaled) capture of the shipped solve (what the stage reports), the floor (each frame
 solved for that measure itself, from the shipped pose and from the previous frame's floor
 pose, the nearer kept: the root free, every joint within its limits, no foot below the
-floor), the gap between them, the floor per body on the worst bodies, and the seconds the
+floor; ``--starts N``: N more starts per frame, the shipped pose perturbed, seeded by
+``--seed``), the gap between them, the floor per body on the worst bodies, and the seconds the
 floor took. ``--every N``: the floor on every Nth frame only (the shipped figure on the same
 frames beside it). ``--sweep``: the same for uniform scales, as multiples of the legs', on
 ``--sweep-clips``: the capture scaled about the same anchor with its floor kept at the sim's
@@ -39,8 +40,12 @@ from world import humanoid  # noqa: E402
 _HEAD = f"{'clip':<22} {'scale':>6} {'frames':>6} {'shipped':>7} {'floor':>6} {'gap':>5} {'s':>5}  floor per body (worst, cm)"
 
 
-def _measure(floor: CaptureFloor, sim: SimHumanoid, motions, tg, every: int):
-    """Shipped and floor distances (frames, 15) over every ``every``-th frame of the motions."""
+def _measure(floor: CaptureFloor, sim: SimHumanoid, motions, tg, every: int, starts: int = 0, seed: int = 0):
+    """Shipped and floor distances (frames, 15) over every ``every``-th frame of the motions;
+    ``starts``: that many more starts per frame (the shipped pose, every joint moved by up to
+    0.5 rad, the root by -8..+2 cm in height, seeded), the nearest pose kept."""
+    rng = np.random.default_rng(seed)
+    adr = sim.index.qpos_adr
     shipped, best = [], []
     for m in motions:
         frames = np.arange(m.segment["start_frame"], m.segment["end_frame"] + 1)[::every]
@@ -48,7 +53,16 @@ def _measure(floor: CaptureFloor, sim: SimHumanoid, motions, tg, every: int):
         q = motion_qpos(sim, m.source)[local]
         order = [humanoid.BODY_NAMES.index(b) for b in KEY_BODIES]
         shipped.append(np.linalg.norm(m.source["body_pos"][local][:, order] - tg.raw[frames], axis=-1))
-        best.append(floor.solve(tg.raw[frames], q, chain=every == 1)[1])
+        found = floor.solve(tg.raw[frames], q, chain=every == 1)[1]
+        for i in range(len(frames) if starts else 0):
+            for _ in range(starts):
+                start = q[i].copy()
+                start[adr] += rng.uniform(-0.5, 0.5, len(adr))
+                start[2] += rng.uniform(-0.08, 0.02)
+                dist = floor.solve_frame(tg.raw[frames[i]], start)[1]
+                if dist.mean() < found[i].mean():
+                    found[i] = dist
+        best.append(found)
     return np.concatenate(shipped), np.concatenate(best)
 
 
@@ -66,6 +80,8 @@ def main() -> None:
     ap.add_argument("--clips", default="", help="only these clips (comma-separated; default all)")
     ap.add_argument("--every", type=int, default=1, help="the floor on every Nth frame")
     ap.add_argument("--iterations", type=int, default=40, help="floor solve steps per frame")
+    ap.add_argument("--starts", type=int, default=0, help="more starts per frame: the shipped pose perturbed")
+    ap.add_argument("--seed", type=int, default=0, help="seed of --starts' perturbations")
     ap.add_argument("--sweep", default="", help="multiples of the leg scale to try on --sweep-clips")
     ap.add_argument("--sweep-clips", default="", help="clip names for --sweep (comma-separated)")
     args = ap.parse_args()
@@ -93,7 +109,7 @@ def main() -> None:
             print(f"{clip.meta['clip'][:22]:<22} refused: {str(exc)[:80]}")
             continue
         t0 = time.perf_counter()
-        shipped, best = _measure(floor, sim, motions, tg, args.every)
+        shipped, best = _measure(floor, sim, motions, tg, args.every, args.starts, args.seed)
         total["shipped"].append(shipped.mean())
         total["floor"].append(best.mean())
         print(_row(clip.meta["clip"], "legs", shipped, best, time.perf_counter() - t0), flush=True)
@@ -111,7 +127,7 @@ def main() -> None:
                     targets.body_scale = lambda src, p, sim, how, s_leg, s_height, k=k: k * s_leg
                     motions, tg, _ = retarget_clip(clip, seg_list, RetargetConfig(body_scale="sweep"), sim=sim)
                     t0 = time.perf_counter()
-                    shipped, best = _measure(floor, sim, motions, tg, args.every)
+                    shipped, best = _measure(floor, sim, motions, tg, args.every, args.starts, args.seed)
                     print(_row(clip.meta["clip"], f"{k:.2f}x", shipped, best, time.perf_counter() - t0), flush=True)
         finally:
             targets.body_scale = chosen
