@@ -60,9 +60,11 @@ WHOLE ?= none
 JOBS ?= 1
 # BODY_SCALE=chains: the capture scaled segment by segment to the humanoid's lengths (default: legs)
 BODY_SCALE ?= legs
+# SOLVE=capture: the capture's trunk, shoulder and hip points tracked as they are (default: default)
+SOLVE ?= default
 retarget: setup
 	@test -e $(DATA)/segments/summary.json || $(MAKE) --no-print-directory segment
-	$(PY) -m pipeline.mocap.retarget --segments $(DATA)/segments --out $(DATA)/motions --fps $(FPS) --whole $(WHOLE) --jobs $(JOBS) --body-scale $(BODY_SCALE) $(foreach m,$(MAP),--map $(m))
+	$(PY) -m pipeline.mocap.retarget --segments $(DATA)/segments --out $(DATA)/motions --fps $(FPS) --whole $(WHOLE) --jobs $(JOBS) --body-scale $(BODY_SCALE) --solve $(SOLVE) $(foreach m,$(MAP),--map $(m))
 # VIDEO: one or more broadcast videos (empty: the built-in sample clip, generated on first use);
 # CORRECTIONS: a CSV of manual labels that win over the automatic ones.
 VIDEO ?=

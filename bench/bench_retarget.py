@@ -1,6 +1,6 @@
 """Benchmark of the retarget stage: frames per second and peak memory.
 
-    python bench/bench_retarget.py [--minutes 10] [--iterations 1] [--workers 1] [--rounds 3]
+    python bench/bench_retarget.py [--minutes 10] [--iterations 1] [--workers 1] [--rounds 3] [--solve capture]
 
 Two workloads, both from the fixture generator's synthetic player (BVH-style clips:
 world joint positions and rotations, as the ingest stage writes them; built in memory
@@ -56,7 +56,7 @@ from data_schemas.skills import SKILL_INDEX  # noqa: E402
 from pipeline.fixtures.skeleton import Skeleton  # noqa: E402
 from pipeline.fixtures.strokes import StrokeSynthesizer, balanced_skills  # noqa: E402
 from pipeline.mocap.retarget.clip import retarget_clips  # noqa: E402
-from pipeline.mocap.retarget.config import RetargetConfig  # noqa: E402
+from pipeline.mocap.retarget.config import SOLVES, RetargetConfig  # noqa: E402
 from pipeline.mocap.retarget.rotations import quat_to_matrix  # noqa: E402
 from pipeline.mocap.retarget.sim_humanoid import SimHumanoid  # noqa: E402
 
@@ -84,9 +84,9 @@ _SIM = None
 _CFG = None
 
 
-def _init(iterations: int):
+def _init(iterations: int, solve: str = "default"):
     global _SIM, _CFG
-    _SIM, _CFG = SimHumanoid(), RetargetConfig(iterations=iterations)
+    _SIM, _CFG = SimHumanoid(), RetargetConfig.for_solve(solve, iterations=iterations)
 
 
 def _retarget(job):
@@ -111,14 +111,14 @@ def default_frame_poses(solver) -> np.ndarray:
 RAW_BATCH = 15   # configurations per bare batched iteration (a 30-stroke clip dealt to two processes)
 
 
-def raw_iteration_rate(seconds: float = 1.0) -> tuple[float, float]:
+def raw_iteration_rate(seconds: float = 1.0, solve: str = "default") -> tuple[float, float]:
     """IK iterations per second of the bare solve (see the module docstring), one process:
     a batch of RAW_BATCH configurations stepped at once (Solver.velocities and the
     integration), each counted; per wall second and per CPU second of this process."""
     from pipeline.mocap.retarget.ik import Solver
 
     sim = SimHumanoid()
-    solver = Solver(sim, RetargetConfig())
+    solver = Solver(sim, RetargetConfig.for_solve(solve))
     solver.conf.update(solver.q_default)
     poses = default_frame_poses(solver)   # every iteration starts off these
     quat, pos = np.repeat(poses[None, :, :4], RAW_BATCH, 0), np.repeat(poses[None, :, 4:], RAW_BATCH, 0)
@@ -137,13 +137,13 @@ def raw_iteration_rate(seconds: float = 1.0) -> tuple[float, float]:
     return count / (time.perf_counter() - t0), count / max(time.process_time() - cpu0, 1e-9)
 
 
-def raw_limit(workers: int) -> tuple[float, float]:
+def raw_limit(workers: int, solve: str = "default") -> tuple[float, float]:
     """Bare IK iterations per wall second summed over ``workers`` processes running at
     once, and per CPU second (mean over the processes)."""
     if workers <= 1:
-        return raw_iteration_rate()
+        return raw_iteration_rate(solve=solve)
     with ProcessPoolExecutor(workers) as pool:
-        rates = list(pool.map(raw_iteration_rate, [1.0] * workers))
+        rates = list(pool.map(raw_iteration_rate, [1.0] * workers, [solve] * workers))
     return float(sum(r[0] for r in rates)), float(np.mean([r[1] for r in rates]))
 
 
@@ -153,13 +153,13 @@ def _deal(clips, workers: int):
     return [share for share in shares if share]
 
 
-def run_workload(jobs, iterations: int, workers: int, rounds: int) -> dict:
+def run_workload(jobs, iterations: int, workers: int, rounds: int, solve: str = "default") -> dict:
     best, qualities, cpu = None, None, None
     clips = jobs
     jobs = _deal(jobs, workers)
-    pool = ProcessPoolExecutor(workers, initializer=_init, initargs=(iterations,)) if workers > 1 else None
+    pool = ProcessPoolExecutor(workers, initializer=_init, initargs=(iterations, solve)) if workers > 1 else None
     if pool is None:
-        _init(iterations)
+        _init(iterations, solve)
     try:
         for _ in range(rounds):
             t0 = time.perf_counter()
@@ -200,6 +200,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="processes (clips are shared out)")
     ap.add_argument("--rounds", type=int, default=3, help="timed rounds per workload (best kept)")
     ap.add_argument("--skip-long", action="store_true", help="only the built-in sample")
+    ap.add_argument("--solve", choices=sorted(SOLVES), default="default", help="the IK's weights (RetargetConfig.for_solve)")
     args = ap.parse_args(argv)
 
     t0 = time.perf_counter()
@@ -208,15 +209,16 @@ def main(argv=None) -> int:
         n_clips = max(1, int(np.ceil(args.minutes * 60 / 99.0)))   # a 30-stroke clip is about 99 s
         workloads[f"long ({args.minutes:g} min)"] = [synth_clip(1, i, 30, f"long_{i:02d}") for i in range(n_clips)]
     print(f"synthesised the clips in {time.perf_counter() - t0:.1f} s (not timed below)")
-    print(f"cpus: {os.cpu_count()}, workers: {args.workers}, IK iterations per frame: {args.iterations}")
+    print(f"cpus: {os.cpu_count()}, workers: {args.workers}, IK iterations per frame: {args.iterations}, "
+          f"solve: {args.solve}")
     head = (f"{'workload':<16} {'clips':>5} {'strokes':>7} {'capture s':>9} {'solved':>7} {'wall s':>7} "
             f"{'frames/s':>8} {'raw f/s':>8} {'of raw':>6} {'f/cpu-s':>7} {'raw/cpu':>7} {'x cores':>7} {'capt f/s':>8} {'tgt cm':>6} {'cap cm':>6} {'paddle':>6} {'skate':>6} "
             f"{'pen cm':>6} {'lim':>4} {'p99 acc':>7} {'max acc':>7}")
     print(head)
     cores = min(args.workers, os.cpu_count() or 1)
     for name, jobs in workloads.items():
-        raw, raw_cpu = raw_limit(args.workers)
-        r = run_workload(jobs, args.iterations, args.workers, args.rounds)
+        raw, raw_cpu = raw_limit(args.workers, args.solve)
+        r = run_workload(jobs, args.iterations, args.workers, args.rounds, args.solve)
         print(f"{name:<16} {r['clips']:>5} {r['strokes']:>7} {r['capture_frames'] / FPS:>9.0f} "
               f"{r['solved_frames']:>7} {r['wall_s']:>7.1f} {r['fps']:>8.0f} {raw:>8.0f} {r['fps'] / raw:>6.2f} "
               f"{r['cpu_fps']:>7.0f} {raw_cpu:>7.0f} {r['cpu_fps'] * cores:>7.0f} {r['capture_fps']:>8.0f} "

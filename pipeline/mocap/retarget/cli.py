@@ -28,7 +28,7 @@ from core.safe_paths import distinct_names, inside
 from data_schemas import base, mocap_clip, motion_library, reference_motion, segments as segments_schema
 from pipeline.mocap.retarget import clusters, maps
 from pipeline.mocap.retarget.clip import retarget_clip, retarget_clips
-from pipeline.mocap.retarget.config import TRAIN_FPS, RetargetConfig, RetargetError
+from pipeline.mocap.retarget.config import SOLVES, TRAIN_FPS, RetargetConfig, RetargetError
 from pipeline.mocap.retarget.contact_sheet import contact_sheet
 from pipeline.mocap.retarget.export import write_humanoid_bvh
 from pipeline.mocap.retarget.library import fps_tag, write_library, write_motion
@@ -352,6 +352,9 @@ def main(argv=None) -> int:
                     default=RetargetConfig.body_scale, help="how the capture is scaled for the IK targets and the "
                     "error against it: one uniform scale from the legs (default), each segment to the humanoid's "
                     "length (chains), or a whole-body uniform one (height, segments, rest)")
+    ap.add_argument("--solve", choices=sorted(SOLVES), default="default",
+                    help="the IK's weights: the default, or 'capture' (the capture's trunk, shoulder and hip "
+                    "points tracked as they are: nearer the capture on short-trunked subjects, a little slower)")
     ap.add_argument("-v", "--verbose", action="count", default=0)
     args = ap.parse_args(argv)
     setup_logging(args.verbose)
@@ -363,7 +366,8 @@ def main(argv=None) -> int:
     if args.fps <= 0:
         print("error: --fps must be > 0", file=sys.stderr)
         return 2
-    cfg = RetargetConfig(train_fps=args.fps, iterations=args.iterations, body_scale=args.body_scale)
+    cfg = RetargetConfig.for_solve(args.solve, train_fps=args.fps, iterations=args.iterations,
+                                   body_scale=args.body_scale)
     args.segments = args.segments or str(stage_dir("segments"))
     args.clips = args.clips or str(Path(args.segments) / "clips")
     args.out = args.out or str(stage_dir("motions"))

@@ -70,6 +70,7 @@ def retarget_clips(jobs: list[tuple[base.Artifact, list[dict]]], cfg: RetargetCo
         q = quality(sim, arrays, tg, frames, src.fps, cfg)
         q["speed_capped_frames"] = int(capped[frames.start - first:].sum())
         q["flags"] = quality_flags(q, cfg)
+        q["solve"] = cfg.solve
         train = resample(sim, qpos, src.fps, cfg.train_fps, arrays)
         q["max_joint_acc_train"] = float(np.abs(np.diff(train["dof_pos"], 2, axis=0)).max() * cfg.train_fps ** 2
                                          if len(train["dof_pos"]) > 2 else 0.0)

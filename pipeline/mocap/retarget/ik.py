@@ -166,7 +166,9 @@ class FrameTasks:
     FrameTasks, tests/test_mocap_ik_batch.py the batch against the first."""
 
     def __init__(self, sim: SimHumanoid, cfg: RetargetConfig):
-        self.names = sorted(set(cfg.position_cost) | set(cfg.orientation_cost))   # a fixed order
+        position_cost = {b: cfg.position_cost.get(b, 0.0) + cfg.capture_position_cost.get(b, 0.0)
+                         for b in set(cfg.position_cost) | set(cfg.capture_position_cost)}
+        self.names = sorted(set(position_cost) | set(cfg.orientation_cost))   # a fixed order
         self.frames = []    # (is_site, id)
         rows = []
         for b in self.names:
@@ -174,7 +176,7 @@ class FrameTasks:
                 self.frames.append((True, int(sim.index.paddle_site_id)))
             else:
                 self.frames.append((False, sim.body_id[b]))
-            rows.append([cfg.position_cost.get(b, 0.0)] * 3 + [cfg.orientation_cost.get(b, 0.0)] * 3)
+            rows.append([position_cost.get(b, 0.0)] * 3 + [cfg.orientation_cost.get(b, 0.0)] * 3)
         cost = np.array(rows, float).ravel()
         self.keep = np.flatnonzero(cost > 0)       # rows of zero cost add nothing to the QP
         self.cost = cost[self.keep]
@@ -190,10 +192,40 @@ class FrameTasks:
         self.site_right = np.array([quat_mul(np.eye(4)[i], m.site_quat[sid]) for sid in self.site_ids
                                     for i in range(4)]).reshape(len(self.sites), 4, 4)
         self.mask = np.array([dof_mask(m, b) for b in self.body])[self.keep // 6]   # per QP row
+        # RetargetConfig.reach_at_sim: (hand task, shoulder body, reach, paddle task or -1) per side
+        self.reach = []
+        if cfg.reach_at_sim > 0:
+            for side in ("right", "left"):
+                hand = f"{side}_hand"
+                if hand not in self.names:
+                    continue
+                arm = np.linalg.norm(sim.offset[f"{side}_lower_arm"]) + np.linalg.norm(sim.offset[hand])
+                paddle = self.names.index("paddle") if side == "right" and "paddle" in self.names else -1
+                self.reach.append((self.names.index(hand), sim.body_id[f"{side}_upper_arm"],
+                                   cfg.reach_at_sim * arm, paddle))
         roots = {int(m.body_rootid[b]) for b in self.body}
         if len(roots) != 1:
             raise ValueError("the tracked frames are on more than one kinematic tree")
         self.root = roots.pop()
+
+    def within_reach(self, xpos: np.ndarray, target_pos: np.ndarray) -> np.ndarray:
+        """Target positions (B, tasks, 3) with each hand's within ``reach`` of the sim's own
+        shoulder in body positions ``xpos`` (B, nbody, 3), the paddle's moved with the right
+        hand's (RetargetConfig.reach_at_sim). A hand target beyond the arm's reach of where
+        the shoulder is asks for a straight arm and more, and the IK swings the elbow between
+        two poses at the speed cap (targets._within_reach, for a shoulder target fixed ahead)."""
+        if not self.reach:
+            return target_pos
+        out = target_pos.copy()
+        for hand, shoulder, reach, paddle in self.reach:
+            base = xpos[:, shoulder]
+            d = out[:, hand] - base
+            dist = np.linalg.norm(d, axis=-1, keepdims=True)
+            moved = np.where(dist > reach, base + d * (reach / np.maximum(dist, 1e-12)), out[:, hand])
+            if paddle >= 0:
+                out[:, paddle] += moved - out[:, hand]
+            out[:, hand] = moved
+        return out
 
     def set_targets(self, poses: np.ndarray) -> None:
         """Target poses (len(names), 7) as wxyz_xyz, in ``names`` order."""
@@ -297,6 +329,8 @@ class Solver:
         self._diag_smooth = self._diag.copy()
         self._diag_smooth[self.posture_dof] += self._smooth_w
         self._datas: list = []   # one MjData per stroke of a batch (solve_batch), reused
+        # a cold start not converged in its budget goes on damped (the smoothing task, no pull)
+        self._damped_restart = cfg.smooth_cost > 0 and cfg.first_tolerance > 0
 
     def _poses(self, tg: Targets, frames: range) -> np.ndarray:
         """Target poses (len(frames), tasks, 7) as mink's wxyz_xyz, in FrameTasks order, converted in one go."""
@@ -311,7 +345,13 @@ class Solver:
         wrapping (limit checks, task lists, qpsolvers' problem) is skipped.
         tests/test_mocap_retarget.py checks the velocity equals mink.solve_ik's."""
         conf, nv = self.conf, self.sim.model.nv
-        W, e, _ = self.frames.compute_qp_residual(conf)
+        if self.frames.reach:   # hands within reach of the sim's shoulders where they are now
+            saved = self.frames.targets[:, 4:].copy()
+            self.frames.targets[:, 4:] = self.frames.within_reach(conf.data.xpos[None], saved[None])[0]
+            W, e, _ = self.frames.compute_qp_residual(conf)
+            self.frames.targets[:, 4:] = saved
+        else:
+            W, e, _ = self.frames.compute_qp_residual(conf)
         H = W.T @ W
         c = -(e @ W)
         q = conf.q
@@ -342,14 +382,19 @@ class Solver:
             return self.velocity(smooth_target, floor=False)
         raise mink.NoSolutionFound("daqp")
 
-    def _step(self, n_iter: int, smooth_target: np.ndarray | None = None, tol: float = 0.0) -> int:
+    def _step(self, n_iter: int, smooth_target: np.ndarray | None = None, tol: float = 0.0,
+              damp: bool = False) -> int:
         """Up to ``n_iter`` Gauss-Newton steps; stop early once a step moves no coordinate more
         than ``tol`` (rad or m): the cold start converges in far fewer steps than its budget.
-        Returns the steps taken."""
+        ``damp``: each step's smoothing target the pose it starts from (the smoothing task as a
+        damping of the step, no pull). Returns the steps taken; ``converged`` says whether a
+        step came under ``tol``."""
+        self.converged = False
         for k in range(n_iter):
-            v = self.velocity(smooth_target)
+            v = self.velocity(self.conf.q.copy() if damp else smooth_target)
             self.conf.integrate_inplace(v, 1.0)
             if tol > 0 and np.abs(v).max() < tol:
+                self.converged = True
                 return k + 1
         return n_iter
 
@@ -399,6 +444,7 @@ class Solver:
         mink.solve_ik's."""
         nv, batch = self.sim.model.nv, len(datas)
         state = KinematicState(datas, self.frames.root)
+        target_pos = self.frames.within_reach(state.xpos, target_pos)
         W, e = self.frames.batch_residual(state, target_quat, target_pos, target_rot)
         H = np.swapaxes(W, 1, 2) @ W
         c = -np.einsum("br,brv->bv", e, W)
@@ -508,7 +554,12 @@ class Solver:
                 q[:3] = tg.pos[k, KEY_INDEX["pelvis"]]
                 q[3:7] = quat_wxyz(tg.rot[k, ROT_INDEX["pelvis"]])
                 self.conf.update(q)
-                self.cold_start_steps = self._step(self.cfg.first_iterations, None, self.cfg.first_tolerance)
+                cfg = self.cfg
+                self.cold_start_steps = self._step(cfg.first_iterations, None, cfg.first_tolerance)
+                if not self.converged and self._damped_restart:
+                    # not converged (the capture's position tasks can leave Gauss-Newton cycling
+                    # between two poses): as many steps again, damped by the smoothing task
+                    self.cold_start_steps += self._step(cfg.first_iterations, None, cfg.first_tolerance, damp=True)
             else:
                 self._step(n_iter, out[j - 1] if self.cfg.smooth_cost > 0 else None)
             q = self.conf.q.copy()
@@ -594,10 +645,13 @@ class Solver:
                     q[3:7] = quat_wxyz(tgs[s].rot[k, ROT_INDEX["pelvis"]])
                     self._set(datas[s], q)
                 running = np.arange(len(live))
-                for step in range(cfg.first_iterations):
+                # as _track: those not converged within the budget get as many steps again, damped
+                for step in range(cfg.first_iterations * (2 if self._damped_restart else 1)):
                     side = sides[live[running]]
+                    here = (np.stack([live_datas[i].qpos for i in running]) if step >= cfg.first_iterations
+                            else None)
                     v = self.velocities([live_datas[i] for i in running], *(t[running] for t in targets),
-                                        bound_side=side)
+                                        here, bound_side=side)
                     sides[live[running]] = side
                     for i, vel in zip(running, v):
                         self._integrate(live_datas[i], vel)

@@ -115,6 +115,7 @@ def clip_report(motions: list[Motion], tg: Targets, src: Source, seconds: float)
             # which scaled capture "capture error" is measured against (RetargetConfig.body_scale);
             # the _legs_ figure is the same motion against the leg-scaled capture, whatever was chosen
             "body_scale": tg.scale["body_scale"],
+            "solve": qs[0].get("solve", "default") if qs else "default",   # RetargetConfig.solve
             "mean_capture_error_cm": mean("mean_capture_error_cm"),
             "max_capture_error_cm": worst("max_capture_error_cm"),
             "mean_capture_error_legs_cm": mean("mean_capture_error_legs_cm"),
@@ -154,5 +155,6 @@ def format_report(report: dict) -> str:
     for name, r in report.items():
         row = " ".join(f.format(name[:16]) if k is None else f.format(r[k]) for c, f, k in _COLUMNS)
         scale = f" (scale {r['body_scale']})" if r.get("body_scale", "legs") != "legs" else ""
+        scale += f" (solve {r['solve']})" if r.get("solve", "default") != "default" else ""
         lines.append(f"{row}  {r['map']}{scale}" + (f" [{', '.join(r['flags'])}]" if r["flags"] else ""))
     return "\n".join(lines)

@@ -300,6 +300,9 @@ def build_targets(src: Source, sim: SimHumanoid, cfg: RetargetConfig) -> Targets
             i = KEY_INDEX[body]
             T[:, i] += cfg.knee_capture_blend * (scaled[:, i] - T[:, i])
 
+    for body in cfg.capture_position_cost:   # tracked at the scaled capture itself
+        T[:, KEY_INDEX[body]] = scaled[:, KEY_INDEX[body]]
+
     if cfg.reach_margin > 0:
         for side in ("right", "left"):
             _within_reach(T, sim, f"{side}_upper_arm", f"{side}_lower_arm", f"{side}_hand", cfg.reach_margin)
