@@ -1,11 +1,11 @@
 """The shipped solve's error against the capture beside its floor (capture_floor.CaptureFloor).
 
-    python bench/retarget_capture_floor.py --segments DATA/segments [--clips a,b] [--every 1]
+    python bench/retarget_capture_floor.py --segments DATA/segments [--clips a,b] [--every 1] [--solve capture]
                                            [--sweep 0.96,1.0,1.04 --sweep-clips a,b]
 
 Reads the clips and segment lists `make segment` wrote (DATA/segments, its clips/) and
 retargets each clip as `make retarget WHOLE=no-strokes` does (its strokes, or the whole
-clip when it has none; default settings). Printed per clip: the mean error against the
+clip when it has none; the default settings, or ``--solve``'s). Printed per clip: the mean error against the
 (leg-scaled) capture of the shipped solve (what the stage reports), the floor (each frame
 solved for that measure itself, from the shipped pose and from the previous frame's floor
 pose, the nearer kept: the root free, every joint within its limits, no foot below the
@@ -32,7 +32,7 @@ from pipeline.mocap.retarget import targets  # noqa: E402
 from pipeline.mocap.retarget.capture_floor import CaptureFloor, motion_qpos  # noqa: E402
 from pipeline.mocap.retarget.cli import _read_artifacts, _segments_for, _whole_segment  # noqa: E402
 from pipeline.mocap.retarget.clip import retarget_clip  # noqa: E402
-from pipeline.mocap.retarget.config import RetargetConfig, RetargetError  # noqa: E402
+from pipeline.mocap.retarget.config import SOLVES, RetargetConfig, RetargetError  # noqa: E402
 from pipeline.mocap.retarget.maps import KEY_BODIES  # noqa: E402
 from pipeline.mocap.retarget.sim_humanoid import SimHumanoid  # noqa: E402
 from world import humanoid  # noqa: E402
@@ -82,6 +82,7 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=40, help="floor solve steps per frame")
     ap.add_argument("--starts", type=int, default=0, help="more starts per frame: the shipped pose perturbed")
     ap.add_argument("--seed", type=int, default=0, help="seed of --starts' perturbations")
+    ap.add_argument("--solve", choices=sorted(SOLVES), default="default", help="the shipped solve's weights")
     ap.add_argument("--sweep", default="", help="multiples of the leg scale to try on --sweep-clips")
     ap.add_argument("--sweep-clips", default="", help="clip names for --sweep (comma-separated)")
     args = ap.parse_args()
@@ -104,7 +105,7 @@ def main() -> None:
         if wanted is not None and clip.meta["clip"] not in wanted:
             continue
         try:
-            motions, tg, _ = retarget_clip(clip, seg_list, RetargetConfig(), sim=sim)
+            motions, tg, _ = retarget_clip(clip, seg_list, RetargetConfig.for_solve(args.solve), sim=sim)
         except RetargetError as exc:
             print(f"{clip.meta['clip'][:22]:<22} refused: {str(exc)[:80]}")
             continue
@@ -125,7 +126,8 @@ def main() -> None:
                     continue
                 for k in (float(x) for x in args.sweep.split(",")):
                     targets.body_scale = lambda src, p, sim, how, s_leg, s_height, k=k: k * s_leg
-                    motions, tg, _ = retarget_clip(clip, seg_list, RetargetConfig(body_scale="sweep"), sim=sim)
+                    motions, tg, _ = retarget_clip(clip, seg_list, RetargetConfig.for_solve(args.solve, body_scale="sweep"),
+                                                   sim=sim)
                     t0 = time.perf_counter()
                     shipped, best = _measure(floor, sim, motions, tg, args.every, args.starts, args.seed)
                     print(_row(clip.meta["clip"], f"{k:.2f}x", shipped, best, time.perf_counter() - t0), flush=True)
