@@ -446,3 +446,36 @@ def test_a_restart_at_a_turn_keeps_the_ball_speed_of_two_equal_corners():
     assert new.taken is ball
     assert np.allclose(new.vel, v_out)
     assert [d.kind for d in new.history if d.index >= 6] == ["detected", "detected"]
+
+
+def test_a_new_track_is_run_back_onto_the_free_candidates_before_its_first_point():
+    """``BallTracker._extend_back``: a track started on frames 10-12 (a parabola)
+    takes the free candidates of frames 9 and 8 that lie on it run back, weakly
+    coloured or not; it stops at a frame whose only candidate is off the
+    parabola, and takes none another track holds."""
+    from pipeline.video_annotation.ball2d.candidates import Candidate
+    from pipeline.video_annotation.ball2d.tracker import Detection, _Kalman, _Track
+
+    def parabola(k):                                # px: 12 px/frame right, falling 0.5 px/frame^2
+        return 100.0 + 12.0 * k, 200.0 - 6.0 * k + 0.25 * k * k
+
+    def started(past):
+        tracker = BallTracker(640, 360, FPS)
+        tracker._past = past
+        pts = np.array([parabola(k) for k in (10, 11, 12)])
+        track = _Track(_Kalman(pts))
+        for k, (u, v) in zip((10, 11, 12), pts):
+            track.hit(Detection(k, k / FPS, u, v, 0.9, "detected"), 1.0)
+        tracker._extend_back(track)
+        return {d.index: (d.u, d.v) for d in track.history if d.kind == "detected"}
+
+    on9, on8, on7 = (Candidate(*parabola(k), 12, c) for k, c in ((9, 0.3), (8, 1.0), (7, 1.0)))
+    got = started({9: [on9], 8: [on8], 7: [on7]})
+    assert set(got) == {8, 9, 10, 11, 12}           # BACK_FRAMES (2) frames back, the weakly coloured one too
+    assert np.allclose(got[9], parabola(9)) and np.allclose(got[8], parabola(8))
+    assert on9.owner is not None and on8.owner is not None and on7.owner is None
+    off9 = Candidate(parabola(9)[0] + 8.0, parabola(9)[1], 12, 1.0)         # 8 px off the run-back point
+    assert set(started({9: [off9], 8: [Candidate(*parabola(8), 12, 1.0)]})) == {10, 11, 12}
+    held = Candidate(*parabola(9), 12, 1.0)
+    held.owner = object()                           # another track's
+    assert set(started({9: [held]})) == {10, 11, 12}

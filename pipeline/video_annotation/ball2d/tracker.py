@@ -57,7 +57,10 @@ when it finds the ball again
 gap frame with a candidate within GAP_PX of its chord point (one the
 tracks could not take: weakly coloured, weak, or another's of less
 standing) comes out as that candidate, detected (``_fill_gaps``); a
-track that never does reports no guesses. Confidence: detected points
+track that never does reports no guesses. A new track is run back along
+its start's parabola over BACK_FRAMES frames: a free candidate within GAP_PX
+of it there is the ball, detected (``_extend_back``: the ball over a red
+floor, weakly coloured, or one frame before its track could start). Confidence: detected points
 0.5..1 from the candidate's colour score and its distance to the
 prediction; bridged points 0.4 * 0.7^k at the k-th missed frame.
 
@@ -112,6 +115,7 @@ GATED_SPEED_STANDING = 0.15   # ... this with a camera, whose flight test tells 
 FLEW_RUN = 3              # verdicts in a row the camera gate must call a track ballistic before it counts as a flight
 GAP_PX = 4.0              # px: a bridged point becomes the candidate of its frame within this of the chord ...
 GAP_SPEED = 0.1           # ... plus this per px/frame of the chord's speed (the ball seen, weak or weakly coloured)
+BACK_FRAMES = 2           # frames before a new track's first point its start's parabola is run back over (_extend_back)
 MEAS_SIGMA = 1.0          # px: candidate centre noise
 ACCEL_SIGMA = 1.5         # px/frame^2: process noise (jerk integrated over a frame)
 
@@ -472,6 +476,7 @@ class BallTracker:
                     tr.hit(d, next(colours))
                 else:
                     tr.push(d)
+            self._extend_back(tr)
             self._tracks.append(tr)
         if self._gate is not None:                  # judged on each new detection
             for tr in self._tracks:
@@ -518,6 +523,35 @@ class BallTracker:
                     c.owner = tr
                     b.u, b.v, b.kind = c.u, c.v, "detected"
                     b.conf = 0.5 + 0.3 * c.colour + 0.2 * max(0.0, 1 - dist / radius)
+
+    def _extend_back(self, tr) -> None:
+        """A new track's motion run back from its first point: each of the
+        BACK_FRAMES frames before it (while each has one) whose candidate lies
+        within GAP_PX (+ GAP_SPEED per px/frame) of the start's parabola run
+        back, taken by no other track, is the ball there, seen (weakly coloured
+        or not: a start needs two ball-coloured points of three, so the ball
+        over a red floor, or just before a track could start, is missed there).
+        The points go before the track's first, in its history (reported with
+        it once it is believed), not into its filter or standing."""
+        seen = [d for d in tr.history if d.kind == "detected"]
+        if len(seen) < 3 or seen[2].index - seen[0].index != 2:
+            return                                          # a start across a missing frame: no parabola to run back
+        p = np.array([[d.u, d.v] for d in seen[:3]])
+        vel, acc = p[1] - p[0] - 0.5 * (p[2] - 2 * p[1] + p[0]), p[2] - 2 * p[1] + p[0]
+        radius = GAP_PX + GAP_SPEED * float(np.hypot(*(p[1] - p[0])))
+        first = seen[0]
+        for k in range(1, BACK_FRAMES + 1):
+            pred = p[0] - k * vel + 0.5 * k * k * acc
+            near = [(math.hypot(c.u - pred[0], c.v - pred[1]), c) for c in self._past.get(first.index - k, [])
+                    if c.owner is None]
+            near = [(dist, c) for dist, c in near if dist <= radius]
+            if not near:
+                return
+            dist, c = min(near, key=lambda x: x[0])
+            c.owner = tr
+            t = first.t - k / self.fps
+            tr.history = ([Detection(first.index - k, t, c.u, c.v, 0.5 + 0.3 * c.colour
+                                     + 0.2 * max(0.0, 1 - dist / radius), "detected")] + tr.history)[-HISTORY:]
 
     def _rank(self, tr) -> tuple[bool, bool, bool, float]:
         """Sort key of the tracks, best first: moving ones before still things,
