@@ -267,6 +267,8 @@ def ball_only(args, labels, video, fps_decode) -> int:
             else:
                 detections.pop(d.index, None)
         n += 1
+    for k in tracker.finish():          # as annotate: points no 3D flight explains
+        detections.pop(k, None)
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
     ball = video_labels.score_ball(labels, detections)
     hit, visible = candidate_recall(labels, candidates)

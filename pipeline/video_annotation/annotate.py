@@ -279,6 +279,8 @@ def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed)
 
         for _ in _shot_frames(it, sr, on_frame):
             pass
+        for k in tracker.finish():          # points no 3D flight explains (ball2d.flights)
+            sr.detections.pop(k, None)
         sr.info.update(ball_detections=len(sr.detections), ball_gated_frames=tracker.gated_frames)
         _ball_3d(sr, fps, sub)
     # pass 3: players and the frames at the hits

@@ -8,10 +8,12 @@ Streaming API::
         tracker.recovered                                 # earlier frames' points this update settled
         tracker.retracted                                 # earlier frames whose points it withdrew
         tracker.candidates                                # this frame's candidates (after the camera gate)
+    tracker.finish()                                      # frames whose points no 3D flight explains (drop them)
 
 ``track_ball(frames, fps) -> track.BallTrack`` runs it over an iterable of frames.
 Memory is O(1) in the clip length (two past frames at reduced size, the last three
-frames' candidates, at most MAX_TRACKS hypotheses of HISTORY points each).
+frames' candidates, at most MAX_TRACKS hypotheses of HISTORY points each) but for
+the reported points and their frames' cameras, kept for ``finish``.
 Candidates come from ``candidates.CandidateDetector`` (its module doc says how).
 
 Tracker: up to MAX_TRACKS hypotheses, each a constant-acceleration Kalman
@@ -87,6 +89,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from pipeline.video_annotation.ball2d.candidates import TRACK_COLOUR, Candidate, CandidateDetector, ScanRecord
+from pipeline.video_annotation.ball2d.flights import unexplained
 from pipeline.video_annotation.ball2d.gate import BALLISTIC_POINTS, LONG_POINTS, CameraGate
 from pipeline.video_annotation.ball2d.track import BallTrack
 from pipeline.video_annotation.camera import Camera
@@ -194,6 +197,10 @@ class BallTracker:
         self.still_speed = STILL_DIAG_S * diag / fps      # px/frame
         self.gated_frames = 0                       # frames whose camera gated the candidates (upright cameras)
         self.reset()
+        # the points as the caller holds them (retracted and recovered applied) and the frames'
+        # upright cameras, for finish's 3D check: a few hundred small objects a shot, kept across cuts
+        self._record: dict[int, Detection] = {}
+        self._cameras: dict[int, Camera] = {}
 
     def reset(self) -> None:
         self.detector.reset()
@@ -491,7 +498,37 @@ class BallTracker:
         self._fill_gaps(index)
         self._past[index] = cands
         self._past = {i: cs for i, cs in self._past.items() if i > index - self.max_bridge - 1}
-        return self._report(index)
+        det = self._report(index)
+        # what the caller holds now (for finish): its withdrawals, then the points settled
+        for k in self.retracted:
+            self._record.pop(k, None)
+        for d in self.recovered + ([det] if det is not None else []):
+            self._record[d.index] = d
+        if self._gate is not None:
+            self._cameras[index] = self._gate.camera
+        return det
+
+    def finish(self) -> list[int]:
+        """At the end of the frames: the frames whose points to withdraw,
+        because no 3D flight through their frames' cameras explains them
+        (``flights.unexplained``: a player's shoe or shirt logo the image test
+        took for a flight), with the bridged points next to them. Only points
+        whose frame had an upright camera are judged; without one nothing is
+        withdrawn. The caller drops these frames' points, as for ``retracted``."""
+        detected = [(k, d.u, d.v, self._cameras[k]) for k, d in sorted(self._record.items())
+                    if d.kind == "detected" and k in self._cameras]
+        drop = set(unexplained(detected, self.fps))
+        if drop:
+            kinds = sorted(self._record.items())
+            for i, (k, d) in enumerate(kinds):
+                if d.kind != "detected":       # a bridged point between a dropped detection and the next
+                    before = next((j for j, e in reversed(kinds[:i]) if e.kind == "detected"), None)
+                    after = next((j for j, e in kinds[i + 1:] if e.kind == "detected"), None)
+                    if before in drop or after in drop:
+                        drop.add(k)
+        for k in drop:
+            self._record.pop(k, None)
+        return sorted(drop)
 
     def _fill_gaps(self, index) -> None:
         """A track that found the ball again after missing it: each frame of
@@ -693,6 +730,8 @@ def track_ball(frames: Iterable, fps: float, width: int | None = None, height: i
             rows.pop(k, None)
         for d in tracker.recovered + ([det] if det is not None else []):
             rows[d.index] = d
+    for k in tracker.finish() if tracker is not None else []:
+        rows.pop(k, None)
     ds = [rows[k] for k in sorted(rows)]
     return BallTrack(np.array([d.index for d in ds], int), np.array([d.t for d in ds], float),
                      np.array([d.u for d in ds], float), np.array([d.v for d in ds], float),
