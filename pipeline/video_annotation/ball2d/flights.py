@@ -43,14 +43,14 @@ from world.ball import AREA, GRAVITY, MASS, BallParams
 WINDOW = 5                # detected points a flight window holds ...
 MAX_SPAN = 8              # ... within this many frames (a miss or two between them)
 BRACKET = 9               # frames: an unexplained point with explained ones this near before and after is kept
-STARTS = (0.1, 0.35, 0.65, 0.9)   # shares of the volume's depth span on the first and the last ray (all pairs)
+STARTS = (0.15, 0.5, 0.85)   # shares of the volume's depth span on the first and the last ray (all pairs)
 RMS_PX = 1.5              # px: a flight's window reprojects within this (a ball's centre: about 0.1-0.5 px on real clips)
 VOLUME_TOL = 0.15         # m: a flight may leave the gate's volume by this (the volume's edges are not walls)
 MAX_SPEED = 25.0          # m/s: a broadcast rally's ball (smashes leave the racket at up to about 30; drag takes
                           # a few m/s within 0.2 s); fitted to the clips: test_01's shirt logo needs 36 (see results)
 MAX_LIFT = 1.0 * GRAVITY  # m/s^2: spin's Magnus pull (a hard topspin at 10-15 m/s: about 0.7-1 g)
 OUT_WEIGHT = 100.0        # px of residual per m outside the volume or m/s over MAX_SPEED (the fit's penalty)
-ITERATIONS = 40           # Levenberg-Marquardt steps
+ITERATIONS = 25           # Levenberg-Marquardt steps (4 x 4 starts and 40 steps: the same verdicts on both clips)
 # drag per unit speed (1/m): the ball model's quadratic drag, a = -DRAG |v| v
 DRAG = BallParams().air_density * AREA * BallParams().drag_coefficient / (2.0 * MASS)
 
