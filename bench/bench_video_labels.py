@@ -27,7 +27,8 @@ rerun, unless --rerun) and prints, with how each was measured:
 With --ball-only: the 2D ball tracker alone (ball2d.BallTracker over the
 decoded clip, one tracker for the whole clip, as ``python -m
 pipeline.video_annotation.ball2d`` runs it; with --cameras DIR, each frame's
-camera from an annotate output gates it as annotate does), its frames/s (wall
+camera from an annotate output gates it as annotate does, and its ``finish``
+withdraws the points no 3D flight explains, as annotate's), its frames/s (wall
 and CPU), its precision and recall, and the candidate recall (labelled visible
 balls with a candidate within 5 px), instead of annotate.
 With --table-only [--repeat N]: the table pass alone (``calibrate_shot`` over

@@ -357,3 +357,18 @@ def test_image_only_hit_needs_the_2d_turn(side_rally):
     without = events.find_events(far, r["frames"], camera=SIDE, hits_2d_times=others)
     assert len(without.hits) == len(plain.hits) - 1 and not any(x.segment_in == h.segment_in for x in without.hits)
     assert any("no hit in the 2D track" in x["reason"] for x in without.rejected)
+
+
+def test_a_hit_near_the_floor_is_a_floor_bounce_not_a_stroke(side_rally, monkeypatch):
+    """A hit whose flights meet under FLOOR_HIT_M above the floor is none (a
+    ball that left play bouncing there: test_02's frame 247 met 1.1 m under the
+    floor): the rally's lowest hit goes once the bound is raised just over it,
+    the others stay."""
+    from world.scene import FLOOR_Z
+    r, traj, ev = side_rally
+    assert all(h.position[2] >= FLOOR_Z + events.FLOOR_HIT_M for h in ev.hits) and len(ev.hits) >= 2
+    lowest = min(ev.hits, key=lambda h: h.position[2])
+    monkeypatch.setattr(events, "FLOOR_HIT_M", float(lowest.position[2] - FLOOR_Z) + 1e-3)
+    got = events.find_events(traj, r["frames"], camera=SIDE)
+    assert [h.t for h in got.hits] == [h.t for h in ev.hits if h is not lowest]
+    assert any("above the floor: a floor bounce" in x["reason"] for x in got.rejected)

@@ -41,6 +41,9 @@ the image's turn is measured, while two flights poorly fixed in depth (an
 end-on view) may meet a frame off. Given ``hits_2d_times``, an image-only
 hit needs such a 2D hit (flights that miss each other in 3D and only cross
 in the image, with no turn in the track there, are a depth-poor fit).
+A hit, of either kind, that meets the ball under FLOOR_HIT_M above the floor is
+none: no stroke is played there, it is the ball that left play bouncing on
+the floor (or a flight fitted off in depth under it).
 The striker of a hit is the player at the end the ball leaves from: side -1
 (x < 0) when the outgoing vx > 0, else +1.
 
@@ -66,7 +69,7 @@ import numpy as np
 from pipeline.video_annotation.ball3d.geometry import table_axes, table_point
 from pipeline.video_annotation.ball3d.reconstruct import Trajectory
 from pipeline.video_annotation.ball3d.track import KINK_WINDOW, kinks
-from world.scene import BALL_RADIUS, NET_HEIGHT, NET_OVERHANG, TABLE_LENGTH, TABLE_WIDTH
+from world.scene import BALL_RADIUS, FLOOR_Z, NET_HEIGHT, NET_OVERHANG, TABLE_LENGTH, TABLE_WIDTH
 from world.ball import BallParams
 from world.ballistics import drift
 
@@ -75,6 +78,7 @@ log = logging.getLogger("pipeline.video_annotation.events")
 HALF_L, HALF_W = TABLE_LENGTH / 2, TABLE_WIDTH / 2
 MAX_GAP_S = 0.5          # s: segments further apart are not paired (a lost ball, a new rally)
 MAX_MEET_M = 0.3         # m: two flights of one hit meet within this
+FLOOR_HIT_M = 0.2        # m: no stroke meets the ball this near the floor (or under it): a floor bounce
 MAX_MEET_PX = 10.0       # px: ... or, one of them off in depth, within this in the image
 MIN_VX = 0.5             # m/s: a reversal along the table needs this much speed on both sides
 BOUNCE_Z = 0.08          # m: a bounce boundary meets at the table top (centre at z = r)
@@ -450,6 +454,8 @@ def find_events(traj: Trajectory, frames=None, params: BallParams | None = None,
             # flights that miss each other in 3D and only cross in the image, with no turn in the
             # 2D track there: a depth-poor (end-on) fit, not a stroke
             kind, reason = "none", reason + "; no hit in the 2D track there"
+        if kind == "hit" and point[2] < FLOOR_Z + FLOOR_HIT_M:
+            kind, reason = "none", f"meets {point[2] - FLOOR_Z:.2f} m above the floor: a floor bounce, no stroke"
         if kind == "hit":
             if len(near):         # the image's turn is measured; two flights off in depth may meet a frame off
                 t = float(near[np.argmin(np.abs(near - t))])
@@ -460,7 +466,7 @@ def find_events(traj: Trajectory, frames=None, params: BallParams | None = None,
             p = point.copy()
             p[2] = BALL_RADIUS
             bounces.append(TableBounce(t, _frame_at(t, times, frames), p, -1 if p[0] < 0 else 1, k, "boundary"))
-        elif (h2 := _hit_from_2d(traj, k, seen_2d, params)) is not None:
+        elif (h2 := _hit_from_2d(traj, k, seen_2d, params)) is not None and h2.position[2] >= FLOOR_Z + FLOOR_HIT_M:
             hits.append(Hit(h2.t, _frame_at(h2.t, times, frames), *h2[1:4],
                             traj.segments[k + 1].state[6:9].copy(), h2.side, k, k + 1, h2.meet_m, True))
             log.debug("boundary %d/%d: %s; a hit in the 2D track at %.3f s", k, k + 1, reason, h2.t)
