@@ -8,10 +8,12 @@ Streaming API::
         tracker.recovered                                 # earlier frames' points this update settled
         tracker.retracted                                 # earlier frames whose points it withdrew
         tracker.candidates                                # this frame's candidates (after the camera gate)
+    tracker.finish()                                      # frames whose points no 3D flight explains (drop them)
 
 ``track_ball(frames, fps) -> track.BallTrack`` runs it over an iterable of frames.
 Memory is O(1) in the clip length (two past frames at reduced size, the last three
-frames' candidates, at most MAX_TRACKS hypotheses of HISTORY points each).
+frames' candidates, at most MAX_TRACKS hypotheses of HISTORY points each) but for
+the reported points and their frames' cameras, kept for ``finish``.
 Candidates come from ``candidates.CandidateDetector`` (its module doc says how).
 
 Tracker: up to MAX_TRACKS hypotheses, each a constant-acceleration Kalman
@@ -57,7 +59,10 @@ when it finds the ball again
 gap frame with a candidate within GAP_PX of its chord point (one the
 tracks could not take: weakly coloured, weak, or another's of less
 standing) comes out as that candidate, detected (``_fill_gaps``); a
-track that never does reports no guesses. Confidence: detected points
+track that never does reports no guesses. A new track is run back along
+its start's parabola over BACK_FRAMES frames: a free candidate within GAP_PX
+of it there is the ball, detected (``_extend_back``: the ball over a red
+floor, weakly coloured, or one frame before its track could start). Confidence: detected points
 0.5..1 from the candidate's colour score and its distance to the
 prediction; bridged points 0.4 * 0.7^k at the k-th missed frame.
 
@@ -84,6 +89,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from pipeline.video_annotation.ball2d.candidates import TRACK_COLOUR, Candidate, CandidateDetector, ScanRecord
+from pipeline.video_annotation.ball2d.flights import unexplained
 from pipeline.video_annotation.ball2d.gate import BALLISTIC_POINTS, LONG_POINTS, CameraGate
 from pipeline.video_annotation.ball2d.track import BallTrack
 from pipeline.video_annotation.camera import Camera
@@ -112,6 +118,7 @@ GATED_SPEED_STANDING = 0.15   # ... this with a camera, whose flight test tells 
 FLEW_RUN = 3              # verdicts in a row the camera gate must call a track ballistic before it counts as a flight
 GAP_PX = 4.0              # px: a bridged point becomes the candidate of its frame within this of the chord ...
 GAP_SPEED = 0.1           # ... plus this per px/frame of the chord's speed (the ball seen, weak or weakly coloured)
+BACK_FRAMES = 2           # frames before a new track's first point its start's parabola is run back over (_extend_back)
 MEAS_SIGMA = 1.0          # px: candidate centre noise
 ACCEL_SIGMA = 1.5         # px/frame^2: process noise (jerk integrated over a frame)
 
@@ -190,6 +197,10 @@ class BallTracker:
         self.still_speed = STILL_DIAG_S * diag / fps      # px/frame
         self.gated_frames = 0                       # frames whose camera gated the candidates (upright cameras)
         self.reset()
+        # the points as the caller holds them (retracted and recovered applied) and the frames'
+        # upright cameras, for finish's 3D check: a few hundred small objects a shot, kept across cuts
+        self._record: dict[int, Detection] = {}
+        self._cameras: dict[int, Camera] = {}
 
     def reset(self) -> None:
         self.detector.reset()
@@ -472,6 +483,7 @@ class BallTracker:
                     tr.hit(d, next(colours))
                 else:
                     tr.push(d)
+            self._extend_back(tr)
             self._tracks.append(tr)
         if self._gate is not None:                  # judged on each new detection
             for tr in self._tracks:
@@ -486,7 +498,37 @@ class BallTracker:
         self._fill_gaps(index)
         self._past[index] = cands
         self._past = {i: cs for i, cs in self._past.items() if i > index - self.max_bridge - 1}
-        return self._report(index)
+        det = self._report(index)
+        # what the caller holds now (for finish): its withdrawals, then the points settled
+        for k in self.retracted:
+            self._record.pop(k, None)
+        for d in self.recovered + ([det] if det is not None else []):
+            self._record[d.index] = d
+        if self._gate is not None:
+            self._cameras[index] = self._gate.camera
+        return det
+
+    def finish(self) -> list[int]:
+        """At the end of the frames: the frames whose points to withdraw,
+        because no 3D flight through their frames' cameras explains them
+        (``flights.unexplained``: a player's shoe or shirt logo the image test
+        took for a flight), with the bridged points next to them. Only points
+        whose frame had an upright camera are judged; without one nothing is
+        withdrawn. The caller drops these frames' points, as for ``retracted``."""
+        detected = [(k, d.u, d.v, self._cameras[k]) for k, d in sorted(self._record.items())
+                    if d.kind == "detected" and k in self._cameras]
+        drop = set(unexplained(detected, self.fps))
+        if drop:
+            kinds = sorted(self._record.items())
+            for i, (k, d) in enumerate(kinds):
+                if d.kind != "detected":       # a bridged point between a dropped detection and the next
+                    before = next((j for j, e in reversed(kinds[:i]) if e.kind == "detected"), None)
+                    after = next((j for j, e in kinds[i + 1:] if e.kind == "detected"), None)
+                    if before in drop or after in drop:
+                        drop.add(k)
+        for k in drop:
+            self._record.pop(k, None)
+        return sorted(drop)
 
     def _fill_gaps(self, index) -> None:
         """A track that found the ball again after missing it: each frame of
@@ -518,6 +560,35 @@ class BallTracker:
                     c.owner = tr
                     b.u, b.v, b.kind = c.u, c.v, "detected"
                     b.conf = 0.5 + 0.3 * c.colour + 0.2 * max(0.0, 1 - dist / radius)
+
+    def _extend_back(self, tr) -> None:
+        """A new track's motion run back from its first point: each of the
+        BACK_FRAMES frames before it (while each has one) whose candidate lies
+        within GAP_PX (+ GAP_SPEED per px/frame) of the start's parabola run
+        back, taken by no other track, is the ball there, seen (weakly coloured
+        or not: a start needs two ball-coloured points of three, so the ball
+        over a red floor, or just before a track could start, is missed there).
+        The points go before the track's first, in its history (reported with
+        it once it is believed), not into its filter or standing."""
+        seen = [d for d in tr.history if d.kind == "detected"]
+        if len(seen) < 3 or seen[2].index - seen[0].index != 2:
+            return                                          # a start across a missing frame: no parabola to run back
+        p = np.array([[d.u, d.v] for d in seen[:3]])
+        vel, acc = p[1] - p[0] - 0.5 * (p[2] - 2 * p[1] + p[0]), p[2] - 2 * p[1] + p[0]
+        radius = GAP_PX + GAP_SPEED * float(np.hypot(*(p[1] - p[0])))
+        first = seen[0]
+        for k in range(1, BACK_FRAMES + 1):
+            pred = p[0] - k * vel + 0.5 * k * k * acc
+            near = [(math.hypot(c.u - pred[0], c.v - pred[1]), c) for c in self._past.get(first.index - k, [])
+                    if c.owner is None]
+            near = [(dist, c) for dist, c in near if dist <= radius]
+            if not near:
+                return
+            dist, c = min(near, key=lambda x: x[0])
+            c.owner = tr
+            t = first.t - k / self.fps
+            tr.history = ([Detection(first.index - k, t, c.u, c.v, 0.5 + 0.3 * c.colour
+                                     + 0.2 * max(0.0, 1 - dist / radius), "detected")] + tr.history)[-HISTORY:]
 
     def _rank(self, tr) -> tuple[bool, bool, bool, float]:
         """Sort key of the tracks, best first: moving ones before still things,
@@ -659,6 +730,8 @@ def track_ball(frames: Iterable, fps: float, width: int | None = None, height: i
             rows.pop(k, None)
         for d in tracker.recovered + ([det] if det is not None else []):
             rows[d.index] = d
+    for k in tracker.finish() if tracker is not None else []:
+        rows.pop(k, None)
     ds = [rows[k] for k in sorted(rows)]
     return BallTrack(np.array([d.index for d in ds], int), np.array([d.t for d in ds], float),
                      np.array([d.u for d in ds], float), np.array([d.v for d in ds], float),
