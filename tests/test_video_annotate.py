@@ -270,3 +270,79 @@ def test_two_manual_files_for_one_shot(tmp_path):
     save_camera(cam, tmp_path / "clip.shot0.camera.yaml")
     with pytest.raises(ManualTableError, match="a second manual file for clip shot 0"):
         load_manual_tables(tmp_path)
+
+
+def _decodes(monkeypatch):
+    """Count the passes over a clip (a reader's frame generator that yields more
+    than the one frame opening a video decodes)."""
+    from pipeline.video_annotation import video_io
+    passes = []
+    frames = video_io.VideoReader._frames
+
+    def counted(self, *args, **kwargs):
+        n = 0
+        for f in frames(self, *args, **kwargs):
+            n += 1
+            if n == 2:
+                passes.append(self.path.name)
+            yield f
+    monkeypatch.setattr(video_io.VideoReader, "_frames", counted)
+    return passes
+
+
+def test_one_decode_splits_the_shots_and_calibrates_them(clip, monkeypatch):
+    """Pass 1 (split_and_calibrate): the shots of detect_shots and, in the same
+    decode, each long main shot's cameras exactly as calibrate_shot gives
+    them over that shot's frames; the close-up is not calibrated."""
+    from pipeline.video_annotation.shots import detect_shots
+    from pipeline.video_annotation.table_detect import calibrate_shot
+    from pipeline.video_annotation.video_io import open_video
+    video = open_video(clip.video)
+    passes = _decodes(monkeypatch)
+    shots, early = annotate.split_and_calibrate(video, video.fps)
+    assert len(passes) == 1
+    assert shots == detect_shots(video, video.fps)
+    assert [s.kind for s in shots] == ["main", "other", "main"]
+    long_main = {k for k, s in enumerate(shots)
+                 if s.kind == "main" and (s.end - s.start + 1) / video.fps >= annotate.MIN_SHOT_S}
+    assert long_main and set(early) == long_main
+    for k in long_main:
+        cal, times = early[k]
+        frames = [f for f in video if shots[k].start <= f.index <= shots[k].end]
+        assert times == {f.index: f.time for f in frames}
+        again = calibrate_shot(frames, video.fps, every=annotate.CALIBRATE_EVERY)
+        assert sorted(cal.cameras) == sorted(again.cameras) and len(cal.cameras) > 0.9 * len(frames)
+        for j, cam in cal.cameras.items():
+            other = again.cameras[j]
+            assert np.array_equal(cam.K, other.K) and np.array_equal(cam.R, other.R) and np.array_equal(cam.t, other.t)
+        assert cal.reprojection_rms_px == again.reprojection_rms_px and cal.failures == again.failures
+    # skip (a manual table) and calibrate=False leave every shot to the second pass
+    assert annotate.split_and_calibrate(video, video.fps, skip=long_main)[1] == {}
+    assert annotate.split_and_calibrate(video, video.fps, calibrate=False)[1] == {}
+
+
+def test_one_decode_less_and_the_same_outputs(run, clip, tmp_path, monkeypatch):
+    """annotate with pass 1 calibrating the main shots decodes the clip three
+    times (shots and tables, ball, players), where the two-pass route (the
+    tables after the shots, as --jobs 2 runs it) decodes it four; the CSVs
+    and the summary's shot figures are the same."""
+    _, out, summary = run
+    passes = _decodes(monkeypatch)
+    annotate.run([clip.video], tmp_path / "one")
+    assert passes.count(clip.video.name) == 3
+    passes.clear()
+    split = annotate.split_and_calibrate
+    monkeypatch.setattr(annotate, "split_and_calibrate",
+                        lambda video, fps, calibrate=True, skip=(): split(video, fps, calibrate=False, skip=skip))
+    annotate.run([clip.video], tmp_path / "two")
+    assert passes.count(clip.video.name) == 4
+    names = sorted(p.name for p in (out / clip.video.stem).glob("shot*.csv"))
+    assert any(n.endswith("_cameras.csv") for n in names)
+    for folder in ("one", "two"):
+        got = tmp_path / folder / clip.video.stem
+        assert sorted(p.name for p in got.glob("shot*.csv")) == names
+        for name in names:
+            assert (got / name).read_bytes() == (out / clip.video.stem / name).read_bytes(), (folder, name)
+    shots = {folder: json.loads((tmp_path / folder / "summary.json").read_text())["videos"][0]["shots"]
+             for folder in ("one", "two")}
+    assert shots["one"] == shots["two"]

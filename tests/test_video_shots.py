@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pipeline.fixtures.video.clip import make_broadcast_clip
-from pipeline.video_annotation.shots import Shot, ShotError, detect_shots, main, table_evidence
+from pipeline.video_annotation.shots import MIN_SHOT, Shot, ShotError, ShotSplitter, detect_shots, main, table_evidence
 from pipeline.video_annotation.video_io import open_video
 from world.video_writer import VideoWriter
 
@@ -174,3 +174,32 @@ def test_cli(side_clip, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--help"])
     assert exc.value.code == 0
+
+
+def test_splitter_settles_each_frame_once_in_its_shot(side_clip):
+    """ShotSplitter, detect_shots one frame at a time: every frame settled once,
+    in order, after the end of the shot before it and before its own shot's
+    end; at most MIN_SHOT - 1 frames held back; the same shots."""
+    truth, frames = side_clip
+    splitter = ShotSplitter(FPS)
+    events = []
+    for k, image in enumerate(frames):
+        out = splitter.push(image)
+        events += out
+        settled = [e[1] for e in events if e[0] == "frame"]
+        assert len(settled) >= k + 1 - (MIN_SHOT - 1)
+    events += splitter.finish()
+    assert [e[1] for e in events if e[0] == "frame"] == list(range(len(frames)))
+    ends = [e[1] for e in events if e[0] == "end"]
+    assert ends == splitter.shots == detect_shots(frames, FPS)
+    shot = 0
+    for e in events:
+        if e[0] == "end":
+            shot += 1
+        else:
+            assert ends[shot].start <= e[1] <= ends[shot].end
+            assert e[2] is frames[e[1]]             # the frame itself, not a copy
+    with pytest.raises(ShotError, match="no frames"):
+        ShotSplitter(FPS).finish()
+    with pytest.raises(ShotError, match="fps"):
+        ShotSplitter(0)

@@ -11,9 +11,15 @@ back) generated into ``<data>/sample/video/`` if missing. Default --out:
 Per video (``annotate_video``), streaming: at most one decoded frame is held,
 plus small per-frame records (cameras, ball detections, player blobs) and
 the downscaled frames at the hits for the review sheet.
-  pass 1  ``shots.detect_shots``: cuts and main-view shots;
+  pass 1  ``shots.detect_shots``: cuts and main-view shots, and in the same
+          decode (``split_and_calibrate``; not with --jobs 2) each shot's
+          per-frame cameras (``table_detect.calibrate_shot``, fed frame by
+          frame) where its first DECIDE_SAMPLES table scores say main view
+          and the shot's scores stay so (the same cameras as a pass of their
+          own: the same frames in order);
   pass 2  per main shot, in one decode: ``table_detect.calibrate_shot``
-          (per-frame cameras); then, in a second decode,
+          for the main shots pass 1 did not calibrate (none when every one
+          looked main from its start: then no decode); then, in a second decode,
           ``ball2d.tracker.BallTracker`` (2D ball) with each frame's camera
           (``ball2d.gate``: candidates where a ball can be and as big as
           one there, tracks judged ballistic; a decode costs far less than
@@ -95,14 +101,15 @@ from pipeline.video_annotation.camera import TABLE_KEYPOINTS, Camera, cameras_cs
 from pipeline.video_annotation.manual_table import ManualTable, ManualTableError, held_cameras, load_manual_tables
 from pipeline.video_annotation.events import Events, events_csv, find_events, hits_2d
 from pipeline.video_annotation.players import PlayerFinder, PlayerTrack, track_players
-from pipeline.video_annotation.shots import ShotError, detect_shots
-from pipeline.video_annotation.table_detect import calibrate_shot
+from pipeline.video_annotation.shots import MAIN_SCORE, ShotError, ShotSplitter
+from pipeline.video_annotation.table_detect import ShotCalibrator, calibrate_shot
 from pipeline.video_annotation.video_io import VideoError, open_video
 
 log = logging.getLogger("pipeline.video_annotation.annotate")
 
 MIN_SHOT_S = 1.0          # s: a shorter main shot cannot hold a rally worth fitting
 CALIBRATE_EVERY = 5       # frames between camera key frames (table_detect.calibrate_shot)
+DECIDE_SAMPLES = 3        # a shot's table scores (shots.SAMPLE_EVERY apart) before pass 1 calibrates it
 PLAYER_EVERY = 4          # frames between player blob searches (players move slowly; the hit frames too)
 TILE_WIDTH = 480          # px: review sheet tile
 SHEET_TILES = 16          # tiles per review page (4 x 4)
@@ -193,7 +200,8 @@ def annotate_video(path, out: Path, corrections: list[dict] | None = None, folde
     try:
         video = open_video(path)
         fps = float(video.fps)
-        shots = detect_shots(video, fps)
+        # with --jobs 2 the tables are calibrated beside the worker's scan, after the shots are known
+        shots, early = split_and_calibrate(video, fps, calibrate=jobs < 2, skip=set(manual))
     except VideoError as exc:
         return VideoResult(path, "error", str(exc))
     except ShotError as exc:
@@ -225,7 +233,7 @@ def annotate_video(path, out: Path, corrections: list[dict] | None = None, folde
         except OSError as exc:          # no second process here (limits): the same work in this one
             log.warning("%s: no ball scan worker (%s); scanning in this process", path, exc)
     try:
-        _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed)
+        _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed, early)
     finally:
         if feed is not None:
             res.scan_records = feed.adopted
@@ -233,9 +241,70 @@ def annotate_video(path, out: Path, corrections: list[dict] | None = None, folde
     return res
 
 
-def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed) -> None:
-    """Passes 2 and 3 of annotate_video over its usable shots."""
-    # pass 2: the cameras, one decode for all shots
+def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozenset()):
+    """Pass 1: the shots (``shots.ShotSplitter``, = ``detect_shots``) and, in the
+    same decode, the cameras of each shot that looks like the main view as it
+    goes (``table_detect.ShotCalibrator``, = ``calibrate_shot``: the same
+    frames in the same order, so the same cameras; the key frames' images are
+    the ones the splitter converted already). A shot's first frames are held
+    until DECIDE_SAMPLES of its table scores are in (at most
+    1 + (DECIDE_SAMPLES - 1) * shots.SAMPLE_EVERY frames: memory bounded); where
+    their median is a main view's the calibration starts on them and follows
+    the shot, dropped where the median of the shot's scores so far falls
+    below it (a close-up's frames are not searched for a table all through).
+    A shot that ends main and long enough keeps its calibration; one without
+    (dropped, or ``skip``: a manual table wins) is calibrated by the second
+    pass as before. Returns (shots, {shot index: (ShotCalibration, {frame: time})})."""
+    splitter = ShotSplitter(fps)
+    early: dict[int, tuple] = {}
+    shot = {"cal": None, "times": None, "held": None}     # the open shot's
+
+    def start(frames):
+        shot.update(cal=ShotCalibrator(fps, every=CALIBRATE_EVERY), times={}, held=None)
+        for frame in frames:
+            shot["times"][frame.index] = frame.time
+            shot["cal"].add(frame)
+
+    def settled(events):
+        for event in events:
+            if event[0] == "end":
+                ended, k = event[1], len(splitter.shots) - 1
+                if ended.kind == "main" and (ended.end - ended.start + 1) / fps >= MIN_SHOT_S:
+                    if shot["held"] is not None:           # shorter than the decision: it is main
+                        start(shot["held"])
+                    if shot["cal"] is not None:
+                        early[k] = (shot["cal"].finish(), shot["times"])
+                shot.update(cal=None, times=None, held=None)
+                continue
+            _, index, frame = event
+            acc = splitter.current
+            if index == acc.start:
+                shot.update(cal=None, times=None, held=[] if calibrate and len(splitter.shots) not in skip else None)
+            main = float(np.median([score for score, _ in acc.samples])) >= MAIN_SCORE
+            if shot["held"] is not None:
+                shot["held"].append(frame)
+                if len(acc.samples) >= DECIDE_SAMPLES:
+                    if main:
+                        start(shot["held"])
+                    shot["held"] = None
+            elif shot["cal"] is not None:
+                if main:
+                    shot["times"][index] = frame.time
+                    shot["cal"].add(frame)
+                else:                 # not the main view so far: the second pass calibrates it if it is
+                    shot.update(cal=None, times=None)
+
+    for frame in video:
+        settled(splitter.push(frame))
+    settled(splitter.finish())
+    return splitter.shots, early
+
+
+def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed, early=None) -> None:
+    """Passes 2 and 3 of annotate_video over its usable shots; ``early``: the
+    cameras pass 1 found (split_and_calibrate), by shot index."""
+    early = early or {}
+    # pass 2: the cameras of the shots pass 1 did not calibrate, one decode for all of them
     it = iter(video)
     for sr in progress(work, desc=f"{path.name}: table", unit="shot"):
         def on_frame(f, sr=sr):
@@ -254,7 +323,11 @@ def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed)
                            rms_px_median=m.rms_px)
             atomic_write_bytes(sub / f"shot{sr.index}_cameras.csv", cameras_csv(sr.cameras).encode())
             continue
-        cal = calibrate_shot(_shot_frames(it, sr, on_frame), fps, every=CALIBRATE_EVERY)
+        if sr.index in early:
+            cal, times = early[sr.index]
+            sr.info["times"] = times
+        else:
+            cal = calibrate_shot(_shot_frames(it, sr, on_frame), fps, every=CALIBRATE_EVERY)
         sr.cameras = cal.cameras
         rms = list(cal.reprojection_rms_px.values())
         sr.info.update(camera_source="detected", calibrated_frames=len(cal.cameras), key_frames=len(rms),

@@ -115,6 +115,39 @@ class Blob:
     feet_hidden: bool                        # the blob's bottom is cut (image border, the table)
 
 
+def _far_from_background(lab8: np.ndarray) -> np.ndarray:
+    """Pixels (flat, bool) of an 8-bit Lab image farther than FG_DIST from
+    every background colour: the mean of the pixels of each peak of the
+    16-level Lab histogram holding PEAK_FRAC of them (the largest bin where
+    none does). The same bits as the Euclidean norm per peak and the minimum
+    over peaks (``np.linalg.norm`` sums the three squares left to right, as
+    the channel rows here do; a square root is monotone, so the minimum of
+    the squares is taken first and one root drawn), in about a third of the
+    time: the channels as three contiguous rows, not a reduction over a
+    length-3 axis per peak."""
+    flat = lab8.reshape(-1, 3)
+    lab = flat.astype(np.float32)
+    # the 16-level bins: an integer Lab value floored by 16 is its top four bits
+    top = (flat >> 4).astype(np.int32)
+    code = (top[:, 0] << 8) | (top[:, 1] << 4) | top[:, 2]
+    counts = np.bincount(code, minlength=4096)
+    peaks = np.flatnonzero(counts >= PEAK_FRAC * len(code))
+    if len(peaks) == 0:
+        peaks = np.array([int(np.argmax(counts))])
+    rows = np.ascontiguousarray(lab.T)          # L, a, b: three contiguous rows
+    nearest = None
+    for p in peaks:       # the background colour of a peak: the mean of its pixels
+        centre = lab[code == p].mean(0)
+        d = rows[0] - centre[0]
+        sq = d * d
+        d = rows[1] - centre[1]
+        sq += d * d
+        d = rows[2] - centre[2]
+        sq += d * d
+        nearest = sq if nearest is None else np.minimum(nearest, sq, out=nearest)
+    return np.sqrt(nearest) > FG_DIST
+
+
 class PlayerFinder:
     """Candidate player blobs of one frame (see the module docstring)."""
 
@@ -130,18 +163,7 @@ class PlayerFinder:
                              f"{getattr(image, 'dtype', type(image).__name__)}")
         s = self.work_width / image.shape[1]
         small = cv2.resize(image, (self.work_width, max(1, round(image.shape[0] * s))), interpolation=cv2.INTER_AREA)
-        lab = cv2.cvtColor(small, cv2.COLOR_BGR2LAB).reshape(-1, 3).astype(np.float32)
-        q = (lab // 16).astype(np.int32)
-        code = (q[:, 0] * 16 + q[:, 1]) * 16 + q[:, 2]
-        counts = np.bincount(code, minlength=4096)
-        peaks = np.flatnonzero(counts >= PEAK_FRAC * len(code))
-        if len(peaks) == 0:
-            peaks = np.array([int(np.argmax(counts))])
-        dist = np.full(len(lab), np.inf, np.float32)
-        for p in peaks:       # the background colour of a peak: the mean of its pixels
-            centre = lab[code == p].mean(0)
-            dist = np.minimum(dist, np.linalg.norm(lab - centre, axis=1))
-        fg = (dist > FG_DIST).reshape(small.shape[:2])
+        fg = _far_from_background(cv2.cvtColor(small, cv2.COLOR_BGR2LAB)).reshape(small.shape[:2])
         hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
         table = (hsv[..., 0] >= TABLE_HUE[0]) & (hsv[..., 0] <= TABLE_HUE[1]) & (hsv[..., 1] >= TABLE_MIN_SAT)
         excl = table.astype(np.uint8)

@@ -212,38 +212,48 @@ def _check(index, frame, shape):
     return image
 
 
-def detect_shots(frames: Iterable, fps: float) -> list[Shot]:
-    """Split a frame stream into shots and classify each (see the module doc).
+class ShotSplitter:
+    """``detect_shots`` one frame at a time, for a pass that does more with each
+    frame than split it (annotate's first pass also calibrates the tables of
+    the shots that look like the main view, so the clip is decoded once for
+    both). ``push(frame)`` takes the next frame and returns what it settled
+    (the look-ahead holds MIN_SHOT - 1 frames back): ``("end", Shot)`` when a
+    cut ends the shot so far, ``("frame", index, frame)`` for a frame now known
+    to belong to the current shot, in order; ``finish()`` settles the rest and
+    returns the same for them, the last shot's ``("end", Shot)`` last. The
+    shots are ``detect_shots``'s (it is this loop); ``current`` is the open
+    shot's accumulator (its ``samples``: the table scores so far)."""
 
-    frames: Frame objects (``video_io``) or (H, W, 3) uint8 BGR arrays, in order.
-    fps: frames per second (sets the one-second window of the threshold)."""
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
-        raise ShotError(f"fps must be a positive number, got {fps!r}")
-    window = collections.deque(maxlen=max(int(round(fps)), 5))
-    shots: list[Shot] = []
-    state = {"prev": None, "acc": None}
-    pending = collections.deque()        # (index, hist, small hsv): the look-ahead of MIN_SHOT frames
+    def __init__(self, fps: float):
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
+            raise ShotError(f"fps must be a positive number, got {fps!r}")
+        self.window = collections.deque(maxlen=max(int(round(fps)), 5))
+        self.pending = collections.deque()   # (index, hist, small hsv, frame): the look-ahead of MIN_SHOT frames
+        self.prev = None                     # the histogram the next frame is compared with
+        self.current: _ShotAccumulator | None = None
+        self.shape = None
+        self.index = -1
+        self.shots: list[Shot] = []
 
-    def dist(a, b):
-        return 0.5 * float(np.abs(a - b).sum())
-
-    def settle():
+    def _settle(self, out: list) -> None:
         """Decide on the oldest pending frame: a cut before it, a flash, or more of the shot."""
-        index, hist, hsv = pending.popleft()
-        prev, acc = state["prev"], state["acc"]
+        index, hist, hsv, frame = self.pending.popleft()
+        prev, acc, window = self.prev, self.current, self.window
         flash = False
         if prev is None:
-            state["acc"] = acc = _ShotAccumulator(0)
+            self.current = acc = _ShotAccumulator(0)
         else:
-            d = dist(prev, hist)
+            d = _distance(prev, hist)
             recent = np.array(window) if window else np.zeros(1)
             thresh = max(MIN_CUT, RATIO * recent.mean(), recent.mean() + K_STD * recent.std())
             if d > thresh:
                 # a cut only if the new picture lasts: the look-ahead frames differ from the old one too
-                if all(dist(prev, h) > thresh for _, h, _ in pending):
+                if all(_distance(prev, h) > thresh for _, h, _, _ in self.pending):
                     log.debug("cut before frame %d (distance %.3f > %.3f)", index, d, thresh)
-                    shots.append(acc.finish(index - 1))
-                    state["acc"] = acc = _ShotAccumulator(index)
+                    shot = acc.finish(index - 1)
+                    self.shots.append(shot)
+                    out.append(("end", shot))
+                    self.current = acc = _ShotAccumulator(index)
                     window.clear()
                 else:          # a flash: neither a cut nor a reference for the next frame
                     flash = True
@@ -252,23 +262,46 @@ def detect_shots(frames: Iterable, fps: float) -> list[Shot]:
         if acc.want(index):
             acc.add(*table_evidence(hsv))
         if not flash:
-            state["prev"] = hist
+            self.prev = hist
+        out.append(("frame", index, frame))
 
-    shape = None
-    index = -1
-    for index, frame in enumerate(frames):
-        image = _check(index, frame, shape)
-        shape = image.shape
+    def push(self, frame) -> list:
+        self.index += 1
+        image = _check(self.index, frame, self.shape)
+        self.shape = image.shape
         hsv = cv2.cvtColor(cv2.resize(image, SMALL, interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2HSV)
-        pending.append((index, _histogram(hsv), hsv))
-        if len(pending) > MIN_SHOT - 1:
-            settle()
-    if index < 0:
-        raise ShotError("no frames: nothing to split into shots")
-    while pending:
-        settle()
-    shots.append(state["acc"].finish(index))
-    return shots
+        self.pending.append((self.index, _histogram(hsv), hsv, frame))
+        out: list = []
+        if len(self.pending) > MIN_SHOT - 1:
+            self._settle(out)
+        return out
+
+    def finish(self) -> list:
+        if self.index < 0:
+            raise ShotError("no frames: nothing to split into shots")
+        out: list = []
+        while self.pending:
+            self._settle(out)
+        shot = self.current.finish(self.index)
+        self.shots.append(shot)
+        out.append(("end", shot))
+        return out
+
+
+def _distance(a, b) -> float:
+    return 0.5 * float(np.abs(a - b).sum())
+
+
+def detect_shots(frames: Iterable, fps: float) -> list[Shot]:
+    """Split a frame stream into shots and classify each (see the module doc).
+
+    frames: Frame objects (``video_io``) or (H, W, 3) uint8 BGR arrays, in order.
+    fps: frames per second (sets the one-second window of the threshold)."""
+    splitter = ShotSplitter(fps)
+    for frame in frames:
+        splitter.push(frame)
+    splitter.finish()
+    return splitter.shots
 
 
 def main(argv=None) -> int:

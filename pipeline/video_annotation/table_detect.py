@@ -1015,86 +1015,115 @@ def _tracked_key(image, state, cheap, idx):
     return det, cal
 
 
+class ShotCalibrator:
+    """``calibrate_shot`` one frame at a time: ``add(frame)`` per frame of the
+    shot, in order, then ``finish()`` -> ShotCalibration (the same cameras:
+    ``calibrate_shot`` is this loop). For a pass that does more with each
+    frame (annotate's first pass splits the shots and calibrates a shot's
+    tables in one decode). Holds the shot's cameras and one frame (the latest,
+    in case it is the shot's last)."""
+
+    def __init__(self, fps: float, every: int = 5):
+        if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be a positive number, got {fps!r}")
+        if not isinstance(every, int) or every < 1:
+            raise ValueError(f"every must be a positive whole number of frames, got {every!r}")
+        self.every = every
+        self.out = ShotCalibration({}, {}, [])
+        self.state = {"idx": None, "cam": None, "det": None, "prev": None}   # prev: the key frame before (index, camera)
+        self.pending: list[int] = []            # frames since the last key frame
+        self.last = None                        # the latest of them (index, image): the shot's end
+        self.count = 0
+        out, state, pending = self.out, self.state, self.pending
+
+        def key_frame(idx, image) -> bool:
+            try:
+                if state["cam"] is None:
+                    det, cal = _calibrate_first(check_image(image))
+                else:
+                    try:
+                        try:
+                            det, cal = _tracked_key(image, state, True, idx)
+                        except CalibrationError as exc:
+                            # the cheap update's table did not fit: the full search near the last
+                            # table (where detect_table fell back to it already, or found none
+                            # with either, it would find the same again)
+                            if not getattr(exc, "cheap_table", False):
+                                raise
+                            det, cal = _tracked_key(image, state, False, idx)
+                    except (TableNotFound, CalibrationError) as tracked:
+                        # the tracked camera does not fit (a first calibration from
+                        # the four corners alone leaves the focal length loose, so
+                        # its centre is off): the pose refitted at the last focal
+                        # length with the centre free, else calibrated afresh
+                        try:
+                            det = detect_table(check_image(image), camera=state["cam"], view=state["det"].view)
+                            cal = track_camera(state["cam"], det.points, fixed_centre=False, fit_focal=False)
+                            if not (cal.rms_px <= MAX_RMS_PX):
+                                det, cal = _calibrate_first(check_image(image))
+                                # a zoom between key frames is slow: a fresh focal length far
+                                # from the last is the loose four-corner fit, not the camera
+                                ratio = cal.camera.fx / state["cam"].fx
+                                if not (1 / MAX_ZOOM_STEP <= ratio <= MAX_ZOOM_STEP):
+                                    raise CalibrationError(f"a fresh calibration's focal length {cal.camera.fx:.0f} px "
+                                                           f"is {ratio:.2f} times the last")
+                        except (TableNotFound, CalibrationError):
+                            raise tracked from None
+                if not (cal.rms_px <= MAX_RMS_PX):
+                    raise CalibrationError(f"reprojection rms {cal.rms_px:.2f} px > {MAX_RMS_PX} px")
+                _check_plausible(cal.camera)
+            except (TableNotFound, CalibrationError) as exc:
+                log.debug("frame %d: no calibration: %s", idx, exc)
+                out.failures.append((idx, str(exc)))
+                return False
+            if state["cam"] is not None:
+                span = idx - state["idx"]
+                for j in pending:
+                    out.cameras[j] = _interpolate(state["cam"], cal.camera, (j - state["idx"]) / span)
+            pending.clear()
+            state.update(prev=None if state["cam"] is None else (state["idx"], state["cam"]), idx=idx, cam=cal.camera,
+                         det=det)
+            out.cameras[idx] = cal.camera
+            out.reprojection_rms_px[idx] = cal.rms_px
+            out.detections[idx] = det
+            return True
+
+        self._key_frame = key_frame
+
+    def add(self, item) -> None:
+        """The shot's next frame (a ``video_io.Frame`` or an image, indexed by
+        its place in the shot when it carries no index)."""
+        i = self.count
+        self.count += 1
+        state = self.state
+        idx = int(getattr(item, "index", i))
+        if state["cam"] is None or (idx - state["idx"]) % self.every == 0:
+            if self._key_frame(*_frame_parts(item, i)):
+                self.last = None
+                return
+            if state["cam"] is None:
+                return
+        self.pending.append(idx)
+        self.last = (idx, item)      # its image read only if it is the shot's last frame (a video_io Frame converts then)
+
+    def finish(self) -> ShotCalibration:
+        out, state, pending, last = self.out, self.state, self.pending, self.last
+        # the shot's last frame is a key frame too (no holding over the end of a pan),
+        # else the frames after the last key frame hold its camera
+        if last is not None and pending and pending[-1] == last[0]:
+            pending.pop()
+            if not self._key_frame(last[0], getattr(last[1], "image", last[1])):
+                pending.append(last[0])
+        self.last = None
+        for j in pending:
+            out.cameras[j] = state["cam"]
+        _share_centre(out)
+        return out
+
+
 def calibrate_shot(frames: Iterable, fps: float, every: int = 5) -> ShotCalibration:
     """Per-frame cameras of one shot (see the module doc)."""
-    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps must be a positive number, got {fps!r}")
-    if not isinstance(every, int) or every < 1:
-        raise ValueError(f"every must be a positive whole number of frames, got {every!r}")
-    out = ShotCalibration({}, {}, [])
-    state = {"idx": None, "cam": None, "det": None, "prev": None}     # prev: the key frame before (index, camera)
-    pending: list[int] = []                     # frames since the last key frame
-    last = None                                 # the latest of them (index, image): the shot's end
-
-    def key_frame(idx, image) -> bool:
-        try:
-            if state["cam"] is None:
-                det, cal = _calibrate_first(check_image(image))
-            else:
-                try:
-                    try:
-                        det, cal = _tracked_key(image, state, True, idx)
-                    except CalibrationError as exc:
-                        # the cheap update's table did not fit: the full search near the last
-                        # table (where detect_table fell back to it already, or found none
-                        # with either, it would find the same again)
-                        if not getattr(exc, "cheap_table", False):
-                            raise
-                        det, cal = _tracked_key(image, state, False, idx)
-                except (TableNotFound, CalibrationError) as tracked:
-                    # the tracked camera does not fit (a first calibration from
-                    # the four corners alone leaves the focal length loose, so
-                    # its centre is off): the pose refitted at the last focal
-                    # length with the centre free, else calibrated afresh
-                    try:
-                        det = detect_table(check_image(image), camera=state["cam"], view=state["det"].view)
-                        cal = track_camera(state["cam"], det.points, fixed_centre=False, fit_focal=False)
-                        if not (cal.rms_px <= MAX_RMS_PX):
-                            det, cal = _calibrate_first(check_image(image))
-                            # a zoom between key frames is slow: a fresh focal length far
-                            # from the last is the loose four-corner fit, not the camera
-                            ratio = cal.camera.fx / state["cam"].fx
-                            if not (1 / MAX_ZOOM_STEP <= ratio <= MAX_ZOOM_STEP):
-                                raise CalibrationError(f"a fresh calibration's focal length {cal.camera.fx:.0f} px "
-                                                       f"is {ratio:.2f} times the last")
-                    except (TableNotFound, CalibrationError):
-                        raise tracked from None
-            if not (cal.rms_px <= MAX_RMS_PX):
-                raise CalibrationError(f"reprojection rms {cal.rms_px:.2f} px > {MAX_RMS_PX} px")
-            _check_plausible(cal.camera)
-        except (TableNotFound, CalibrationError) as exc:
-            log.debug("frame %d: no calibration: %s", idx, exc)
-            out.failures.append((idx, str(exc)))
-            return False
-        if state["cam"] is not None:
-            span = idx - state["idx"]
-            for j in pending:
-                out.cameras[j] = _interpolate(state["cam"], cal.camera, (j - state["idx"]) / span)
-        pending.clear()
-        state.update(prev=None if state["cam"] is None else (state["idx"], state["cam"]), idx=idx, cam=cal.camera,
-                     det=det)
-        out.cameras[idx] = cal.camera
-        out.reprojection_rms_px[idx] = cal.rms_px
-        out.detections[idx] = det
-        return True
-
-    for i, item in enumerate(frames):
-        idx = int(getattr(item, "index", i))
-        if state["cam"] is None or (idx - state["idx"]) % every == 0:
-            if key_frame(*_frame_parts(item, i)):
-                last = None
-                continue
-            if state["cam"] is None:
-                continue
-        pending.append(idx)
-        last = (idx, item)           # its image read only if it is the shot's last frame (a video_io Frame converts then)
-    # the shot's last frame is a key frame too (no holding over the end of a pan),
-    # else the frames after the last key frame hold its camera
-    if last is not None and pending and pending[-1] == last[0]:
-        pending.pop()
-        if not key_frame(last[0], getattr(last[1], "image", last[1])):
-            pending.append(last[0])
-    for j in pending:
-        out.cameras[j] = state["cam"]
-    _share_centre(out)
-    return out
+    calibrator = ShotCalibrator(fps, every)
+    for item in frames:
+        calibrator.add(item)
+    return calibrator.finish()
