@@ -138,3 +138,33 @@ def test_a_step_is_bounded_by_the_time_since_the_last_measure():
     later = players.track_players(frames, {f: CAM for f in frames}, {f: f / 25 for f in frames})
     assert later.measured[[0, 9], 0].tolist() == [True, True]
     assert np.linalg.norm(later.roots[9, 0, :2] - (-2.2, 1.0)) < 0.15
+
+
+def _far_from_background_plain(lab8):
+    """The formula _far_from_background replaces: float Lab, bins by floor
+    division, per peak the Euclidean norm, the minimum over peaks."""
+    lab = lab8.reshape(-1, 3).astype(np.float32)
+    q = (lab // 16).astype(np.int32)
+    code = (q[:, 0] * 16 + q[:, 1]) * 16 + q[:, 2]
+    counts = np.bincount(code, minlength=4096)
+    peaks = np.flatnonzero(counts >= players.PEAK_FRAC * len(code))
+    if len(peaks) == 0:
+        peaks = np.array([int(np.argmax(counts))])
+    dist = np.full(len(lab), np.inf, np.float32)
+    for p in peaks:
+        dist = np.minimum(dist, np.linalg.norm(lab - lab[code == p].mean(0), axis=1))
+    return dist > players.FG_DIST
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_background_distance_is_the_plain_formula(seed):
+    rng = np.random.default_rng(seed)
+    # a few flat colours (background peaks) with noise and a random patch, and pure noise (no peak: the largest bin)
+    base = rng.integers(0, 256, (4, 3))[rng.integers(0, 4, (90, 160))]
+    image = np.clip(base + rng.normal(0, 6 * seed, base.shape), 0, 255).astype(np.uint8)
+    image[20:50, 30:70] = rng.integers(0, 256, (30, 40, 3))
+    for lab8 in (image, rng.integers(0, 256, (37, 53, 3)).astype(np.uint8), image[::2, 1::3]):
+        got = players._far_from_background(lab8)
+        assert got.dtype == bool and got.shape == (lab8.shape[0] * lab8.shape[1],)
+        assert np.array_equal(got, _far_from_background_plain(lab8))
+        assert 0 < got.sum() < got.size or seed == 0

@@ -799,6 +799,7 @@ def _detect(image, box, camera, view, prev_quad=None, colour=None) -> TableDetec
         blue = False
     white = (hsv[..., 1] < 60) & (hsv[..., 2] > max(150, med[2]))
     reach = 2 * int(half * 0.7) + 1                  # white within this of the top counts as an edge line
+    near_top = cv2.dilate(top, np.ones((reach, reach), np.uint8)) > 0     # once: the band and the edge mask use it
     if not blue:
         # painted edge lines of any colour (white, pink): brighter than both the
         # top and the floor; the threshold half way to the lines' own lightness
@@ -807,13 +808,13 @@ def _detect(image, box, camera, view, prev_quad=None, colour=None) -> TableDetec
         lightness = cv2.cvtColor(crop, cv2.COLOR_BGR2Lab)[..., 0].astype(np.float32)
         top_l = float(np.median(lightness[top > 0][::max(1, int(top.sum() // 20000))]))
         base = max(top_l, float(floor[0]))
-        band = (cv2.dilate(top, np.ones((reach, reach), np.uint8)) > 0) & (top == 0)
+        band = near_top & (top == 0)
         line_l = float(np.percentile(lightness[band], 99)) if band.any() else 255.0
         if line_l > base + 2 * LINE_CONTRAST:
             white |= band & (lightness > 0.5 * (base + line_l))
         else:
             white |= band & (lightness > base + LINE_CONTRAST)
-    T = (top.astype(bool) | (white & (cv2.dilate(top, np.ones((reach, reach), np.uint8)) > 0))).astype(np.float32)
+    T = (top.astype(bool) | (white & near_top)).astype(np.float32)
     lines, corners, score = _refine_quad(T, quad, tracked=prev_quad is not None, half=half)
     if not np.isfinite(corners).all() or (corners < -0.5).any() or (corners[:, 0] > cw - 0.5).any() \
             or (corners[:, 1] > ch - 0.5).any():
