@@ -145,8 +145,13 @@ def timed_annotate(video_path: Path, out: Path, n_frames: int, fps_decode: float
     from pipeline.video_annotation import annotate, demonstrations, video_io
     from pipeline.video_annotation.ball2d.tracker import BallTracker
     from pipeline.video_annotation.players import PlayerFinder
+    from pipeline.video_annotation.shots import ShotSplitter
+    from pipeline.video_annotation.table_detect import ShotCalibrator
     clock = StageClock()
-    patches = [(annotate, "detect_shots", "shots"), (annotate, "calibrate_shot", "table"),
+    # annotate's first pass splits the shots and calibrates them frame by frame (split_and_calibrate)
+    patches = [(ShotSplitter, "push", "shots"), (ShotSplitter, "finish", "shots"),
+               (ShotCalibrator, "add", "table"), (ShotCalibrator, "finish", "table"),
+               (annotate, "calibrate_shot", "table"),
                (BallTracker, "update", "ball 2D"), (annotate, "reconstruct_ball_3d", "3D fit"),
                (annotate, "hits_2d", "events"), (annotate, "find_events", "events"),
                (annotate, "_players_pass", "players"), (PlayerFinder, "blobs", "players"),
