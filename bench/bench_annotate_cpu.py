@@ -18,10 +18,10 @@ runs the least per stage and the least total are reported (the others only
 add), in ms of CPU per frame, beside the decode alone; the wall time and the
 peak resident memory (``ru_maxrss``) only as context, and with --jobs 2 the
 ball scan worker's CPU. Then the two trees' outputs are compared file by
-file: every CSV, review.csv and the npz byte for byte, the JSON files less
-the fields that name the run (the output folder, the code version). Exit 1
-when they differ. A clip that is absent: one line, exit 0 (the clips are
-not in the repository).
+file: the JSON files less the fields that name the run (the output folder,
+the code version), every other file (the CSVs, the review sheets, the npz)
+byte for byte. Exit 1 when they differ. A clip that is absent: one line,
+exit 0 (the clips are not in the repository).
 """
 from __future__ import annotations
 
@@ -234,8 +234,9 @@ def main(argv=None) -> int:
     for name in trees:                      # each tree's runs agree with each other too
         for _, out in runs[name][1:]:
             differ += [f"{name} run {out.name}: {d}" for d in compare_outputs(runs[name][0][1], out)]
-    print("outputs: " + ("the same (every CSV, review.csv and npz byte for byte; the JSON files less "
-                         + ", ".join(sorted(RUN_FIELDS)) + ")" if not differ else "DIFFERENT: " + "; ".join(differ)))
+    print("outputs: " + ("the same (the JSON files less "
+                         + ", ".join(sorted(RUN_FIELDS)) + "; every other file byte for byte: CSVs, review sheets, npz)"
+                         if not differ else "DIFFERENT: " + "; ".join(differ)))
     if args.keep is None:
         import shutil
         shutil.rmtree(work, ignore_errors=True)
