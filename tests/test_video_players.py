@@ -168,3 +168,52 @@ def test_background_distance_is_the_plain_formula(seed):
         assert got.dtype == bool and got.shape == (lab8.shape[0] * lab8.shape[1],)
         assert np.array_equal(got, _far_from_background_plain(lab8))
         assert 0 < got.sum() < got.size or seed == 0
+
+
+def dark_hall_image(at=(-2.2, 0.1), table=(45, 42, 42)):
+    """A WTT-like hall: near-black stands over the upper image (more than a
+    background peak's share of it), a mid-grey floor, a dark grey table top
+    and a player in black standing at ``at``."""
+    import cv2
+    from pipeline.video_annotation.camera import TABLE_KEYPOINTS as K
+    img = np.full((720, 1280, 3), (70, 70, 72), np.uint8)
+    img[:130] = (14, 12, 12)          # above the head: the floor shows between them
+    quad = CAM.project(np.array([K[k] for k in ("corner_xneg_yneg", "corner_xpos_yneg", "corner_xpos_ypos",
+                                                "corner_xneg_ypos")]))
+    cv2.fillConvexPoly(img, np.round(quad).astype(np.int32), table)
+    foot = CAM.project(np.array([*at, FLOOR_Z]))
+    head = CAM.project(np.array([*at, FLOOR_Z + players.HEAD_TOP]))
+    h = foot[1] - head[1]
+    cv2.rectangle(img, (int(foot[0] - 0.15 * h), int(head[1])), (int(foot[0] + 0.15 * h), int(foot[1])),
+                  (14, 12, 12), -1)
+    return img
+
+
+def test_a_player_in_black_before_dark_stands_and_a_grey_table():
+    img = dark_hall_image()
+    assert (img[..., 0] == 14).mean() > players.PEAK_FRAC      # black is a peak of the whole frame
+    finder = players.PlayerFinder()
+    # without the camera the frame's peaks hold the stands' black: the player is background
+    assert not any(b.box[3] - b.box[1] > 100 for b in finder.blobs(img))
+    # with it the background is the floor's colours, and the grey top (its own colour) is masked
+    blobs = finder.blobs(img, CAM)
+    track = players.track_players({0: blobs}, {0: CAM}, {0: 0.0})
+    assert track.measured[0, 0] and np.linalg.norm(track.roots[0, 0, :2] - (-2.2, 0.1)) < 0.15
+    assert not track.measured[0, 1]
+    fg, scale = finder.mask(img, CAM)
+    from pipeline.video_annotation.camera import TABLE_KEYPOINTS as K
+    centre = CAM.project(np.array([(K["corner_xneg_yneg"][0] + K["corner_xpos_ypos"][0]) / 2 + 0.4, 0.2, 0.0]))
+    u, v = np.round(centre * scale).astype(int)
+    assert fg[v - 3:v + 4, u - 3:u + 4].sum() == 0      # the top is not a foreground blob
+
+
+def test_floor_and_top_masks_need_the_floor_in_front_of_the_camera():
+    floor, top = players.PlayerFinder._floor_and_top(CAM, 0.25, (180, 320))
+    assert floor.sum() > top.sum() > 0 and not (top & ~floor).any()
+    # a camera over the table looking along it has the far floor corners behind it: no masks,
+    # and the mask falls back to the whole frame's colours
+    over = Camera.look_at((0.0, 0.0, 2.0), (3.0, 0.0, 0.0), 900.0)
+    assert players.PlayerFinder._floor_and_top(over, 0.25, (180, 320)) == (None, None)
+    img = dark_hall_image()
+    fg, _ = players.PlayerFinder().mask(img, over)
+    assert np.array_equal(fg, players.PlayerFinder().mask(img)[0])

@@ -12,12 +12,16 @@ afterwards. Memory: one frame at a time.
 
 Blobs (``PlayerFinder.blobs``), at WORK_WIDTH pixels wide:
   1. foreground = colour far (Lab distance > FG_DIST) from the frame's
-     background, the dominant colours of the frame (the peaks of its coarse
-     Lab histogram holding at least PEAK_FRAC of the pixels: floor, walls);
-  2. minus the table top (saturated blue, the table detector's colour rule)
-     and, given the frame's camera, the projection of the table's legs and
-     net (a player standing by a leg would merge with it; the top is not
-     masked by projection: a near player stands in front of it), then an
+     background, the dominant colours (the peaks of a coarse Lab histogram
+     holding at least PEAK_FRAC of the pixels): given the frame's camera, of
+     the floor round the table (FLOOR_SAMPLE, less the top), else of the whole
+     frame (floor, walls; a broadcast's near-black stands would then make a
+     player in black background);
+  2. minus the table top (saturated blue, the table detector's colour rule;
+     given the camera, also the pixels of the projected top that have the
+     top's own median colour: a grey or black table; a near player in front
+     of it differs from it and stays) and the projection of the table's legs
+     and net (a player standing by a leg would merge with it), then an
      opening (MORPH_PX) that removes thin things (the ball, text strokes);
   3. connected components of at least MIN_BLOB_FRAC of the image; per blob
      its box, area and feet pixel: the bottom row and the median column of the
@@ -82,6 +86,8 @@ PLAYER_SPEED = 3.0        # m/s: ... or than this speed over a gap (footwork pea
 MAX_GAP_S = 0.5           # s: longest gap filled by interpolation
 AREA_X = (HALF_L - 0.6, HALF_L + 4.0)   # |x| of a player's floor point, m
 AREA_Y = 3.5
+FLOOR_SAMPLE = (HALF_L + 4.0, AREA_Y)   # m: the floor whose colours are the background, given a camera
+FLOOR_MIN_FRAC = 0.05                   # ... when it covers at least this share of the frame
 
 
 def _table_boxes():
@@ -115,11 +121,13 @@ class Blob:
     feet_hidden: bool                        # the blob's bottom is cut (image border, the table)
 
 
-def _far_from_background(lab8: np.ndarray) -> np.ndarray:
+def _far_from_background(lab8: np.ndarray, sample: np.ndarray | None = None) -> np.ndarray:
     """Pixels (flat, bool) of an 8-bit Lab image farther than FG_DIST from
     every background colour: the mean of the pixels of each peak of the
     16-level Lab histogram holding PEAK_FRAC of them (the largest bin where
-    none does). The same bits as the Euclidean norm per peak and the minimum
+    none does); with ``sample`` (flat bool) the peaks are those of the
+    sampled pixels only (the floor round the table: dark stands above it
+    would make a player in black background). The same bits as the Euclidean norm per peak and the minimum
     over peaks (``np.linalg.norm`` sums the three squares left to right, as
     the channel rows here do; a square root is monotone, so the minimum of
     the squares is taken first and one root drawn), in about a third of the
@@ -130,14 +138,15 @@ def _far_from_background(lab8: np.ndarray) -> np.ndarray:
     # the 16-level bins: an integer Lab value floored by 16 is its top four bits
     top = (flat >> 4).astype(np.int32)
     code = (top[:, 0] << 8) | (top[:, 1] << 4) | top[:, 2]
-    counts = np.bincount(code, minlength=4096)
-    peaks = np.flatnonzero(counts >= PEAK_FRAC * len(code))
+    pool = code if sample is None else code[sample]
+    counts = np.bincount(pool, minlength=4096)
+    peaks = np.flatnonzero(counts >= PEAK_FRAC * len(pool))
     if len(peaks) == 0:
         peaks = np.array([int(np.argmax(counts))])
     rows = np.ascontiguousarray(lab.T)          # L, a, b: three contiguous rows
     nearest = None
     for p in peaks:       # the background colour of a peak: the mean of its pixels
-        centre = lab[code == p].mean(0)
+        centre = lab[code == p].mean(0)     # over the whole frame: the same colour bin
         d = rows[0] - centre[0]
         sq = d * d
         d = rows[1] - centre[1]
@@ -163,9 +172,19 @@ class PlayerFinder:
                              f"{getattr(image, 'dtype', type(image).__name__)}")
         s = self.work_width / image.shape[1]
         small = cv2.resize(image, (self.work_width, max(1, round(image.shape[0] * s))), interpolation=cv2.INTER_AREA)
-        fg = _far_from_background(cv2.cvtColor(small, cv2.COLOR_BGR2LAB)).reshape(small.shape[:2])
+        lab8 = cv2.cvtColor(small, cv2.COLOR_BGR2LAB)
+        floor, top = (None, None) if camera is None else self._floor_and_top(camera, s, small.shape[:2])
+        sample = None if floor is None else (floor & ~top).reshape(-1)
+        fg = _far_from_background(lab8, sample).reshape(small.shape[:2])
         hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
         table = (hsv[..., 0] >= TABLE_HUE[0]) & (hsv[..., 0] <= TABLE_HUE[1]) & (hsv[..., 1] >= TABLE_MIN_SAT)
+        self._top = table.astype(np.uint8)     # the blue top: what hides a far player's feet
+        if top is not None and top.any():
+            # a table of any colour: inside its projected top, the pixels of the top's own
+            # colour (its median); a player in front of it differs from it and stays
+            colour = np.median(lab8[top], axis=0).astype(np.float32)
+            near = np.linalg.norm(lab8.astype(np.float32) - colour, axis=2) <= FG_DIST
+            table |= top & near
         excl = table.astype(np.uint8)
         if camera is not None:      # legs and net only: a near player may stand in front of the top
             for box in TABLE_BOXES[1:]:
@@ -173,8 +192,30 @@ class PlayerFinder:
                 if np.isfinite(uv).all():
                     cv2.fillConvexPoly(excl, cv2.convexHull(np.round(uv).astype(np.int32)), 1)
         fg = cv2.morphologyEx((fg & (excl == 0)).astype(np.uint8), cv2.MORPH_OPEN, self._kernel)
-        self._top = table.astype(np.uint8)     # the table top: what hides a far player's feet
         return fg, s
+
+    @staticmethod
+    def _floor_and_top(camera, scale, shape):
+        """Work-scale masks (bool) of the floor round the table (the players'
+        area, FLOOR_SAMPLE) and of the table's top, from the camera; (None,
+        None) where a corner falls behind the camera or the floor is a sliver."""
+        hx, hy = FLOOR_SAMPLE
+        quads = (np.array([[-hx, -hy, FLOOR_Z], [hx, -hy, FLOOR_Z], [hx, hy, FLOOR_Z], [-hx, hy, FLOOR_Z]]),
+                 np.array([[-HALF_L, -HALF_W, 0.0], [HALF_L, -HALF_W, 0.0], [HALF_L, HALF_W, 0.0], [-HALF_L, HALF_W, 0.0]]))
+        masks = []
+        for quad in quads:
+            if np.any((quad - camera.centre) @ camera.R[2] <= 0.1):     # behind (or at) the camera
+                return None, None
+            uv = camera.project(quad) * scale
+            if not np.isfinite(uv).all():
+                return None, None
+            m = np.zeros(shape, np.uint8)
+            cv2.fillConvexPoly(m, np.round(uv).astype(np.int32), 1)
+            masks.append(m.astype(bool))
+        floor, top = masks
+        if (floor & ~top).sum() < FLOOR_MIN_FRAC * floor.size:
+            return None, None
+        return floor, top
 
     def blobs(self, image: np.ndarray, camera=None) -> list[Blob]:
         fg, s = self.mask(image, camera)
