@@ -119,3 +119,21 @@ def test_footwork_meets_a_ball_across_the_body_that_the_planted_player_missed(mo
     assert turned[0] and turned[3] == pytest.approx(StrokeTiming().turn_limit)
     # the turn lifts no foot off the floor (the planted player's swing lifts one 5 cm here)
     assert turned[1] < 0.03 and turned[2] > 0.8 and planted[2] > 0.8
+
+
+def test_backhand_pushes_turn_towards_a_far_left_contact_and_drives_do_not():
+    """StrokeTiming.turn_backhand: the styles of backhand whose contact off the skill's
+    bearing turns the pelvis (pushes by default); a drive's stays planted, as a forehand's
+    contact inside the dead band does."""
+    ctrl = InterceptionController()
+    ctrl._ensure(3)
+    state = {"mat": np.tile(np.eye(3), (3, humanoid.NUM_BODIES, 1, 1))}
+    ctrl.point[:] = [[0.45, 0.8, 0.0], [0.45, 0.8, 0.0], [0.45, -0.5, 0.0]]    # far left; a forehand's own side
+    ctrl.face[:] = [-1, -1, 1]
+    skill = np.array([SKILLS.index("backhand_push"), SKILLS.index("backhand_drive"), SKILLS.index("forehand_drive")])
+    ctrl._plan_turn(np.arange(3), state, np.zeros((3, 3)), skill)
+    limit = StrokeTiming().turn_limit
+    assert ctrl.turn_target.tolist() == pytest.approx([limit, 0.0, 0.0])
+    ctrl.timing = dataclasses.replace(StrokeTiming(), turn_backhand=())
+    ctrl._plan_turn(np.arange(3), state, np.zeros((3, 3)), skill)
+    assert ctrl.turn_target.tolist() == [0.0, 0.0, 0.0]

@@ -26,7 +26,7 @@ import dataclasses
 import numpy as np
 import torch
 
-from data_schemas.skills import SKILLS
+from data_schemas.skills import SKILL_REGISTRY, SKILLS
 from training.skills.interception import footwork, planner, reach, stepping
 from training.skills.interception.paddle_ik import CHAIN_INDEX, NORMAL_WEIGHT, PaddleIK
 from training.skills.interception.style import Style
@@ -56,9 +56,10 @@ class StrokeTiming:
     turn_rate: float = 1.5        # rad/s into the turn
     turn_back_rate: float = 0.4   # rad/s back after the stroke, under the arm's recovery (0.75 fell more)
     turn_drop: float = 0.02       # m the pelvis sinks at the full turn (a turned straight leg is too short)
-    # backhands turn too (off: on 64 launches 4 more hits, 2 more returns, 1 more fall, and a fall
-    # in bench_rally's backhand exchange, where forehands gain 6-7 hits and 6 returns)
-    turn_backhand: bool = False
+    # the backhand styles that turn too: pushes (far-left balls met, docs/results, "Eighth
+    # session"); drives turned hit more but sent more balls out, and in the fourth session
+    # fell in bench_rally's backhand exchange
+    turn_backhand: tuple = ("push",)
     # side steps (stepping.py): a forehand contact planned further than step_reach left
     # of the pelvis (feet frame), with at least step_min_time s to go, gets a step of
     # step_distance to the left first; the stance is brought back after the stroke
@@ -357,7 +358,7 @@ class InterceptionController:
         bearing = np.arctan2(heading[:, 0] * towards[:, 1] - heading[:, 1] * towards[:, 0],
                              (heading * towards).sum(1))
         for row, i in enumerate(ids):
-            if self.face[i] < 0 and not self.timing.turn_backhand:
+            if self.face[i] < 0 and SKILL_REGISTRY.get(SKILLS[skill[i]]).style not in self.timing.turn_backhand:
                 self.turn_target[i] = 0.0
                 continue
             preferred = planner.preference(SKILLS[skill[i]]).point
