@@ -8,8 +8,8 @@ after), reached from the ready pose and left back to it; inverse kinematics
 (paddle_ik) turns the path's point a little ahead in time (the PD servos lag)
 into the chain's joint targets, the rest of the body holds the ready posture (or,
 with a style, plays the commanded skill's reference posture: ``style``). For a
-forehand the legs turn the pelvis on its feet towards a contact off the skill's
-side (``footwork``); with ``StrokeTiming.step_reach`` set (off by default), a forehand
+forehand or a backhand push the legs turn the pelvis on its feet towards a contact
+off the skill's side (``footwork``); with ``StrokeTiming.step_reach`` set (off by default), a forehand
 contact far across the body first gets a side step (``stepping``). The player waits at
 its ``ready_place`` (READY_PLACE: nearer the table than the world's start, so that short
 balls are met over the table), which ``bind`` sets in the world for its next resets.
