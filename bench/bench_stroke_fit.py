@@ -1,6 +1,6 @@
 """How well the stroke model predicts the physics it was fitted on: k-fold held-out success (issue #21).
 
-    python bench/bench_stroke_fit.py RUN/rollouts.npz [--folds 4] [--seed 0] [--feeder-points 0]
+    python bench/bench_stroke_fit.py RUN/rollouts.npz [--folds 4] [--seed 0] [--feeder-points 0] [--against OLD.npz]
 
 A rollout table of the physical players (training.strategy.rollout_table, written
 by training.strategy.train beside a physics stroke model) is split into k folds,
@@ -17,7 +17,10 @@ balls, how a model fitted on the launched balls alone predicts the rally balls, 
 how often the other player returned a stroke that landed, per skill and by the
 target's side; ``--feeder-points N`` plays the collection's players (rally_rollouts.Feeder)
 on the stroke model fitted on the table and prints their rounds and next-returned shares
-beside the physics rows': does the stroke model reproduce the physics rallies? The fit itself costs
+beside the physics rows': does the stroke model reproduce the physics rallies? ``--against
+OLD.npz`` also predicts every row of this table by a model fitted on another table (e.g. of
+earlier players: none of this table's rows is in its fit) and prints its gap per skill and
+log-loss beside the held-out ones: what a refit on these players buys. The fit itself costs
 milliseconds: no raw limit applies (the rollouts are the expensive part, measured
 by training.strategy.train's log).
 """
@@ -89,6 +92,14 @@ def feeder_match(table: dict, meta: dict, points: int, seed: int) -> None:
             print(f"  {name}: {nxt_ok[m].mean():.3f} ({m.sum()}) vs {nxt[pm].mean():.3f} ({pm.sum()})")
 
 
+def other_table_predictions(table: dict, other: dict, seed: int) -> np.ndarray:
+    """Every row of ``table`` predicted by the stroke model fitted on the whole of ``other``
+    (the same prior fallback as held_out_predictions)."""
+    prior = stroke_model.StrokeModel.fit(stroke_model.prior_rollouts(1500, np.random.default_rng(seed)))
+    model = stroke_model.StrokeModel.fit(other, source="physics", fallback=prior)
+    return model.success_prob(table["pos"], table["vel"], table["spin"], table["skill"], table["target"])
+
+
 def log_loss(y, p):
     p = np.clip(p, 1e-9, 1 - 1e-9)
     return float(-np.mean(y * np.log(p) + (1 - y) * np.log(1 - p)))
@@ -102,6 +113,9 @@ def main(argv=None) -> int:
     ap.add_argument("--feeder-points", type=int, default=0,
                     help="with rally balls: also play this many points of the collection's players on the fitted "
                          "stroke model and print their rounds and next-returned shares beside the physics'")
+    ap.add_argument("--against", type=Path,
+                    help="another rollout table (e.g. of earlier players): also predict this table's rows by a "
+                         "model fitted on it and print its gaps beside the held-out ones")
     args = ap.parse_args(argv)
     if args.folds < 2:
         raise InputError(f"--folds {args.folds}: needs at least 2")
@@ -109,6 +123,12 @@ def main(argv=None) -> int:
         table, meta = rollout_table.load(args.rollouts)
     except ValueError as exc:
         raise InputError(str(exc)) from None
+    other = None
+    if args.against is not None:
+        try:
+            other, other_meta = rollout_table.load(args.against)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
     pred = held_out_predictions(table, args.folds, args.seed)
     y = (table["outcome"] == stroke_model.SUCCESS).astype(float)
     print(f"# {args.rollouts}: {len(y)} strokes of players {meta.get('players')} (seed {meta.get('seed')}); "
@@ -161,6 +181,20 @@ def main(argv=None) -> int:
     if args.feeder_points:
         feeder_match(table, meta, args.feeder_points, args.seed)
     print(f"held-out log-loss {log_loss(y, pred):.4f} (a constant rate: {log_loss(y, np.full(len(y), y.mean())):.4f})")
+    if other is not None:
+        p_old = other_table_predictions(table, other, args.seed)
+        print(f"this table's rows predicted by the model fitted on {args.against} ({len(other['skill'])} strokes, "
+              f"players {other_meta.get('players')}, seed {other_meta.get('seed')}): log-loss {log_loss(y, p_old):.4f}")
+        print("| rows | strokes | simulated | held out (this table) | gap | fitted on the other table | gap |")
+        print("|---|---|---|---|---|---|---|")
+        masks = [(table["skill"] == k, name) for k, name in enumerate(names)] + [(np.ones(len(y), bool), "all")]
+        if rally.any() and (~rally).any():
+            masks += [(~rally, "launched balls"), (rally, "rally balls")]
+        for mask, name in masks:
+            if mask.any():
+                s = y[mask].mean()
+                print(f"| {name} | {mask.sum()} | {s:.3f} | {pred[mask].mean():.3f} | {100 * (pred[mask].mean() - s):+.1f} "
+                      f"| {p_old[mask].mean():.3f} | {100 * (p_old[mask].mean() - s):+.1f} |")
     bins = np.digitize(pred, [0.2, 0.4, 0.6, 0.8])
     print("calibration, predicted bin: strokes, simulated, predicted")
     for b, label in enumerate(("< 0.2", "0.2-0.4", "0.4-0.6", "0.6-0.8", ">= 0.8")):

@@ -58,3 +58,27 @@ def test_a_table_with_rally_balls_reports_them_apart(tmp_path, capsys):
     mid = [line for line in out.splitlines() if "target |y| in [0, 0.25)" in line][0]
     wide = [line for line in out.splitlines() if "target |y| in [0.5, 0.8)" in line][0]
     assert mid.split(": ")[1].split(", ")[1].startswith("1.000") and wide.split(": ")[1].split(", ")[1].startswith("0.000")
+
+
+def test_against_another_table_shows_what_a_refit_buys(tmp_path, capsys):
+    from test_strategy_stroke_model import _known, _table
+
+    rng = np.random.default_rng(5)
+    n = 2000
+    target = np.stack([rng.uniform(0.1, 1.3, n), rng.uniform(-0.7, 0.7, n)], 1)
+    table = _table(_known(), rng, n, target)
+    meta = {"players": "interception", "seed": 5, "skills": list(SKILL_REGISTRY.names)}
+    path = rollout_table.save(tmp_path / "new.npz", table, meta)
+    # earlier players: the same balls, every stroke's outcome flipped to a miss for half the strokes
+    old = {c: np.asarray(v).copy() for c, v in table.items()}
+    old["outcome"][::2] = 1
+    old["landing"][::2], old["speed"][::2], old["topspin"][::2] = np.nan, np.nan, np.nan
+    old_path = rollout_table.save(tmp_path / "old.npz", old, meta)
+    assert bench.main([str(path), "--against", str(old_path)]) == 0
+    out = capsys.readouterr().out
+    all_row = [line for line in out.splitlines() if line.startswith("| all | 2000 | ") and line.count("|") == 8][0]
+    cells = [c.strip() for c in all_row.split("|")[1:-1]]
+    held_gap, old_gap = float(cells[4]), float(cells[6])
+    assert abs(held_gap) < 3 and old_gap < -15          # the other table's players land far less
+    assert bench.run_main(bench.main, [str(path), "--against", str(tmp_path / "absent.npz")]) == 2
+    assert "no such rollout table" in capsys.readouterr().err
