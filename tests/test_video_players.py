@@ -63,22 +63,27 @@ def test_floor_point_inverts_projection():
     assert players.floor_point(CAM, (640.0, -2000.0)) is None      # above the horizon
 
 
-def scene_image(with_player, at=(-2.2, 0.1)):
-    """A grey floor, the table drawn from CAM, and (optionally) a skin-coloured
-    person-sized box standing at ``at`` (x, y)."""
-    img = np.full((720, 1280, 3), (100, 90, 90), np.uint8)
+def draw_scene(img, table, person=None, at=(-2.2, 0.1)):
+    """The table top drawn from CAM in colour ``table`` and, with ``person``, a
+    person-sized box of that colour standing at ``at`` (x, y)."""
     import cv2
     from pipeline.video_annotation.camera import TABLE_KEYPOINTS as K
     quad = CAM.project(np.array([K[k] for k in ("corner_xneg_yneg", "corner_xpos_yneg", "corner_xpos_ypos",
                                                 "corner_xneg_ypos")]))
-    cv2.fillConvexPoly(img, np.round(quad).astype(np.int32), (115, 50, 12))
-    if with_player:
+    cv2.fillConvexPoly(img, np.round(quad).astype(np.int32), table)
+    if person is not None:
         foot = CAM.project(np.array([*at, FLOOR_Z]))
         head = CAM.project(np.array([*at, FLOOR_Z + players.HEAD_TOP]))
         h = foot[1] - head[1]
         cv2.rectangle(img, (int(foot[0] - 0.15 * h), int(head[1])), (int(foot[0] + 0.15 * h), int(foot[1])),
-                      (100, 150, 205), -1)
+                      person, -1)
     return img
+
+
+def scene_image(with_player, at=(-2.2, 0.1)):
+    """A grey floor, a blue table and (optionally) a skin-coloured person at ``at``."""
+    img = np.full((720, 1280, 3), (100, 90, 90), np.uint8)
+    return draw_scene(img, (115, 50, 12), (100, 150, 205) if with_player else None, at)
 
 
 def test_synthetic_person_and_empty_scene():
@@ -174,19 +179,9 @@ def dark_hall_image(at=(-2.2, 0.1), table=(45, 42, 42)):
     """A WTT-like hall: near-black stands over the upper image (more than a
     background peak's share of it), a mid-grey floor, a dark grey table top
     and a player in black standing at ``at``."""
-    import cv2
-    from pipeline.video_annotation.camera import TABLE_KEYPOINTS as K
     img = np.full((720, 1280, 3), (70, 70, 72), np.uint8)
     img[:130] = (14, 12, 12)          # above the head: the floor shows between them
-    quad = CAM.project(np.array([K[k] for k in ("corner_xneg_yneg", "corner_xpos_yneg", "corner_xpos_ypos",
-                                                "corner_xneg_ypos")]))
-    cv2.fillConvexPoly(img, np.round(quad).astype(np.int32), table)
-    foot = CAM.project(np.array([*at, FLOOR_Z]))
-    head = CAM.project(np.array([*at, FLOOR_Z + players.HEAD_TOP]))
-    h = foot[1] - head[1]
-    cv2.rectangle(img, (int(foot[0] - 0.15 * h), int(head[1])), (int(foot[0] + 0.15 * h), int(foot[1])),
-                  (14, 12, 12), -1)
-    return img
+    return draw_scene(img, table, (14, 12, 12), at)
 
 
 def test_a_player_in_black_before_dark_stands_and_a_grey_table():
