@@ -1035,61 +1035,61 @@ class ShotCalibrator:
         self.pending: list[int] = []            # frames since the last key frame
         self.last = None                        # the latest of them (index, image): the shot's end
         self.count = 0
+
+    def _key_frame(self, idx, image) -> bool:
+        """Calibrate key frame idx (tracked from the last, else afresh); on success its
+        camera, the cameras of the frames since the last key frame interpolated."""
         out, state, pending = self.out, self.state, self.pending
-
-        def key_frame(idx, image) -> bool:
-            try:
-                if state["cam"] is None:
-                    det, cal = _calibrate_first(check_image(image))
-                else:
+        try:
+            if state["cam"] is None:
+                det, cal = _calibrate_first(check_image(image))
+            else:
+                try:
                     try:
-                        try:
-                            det, cal = _tracked_key(image, state, True, idx)
-                        except CalibrationError as exc:
-                            # the cheap update's table did not fit: the full search near the last
-                            # table (where detect_table fell back to it already, or found none
-                            # with either, it would find the same again)
-                            if not getattr(exc, "cheap_table", False):
-                                raise
-                            det, cal = _tracked_key(image, state, False, idx)
-                    except (TableNotFound, CalibrationError) as tracked:
-                        # the tracked camera does not fit (a first calibration from
-                        # the four corners alone leaves the focal length loose, so
-                        # its centre is off): the pose refitted at the last focal
-                        # length with the centre free, else calibrated afresh
-                        try:
-                            det = detect_table(check_image(image), camera=state["cam"], view=state["det"].view)
-                            cal = track_camera(state["cam"], det.points, fixed_centre=False, fit_focal=False)
-                            if not (cal.rms_px <= MAX_RMS_PX):
-                                det, cal = _calibrate_first(check_image(image))
-                                # a zoom between key frames is slow: a fresh focal length far
-                                # from the last is the loose four-corner fit, not the camera
-                                ratio = cal.camera.fx / state["cam"].fx
-                                if not (1 / MAX_ZOOM_STEP <= ratio <= MAX_ZOOM_STEP):
-                                    raise CalibrationError(f"a fresh calibration's focal length {cal.camera.fx:.0f} px "
-                                                           f"is {ratio:.2f} times the last")
-                        except (TableNotFound, CalibrationError):
-                            raise tracked from None
-                if not (cal.rms_px <= MAX_RMS_PX):
-                    raise CalibrationError(f"reprojection rms {cal.rms_px:.2f} px > {MAX_RMS_PX} px")
-                _check_plausible(cal.camera)
-            except (TableNotFound, CalibrationError) as exc:
-                log.debug("frame %d: no calibration: %s", idx, exc)
-                out.failures.append((idx, str(exc)))
-                return False
-            if state["cam"] is not None:
-                span = idx - state["idx"]
-                for j in pending:
-                    out.cameras[j] = _interpolate(state["cam"], cal.camera, (j - state["idx"]) / span)
-            pending.clear()
-            state.update(prev=None if state["cam"] is None else (state["idx"], state["cam"]), idx=idx, cam=cal.camera,
-                         det=det)
-            out.cameras[idx] = cal.camera
-            out.reprojection_rms_px[idx] = cal.rms_px
-            out.detections[idx] = det
-            return True
-
-        self._key_frame = key_frame
+                        det, cal = _tracked_key(image, state, True, idx)
+                    except CalibrationError as exc:
+                        # the cheap update's table did not fit: the full search near the last
+                        # table (where detect_table fell back to it already, or found none
+                        # with either, it would find the same again)
+                        if not getattr(exc, "cheap_table", False):
+                            raise
+                        det, cal = _tracked_key(image, state, False, idx)
+                except (TableNotFound, CalibrationError) as tracked:
+                    # the tracked camera does not fit (a first calibration from
+                    # the four corners alone leaves the focal length loose, so
+                    # its centre is off): the pose refitted at the last focal
+                    # length with the centre free, else calibrated afresh
+                    try:
+                        det = detect_table(check_image(image), camera=state["cam"], view=state["det"].view)
+                        cal = track_camera(state["cam"], det.points, fixed_centre=False, fit_focal=False)
+                        if not (cal.rms_px <= MAX_RMS_PX):
+                            det, cal = _calibrate_first(check_image(image))
+                            # a zoom between key frames is slow: a fresh focal length far
+                            # from the last is the loose four-corner fit, not the camera
+                            ratio = cal.camera.fx / state["cam"].fx
+                            if not (1 / MAX_ZOOM_STEP <= ratio <= MAX_ZOOM_STEP):
+                                raise CalibrationError(f"a fresh calibration's focal length {cal.camera.fx:.0f} px "
+                                                       f"is {ratio:.2f} times the last")
+                    except (TableNotFound, CalibrationError):
+                        raise tracked from None
+            if not (cal.rms_px <= MAX_RMS_PX):
+                raise CalibrationError(f"reprojection rms {cal.rms_px:.2f} px > {MAX_RMS_PX} px")
+            _check_plausible(cal.camera)
+        except (TableNotFound, CalibrationError) as exc:
+            log.debug("frame %d: no calibration: %s", idx, exc)
+            out.failures.append((idx, str(exc)))
+            return False
+        if state["cam"] is not None:
+            span = idx - state["idx"]
+            for j in pending:
+                out.cameras[j] = _interpolate(state["cam"], cal.camera, (j - state["idx"]) / span)
+        pending.clear()
+        state.update(prev=None if state["cam"] is None else (state["idx"], state["cam"]), idx=idx, cam=cal.camera,
+                     det=det)
+        out.cameras[idx] = cal.camera
+        out.reprojection_rms_px[idx] = cal.rms_px
+        out.detections[idx] = det
+        return True
 
     def add(self, item) -> None:
         """The shot's next frame (a ``video_io.Frame`` or an image, indexed by
