@@ -257,7 +257,7 @@ def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozense
     pass as before. Returns (shots, {shot index: (ShotCalibration, {frame: time})})."""
     splitter = ShotSplitter(fps)
     early: dict[int, tuple] = {}
-    shot = {"cal": None, "times": None, "held": None, "scored": (None, 0, 0, False)}     # the open shot's
+    shot = {"cal": None, "times": None, "held": None}     # the open shot's
 
     def start(frames):
         shot.update(cal=ShotCalibrator(fps, every=CALIBRATE_EVERY), times={}, held=None)
@@ -280,11 +280,7 @@ def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozense
             acc = splitter.current
             if index == acc.start:
                 shot.update(cal=None, times=None, held=[] if calibrate and len(splitter.shots) not in skip else None)
-            # a new score (or the samples thinned: their stride doubles): the shot's median again
-            if shot["scored"][:3] != (acc, len(acc.samples), acc.stride):
-                shot["scored"] = (acc, len(acc.samples), acc.stride,
-                                  float(np.median([score for score, _ in acc.samples])) >= MAIN_SCORE)
-            main = shot["scored"][3]
+            main = bool(acc.samples) and float(np.median([score for score, _ in acc.samples])) >= MAIN_SCORE
             if shot["held"] is not None:
                 shot["held"].append(frame)
                 if len(acc.samples) >= DECIDE_SAMPLES:
