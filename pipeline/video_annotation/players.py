@@ -182,9 +182,9 @@ class PlayerFinder:
         if top is not None and top.any():
             # a table of any colour: inside its projected top, the pixels of the top's own
             # colour (its median); a player in front of it differs from it and stays
-            colour = np.median(lab8[top], axis=0).astype(np.float32)
-            near = np.linalg.norm(lab8.astype(np.float32) - colour, axis=2) <= FG_DIST
-            table |= top & near
+            inside = lab8[top].astype(np.float32)
+            colour = np.median(inside, axis=0)
+            table[top] |= np.linalg.norm(inside - colour, axis=1) <= FG_DIST
         excl = table.astype(np.uint8)
         if camera is not None:      # legs and net only: a near player may stand in front of the top
             for box in TABLE_BOXES[1:]:
