@@ -99,7 +99,7 @@ def _outside(X, boxes):
 
 
 def _residuals(q, t, uv, cams, boxes):
-    """(N, M) residuals of parameters q (N, 6): pixels, then the penalties."""
+    """(N, M) residuals of parameters q (N, 9): pixels, then the penalties."""
     X = flight(q[:, :3], q[:, 3:6], t, q[:, 6:])
     px = (_project(X, cams) - uv).reshape(len(q), -1)
     out = np.maximum(_outside(X, boxes) - VOLUME_TOL, 0.0) * OUT_WEIGHT
@@ -121,7 +121,7 @@ def _levenberg_marquardt(q, args, iterations=ITERATIONS):
             dq = q.copy()
             dq[:, j] += steps[j]
             cols.append((_residuals(dq, *args) - r) / steps[j])
-        J = np.stack(cols, axis=2)                       # (N, M, 6)
+        J = np.stack(cols, axis=2)                       # (N, M, P)
         JtJ = np.einsum("nmi,nmj->nij", J, J)
         g = np.einsum("nmi,nm->ni", J, r)
         A = JtJ + lam[:, None, None] * (eye * np.maximum(np.diagonal(JtJ, axis1=1, axis2=2), 1e-9)[:, None, :])
