@@ -333,7 +333,8 @@ def test_one_decode_less_and_the_same_outputs(run, clip, tmp_path, monkeypatch):
     passes.clear()
     split = annotate.split_and_calibrate
     monkeypatch.setattr(annotate, "split_and_calibrate",
-                        lambda video, fps, calibrate=True, skip=(): split(video, fps, calibrate=False, skip=skip))
+                        lambda video, fps, calibrate=True, skip=(), feed=None: split(video, fps, calibrate=False,
+                                                                                      skip=skip, feed=feed))
     annotate.run([clip.video], tmp_path / "two")
     assert passes.count(clip.video.name) == 4
     names = sorted(p.name for p in (out / clip.video.stem).glob("shot*.csv"))

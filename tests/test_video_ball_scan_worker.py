@@ -1,8 +1,16 @@
 """The ball candidates' scan in a worker process (ball2d.scan_worker): the
 tracker that adopts its records tracks exactly as one that scans itself,
-through a pan over lettering and a cut; the records' bytes round-trip; a
-worker that fails leaves the tracker scanning for itself, with the same result."""
+through a pan over lettering and a cut, whether the plan comes at once or
+frame by frame as a first pass settles them; the records' bytes round-trip; a
+worker that fails, or dies half-way, leaves the tracker scanning for itself
+with one logged line and the same result; a shot the worker stops scanning
+is scanned by its tracker from there; the records' queue stays bounded."""
 from __future__ import annotations
+
+import logging
+import os
+import signal
+import time
 
 import cv2
 import numpy as np
@@ -71,7 +79,7 @@ def _track(path, feed=None, shot=0, first=0):
 def test_adopted_scans_track_as_scanning_here(clip, here):
     here, counts_here = here
     assert len(here) >= 8 and max(counts_here) >= 1          # the ball is tracked at all
-    with scan_worker.ScanFeed(clip, [(0, 0, N - 1)], W, H) as feed:
+    with scan_worker.ScanFeed(clip, W, H, shots=[(0, 0, N - 1)]) as feed:
         adopted, counts = _track(clip, feed)
         assert feed.active and feed.adopted == N - 1          # every frame but the first (the cut: a record too)
     assert adopted == here and counts == counts_here
@@ -108,7 +116,7 @@ def test_records_round_trip(clip):
 
 def test_a_failed_worker_leaves_the_tracker_scanning(clip, here, tmp_path, caplog):
     here, _ = here
-    with scan_worker.ScanFeed(tmp_path / "missing.mp4", [(0, 0, N - 1)], W, H) as feed:
+    with scan_worker.ScanFeed(tmp_path / "missing.mp4", W, H, shots=[(0, 0, N - 1)]) as feed:
         again, _ = _track(clip, feed)
         assert not feed.active and feed.adopted == 0
     assert again == here
@@ -117,9 +125,72 @@ def test_a_failed_worker_leaves_the_tracker_scanning(clip, here, tmp_path, caplo
 
 def test_records_of_shots_not_tracked_are_passed_over(clip):
     """A shot annotate does not track (no table) is scanned by the worker too: its records are skipped."""
-    with scan_worker.ScanFeed(clip, [(0, 0, 5), (1, 6, N - 1)], W, H) as feed:
+    with scan_worker.ScanFeed(clip, W, H, shots=[(0, 0, 5), (1, 6, N - 1)]) as feed:
         points, _ = _track(clip, feed, shot=1, first=6)
         assert feed.active and feed.adopted == N - 6 - 1
     # the same as a tracker over frames 6 on that scans itself
     own, _ = _track(clip, first=6)
     assert points == own
+
+
+def test_the_plan_frame_by_frame_gives_the_same_track(clip, here):
+    """As annotate's first pass feeds it: the shot's start, then each frame as it is settled."""
+    here, counts_here = here
+    with scan_worker.ScanFeed(clip, W, H) as feed:
+        feed.start_shot(0, 0)
+        for i in range(N):
+            feed.settle(i)
+            time.sleep(0.01)               # the worker waits for frames not yet settled
+        feed.end(N - 1)
+        adopted, counts = _track(clip, feed)
+        assert feed.active and feed.adopted == N - 1
+    assert adopted == here and counts == counts_here
+
+
+def test_a_shot_the_worker_stops_scanning_is_scanned_by_its_tracker(clip, here):
+    here, counts_here = here
+    with scan_worker.ScanFeed(clip, W, H) as feed:
+        feed.start_shot(0, 0)
+        feed.stop_shot(0, 9)               # "not the main view so far" at frame 9
+        feed.end(N - 1)
+        adopted, counts = _track(clip, feed)
+        assert feed.active and feed.adopted == 8       # frames 1-8 adopted, 9 on scanned here
+    assert adopted == here and counts == counts_here
+
+
+def test_a_worker_that_dies_half_way_leaves_one_line_and_the_same_track(clip, here, caplog):
+    here, counts_here = here
+    caplog.set_level(logging.WARNING, logger="pipeline.video_annotation.ball2d.scan_worker")
+    with scan_worker.ScanFeed(clip, W, H, ahead=4) as feed:
+        feed.start_shot(0, 0)
+        feed.end(N - 1)
+        assert feed.get(0, 0) is None and feed.get(0, 1) is not None
+        os.kill(feed._proc.pid, signal.SIGKILL)
+        feed._proc.wait(timeout=10)
+        tracker_points, counts = _track(clip, feed)
+        assert not feed.active
+    assert tracker_points == here and counts == counts_here
+    lines = [r for r in caplog.records if r.name.endswith("scan_worker")]
+    assert len(lines) == 1 and "ended" in lines[0].getMessage() and "exit status -9" in lines[0].getMessage()
+
+
+def test_the_records_queue_is_bounded(clip, here):
+    """A tracker that does not read: the worker blocks once ``ahead`` records wait."""
+    here, _ = here
+    with scan_worker.ScanFeed(clip, W, H, shots=[(0, 0, N - 1)], ahead=3) as feed:
+        deadline = time.monotonic() + 60
+        while feed._queue.qsize() < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)                    # time for far more frames than the queue holds
+        assert feed._queue.qsize() == 3 and feed._proc.poll() is None
+        adopted, _ = _track(clip, feed)    # then everything comes through, in order
+        assert feed.active and feed.adopted == N - 1
+    assert adopted == here
+
+
+def test_the_worker_refuses_bad_arguments():
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, "-m", "pipeline.video_annotation.ball2d.scan_worker", "x"],
+                          capture_output=True, text=True, cwd=scan_worker._ROOT)
+    assert done.returncode == 2 and done.stdout == "" and len(done.stderr.strip().splitlines()) == 1

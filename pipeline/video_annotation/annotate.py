@@ -12,7 +12,7 @@ Per video (``annotate_video``), streaming: at most one decoded frame is held,
 plus small per-frame records (cameras, ball detections, player blobs) and
 the downscaled frames at the hits for the review sheet.
   pass 1  ``shots.detect_shots``: cuts and main-view shots, and in the same
-          decode (``split_and_calibrate``; not with --jobs 2) each shot's
+          decode (``split_and_calibrate``) each shot's
           per-frame cameras (``table_detect.calibrate_shot``, fed frame by
           frame) where its first DECIDE_SAMPLES table scores say main view
           and the shot's scores stay so (the same cameras as a pass of their
@@ -24,12 +24,13 @@ the downscaled frames at the hits for the review sheet.
           (``ball2d.gate``: candidates where a ball can be and as big as
           one there, tracks judged ballistic; a decode costs far less than
           tracking, see bench/bench_video_labels.py);
-          with --jobs 2 (not the default: on a busy machine the two
-          processes compete) each frame's candidate scan, which
-          needs only the frames, comes from ``ball2d.scan_worker``: a process
-          started after pass 1 that decodes and scans the shots while this
-          one calibrates their tables (the same records, so the same track;
-          memory bounded by its queue of AHEAD frames);
+          with --jobs 2 (the default where two cores are free to this
+          process, ``default_jobs``) each frame's candidate scan, which
+          needs only the frames and the shots' starts, comes from
+          ``ball2d.scan_worker``: a process started before pass 1 that
+          decodes and scans each frame as pass 1 settles it, while this one
+          finds the shots and calibrates their tables (the same records, so
+          the same track; memory bounded by its queue of AHEAD frames);
           then ``ball3d.reconstruct_ball_3d`` on the detected points (the
           tracker's bridged points are its predictions, not measurements),
           all in one reference camera, the shot's first calibrated one (the
@@ -79,6 +80,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -183,25 +185,53 @@ def _shot_frames(it, shot, on_frame):
 
 # --------------------------------------------------------------------------
 # One video.
+def default_jobs() -> int:
+    """2 (the ball scan in a worker process beside the first pass) where this
+    process may run on two cores or more, else 1."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return 2 if cores >= 2 else 1
+
+
 def annotate_video(path, out: Path, corrections: list[dict] | None = None, folder: str | None = None,
-                   manual: dict[int, ManualTable] | None = None, jobs: int = 1) -> VideoResult:
+                   manual: dict[int, ManualTable] | None = None, jobs: int | None = None) -> VideoResult:
     """One video; its shot CSVs go to ``out/<folder>`` (default: its stem, made safe).
     ``manual``: shot index -> a manual table calibration, which wins (held
     for the shot; the shot is annotated whatever the shot detector said).
-    ``jobs``: 2 or more scans the ball candidates in a worker process while
-    the tables are calibrated here (``ball2d.scan_worker``; the same result,
-    less CPU in this process, sooner only where a core is free: on a busy
-    machine the two processes compete); 1 (the default) does everything in
-    this process."""
+    ``jobs``: 2 or more scans the ball candidates in a worker process started
+    before the first pass, fed the frames as the shot splitter settles them
+    (``ball2d.scan_worker``: the same records, so the same outputs; this
+    process finds the shots and the tables meanwhile); 1 does everything in
+    this process; None: ``default_jobs()``."""
     path = Path(path)
     manual = manual or {}
+    jobs = default_jobs() if jobs is None else int(jobs)
     folder = folder or safe_name(path.stem)
     corrections = [dict(r) for r in demonstrations.rows_for(corrections or [], str(path))]   # this video's, own flags
     try:
         video = open_video(path)
+    except VideoError as exc:
+        return VideoResult(path, "error", str(exc))
+    # the ball candidates' scan needs only the frames and the shots' starts: a worker runs it beside pass 1
+    feed = None
+    if jobs >= 2:
+        try:
+            feed = ScanFeed(path, video.width, video.height)
+        except OSError as exc:          # no second process here (limits): the same work in this one
+            log.warning("%s: no ball scan worker (%s); scanning in this process", path, exc)
+    try:
+        return _annotate_video(video, path, out, corrections, folder, manual, feed)
+    finally:
+        if feed is not None:
+            feed.close()
+
+
+def _annotate_video(video, path, out, corrections, folder, manual, feed) -> VideoResult:
+    try:
         fps = float(video.fps)
-        # with --jobs 2 the tables are calibrated beside the worker's scan, after the shots are known
-        shots, early = split_and_calibrate(video, fps, calibrate=jobs < 2, skip=set(manual))
+        shots, early = split_and_calibrate(video, fps, skip=set(manual), feed=feed)
     except VideoError as exc:
         return VideoResult(path, "error", str(exc))
     except ShotError as exc:
@@ -225,23 +255,15 @@ def annotate_video(path, out: Path, corrections: list[dict] | None = None, folde
         res.message = "no usable main-view shot (" + "; ".join(f"shot {s.index}: {s.message}" for s in res.shots) + ")"
         return res
     sub = inside(out, folder)
-    # the ball candidates' scan needs only the frames: a worker runs it beside the table pass
-    feed = None
-    if jobs >= 2:
-        try:
-            feed = ScanFeed(path, [(s.index, s.start, s.end) for s in work], video.width, video.height)
-        except OSError as exc:          # no second process here (limits): the same work in this one
-            log.warning("%s: no ball scan worker (%s); scanning in this process", path, exc)
     try:
         _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed, early)
     finally:
         if feed is not None:
             res.scan_records = feed.adopted
-            feed.close()
     return res
 
 
-def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozenset()):
+def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozenset(), feed=None):
     """Pass 1: the shots (``shots.ShotSplitter``, = ``detect_shots``) and, in the
     same decode, the cameras of each shot that looks like the main view as it
     goes (``table_detect.ShotCalibrator``, = ``calibrate_shot``: the same
@@ -254,7 +276,10 @@ def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozense
     below it (a close-up's frames are not searched for a table all through).
     A shot that ends main and long enough keeps its calibration; one without
     (dropped, or ``skip``: a manual table wins) is calibrated by the second
-    pass as before. Returns (shots, {shot index: (ShotCalibration, {frame: time})})."""
+    pass as before. ``feed``: the ball scan worker's (``ball2d.scan_worker.ScanFeed``),
+    told each settled frame, each shot's start and where a shot stops looking
+    like the main view (the worker does not scan its rest: its tracker will,
+    should it end main). Returns (shots, {shot index: (ShotCalibration, {frame: time})})."""
     splitter = ShotSplitter(fps)
     early: dict[int, tuple] = {}
     shot = {"cal": None, "times": None, "held": None}     # the open shot's
@@ -278,14 +303,19 @@ def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozense
                 continue
             _, index, frame = event
             acc = splitter.current
+            k = len(splitter.shots)
             if index == acc.start:
-                shot.update(cal=None, times=None, held=[] if calibrate and len(splitter.shots) not in skip else None)
+                shot.update(cal=None, times=None, held=[] if calibrate and k not in skip else None)
+                if feed is not None:
+                    feed.start_shot(k, index)
             main = bool(acc.samples) and float(np.median([score for score, _ in acc.samples])) >= MAIN_SCORE
             if shot["held"] is not None:
                 shot["held"].append(frame)
                 if len(acc.samples) >= DECIDE_SAMPLES:
                     if main:
                         start(shot["held"])
+                    elif feed is not None:
+                        feed.stop_shot(k, index + 1)
                     shot["held"] = None
             elif shot["cal"] is not None:
                 if main:
@@ -293,10 +323,16 @@ def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozense
                     shot["cal"].add(frame)
                 else:                 # not the main view so far: the second pass calibrates it if it is
                     shot.update(cal=None, times=None)
+                    if feed is not None:
+                        feed.stop_shot(k, index)
+            if feed is not None:
+                feed.settle(index)
 
     for frame in video:
         settled(splitter.push(frame))
     settled(splitter.finish())
+    if feed is not None:
+        feed.end(splitter.shots[-1].end if splitter.shots else -1)
     return splitter.shots, early
 
 
@@ -637,10 +673,10 @@ def _truth_for(path: Path):
 
 # --------------------------------------------------------------------------
 def run(videos: list[Path], out: Path, corrections_path: Path | None = None,
-        tables_dir: Path | None = None, jobs: int = 1) -> tuple[list[VideoResult], dict]:
+        tables_dir: Path | None = None, jobs: int | None = None) -> tuple[list[VideoResult], dict]:
     """Annotate every video; write the artifact, review and summary. Returns
     (results, summary). tables_dir: manual table calibrations (manual_table);
-    jobs: processes per video (annotate_video)."""
+    jobs: processes per video (annotate_video; None: default_jobs())."""
     corrections = demonstrations.load_corrections(corrections_path) if corrections_path else []
     manual = load_manual_tables(tables_dir) if tables_dir else {}
     out.mkdir(parents=True, exist_ok=True)
@@ -719,9 +755,10 @@ def main(argv=None) -> int:
                     help="folder of manual table calibrations, one per shot: <video stem>.shot<k>.camera.json "
                          "(a camera file) or <video stem>.shot<k>.corners.json (clicked keypoints); they win")
     ap.add_argument("--seed", type=int, default=0, help="seed of the built-in sample clip")
-    ap.add_argument("--jobs", type=int, default=1, choices=(1, 2),
+    ap.add_argument("--jobs", type=int, default=None, choices=(1, 2),
                     help="processes per video: 2 scans the ball candidates in a second process beside the "
-                         "table pass (the same result; sooner only where a core is free); 1 (default): one")
+                         "shots' and tables' pass (the same result); 1: one; default: 2 where two cores or "
+                         "more are available, else 1")
     ap.add_argument("-v", "--verbose", action="count", default=0)
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)

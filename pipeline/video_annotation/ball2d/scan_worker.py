@@ -1,36 +1,47 @@
-"""The ball candidates' scan in a process of its own, ahead of the tracker.
+"""The ball candidates' scan in a process of its own, beside annotate's first pass.
 
 The candidate scan (``candidates.CandidateDetector.scan``: motion, colour and
 the compact-object test round every moving blob) is most of the 2D tracker's
-time, and it needs neither the camera nor the tracks: only the frames. So
-annotate starts a worker process once the shots are known; it decodes the
-video itself and scans each shot's frames as a shot's tracker would (a
-fresh detector at the shot's start, a reset at a cut), while annotate
-calibrates the tables in its own process; the tracker then adopts each
+time, and it needs neither the camera nor the tracks: only the frames and
+where each shot starts. So annotate starts a worker process before its first
+pass (``python -m pipeline.video_annotation.ball2d.scan_worker``: a process
+that imports only the scan, not annotate) and tells it, as the shot splitter
+settles them, which frames are settled, where each shot starts and where a
+shot stops looking like the main view (its rest is not scanned). The worker
+decodes the video itself and scans each shot's frames as a shot's tracker
+would (a fresh detector at the shot's start, a reset at a cut) while annotate
+finds the shots and calibrates the tables; the tracker then adopts each
 frame's record (``BallTracker.update(..., scan=)``) and does only the camera
 gate, the faint search near its tracks, and the tracking.
 
-    feed = ScanFeed(path, [(shot_index, start, end), ...], width, height)
-    record = feed.get(shot_index, frame_index)   # ScanRecord, or None: scan here
+    feed = ScanFeed(path, width, height)         # the worker starts decoding
+    feed.start_shot(k, first_frame); feed.settle(frame); feed.stop_shot(k, frame); feed.end(last_frame)
+    record = feed.for_tracker(tracker, k, frame) # ScanRecord, or None: scan here
     feed.close()
 
-The records come through a pipe as plain bytes (``encode`` / ``decode``:
-float64 numbers and the bit-packed motion mask; nothing is unpickled), read
-by a thread into a queue of at most ``ahead`` frames (memory bounded
+Both directions are plain bytes through pipes: the control as fixed-size
+structs (a thread writes them, coalescing the settled frames into the latest
+one, so annotate never waits on the worker), the records length-prefixed
+(``encode`` / ``decode``: float64 numbers and the bit-packed motion mask;
+nothing is unpickled), read by a thread into a queue of at most ``ahead``
+frames; when it is full the worker blocks on its pipe (memory bounded
 whatever the video's length: about 30 kB a frame at 720p). The same frames
 (one decoder, decoding the same file) through the same code give the same
-records as a scan in the tracker's own process (tests/test_video_ball_scan_worker.py). A worker that fails or
-ends early, or a record that is not the frame asked for, turns the feed off:
-``get`` returns None from then on and the tracker scans for itself (its
-detector kept the past frames, so it goes on as it would have).
+records as a scan in the tracker's own process (tests/test_video_ball_scan_worker.py).
+A worker that fails or ends early, or a record that is not the frame asked
+for, turns the feed off with one logged line: ``get`` returns None from then
+on and the tracker scans for itself (its detector kept the past frames, so it
+goes on as it would have, and the outputs are the same). A shot the worker
+stopped scanning is scanned by its tracker from that frame on.
 """
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import os
 import queue
 import struct
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -40,11 +51,14 @@ from pipeline.video_annotation.ball2d.candidates import Candidate, CandidateDete
 
 log = logging.getLogger("pipeline.video_annotation.ball2d.scan_worker")
 
-AHEAD = 256               # frames of records the worker may be ahead of the tracker (about 8 MB at 720p)
-WORKER_NICE = 5           # the worker's niceness above annotate's
+AHEAD = 512               # frames of records the worker may be ahead of the tracker (about 15 MB at 720p)
 _HEAD = struct.Struct("<4sqqqq")      # kind, shot, frame, candidates, mask height (then width as the next q)
-_START, _CUT, _SCAN, _DONE, _FAIL = b"strt", b"cut ", b"scan", b"done", b"fail"
+_START, _CUT, _SCAN, _SKIP, _DONE, _FAIL = b"strt", b"cut ", b"scan", b"skip", b"done", b"fail"
 _CAND_FIELDS = 7          # u, v, area, colour, weak, moved, width
+_CTRL = struct.Struct("<4sqq")        # control: kind, shot, frame
+_SHOT, _STOP, _UPTO, _END = b"shot", b"stop", b"upto", b"end "
+_LEN = struct.Struct("<I")            # a record's length before its bytes
+_ROOT = Path(__file__).resolve().parents[3]    # the project (the worker imports it from here)
 
 
 def encode(shot: int, index: int, record: ScanRecord | None) -> bytes:
@@ -66,11 +80,15 @@ def encode(shot: int, index: int, record: ScanRecord | None) -> bytes:
             + mats.tobytes() + cands.tobytes() + np.packbits(record.moving > 0).tobytes())
 
 
+def _mark(kind: bytes, shot: int = 0, index: int = 0, text: str = "") -> bytes:
+    return _HEAD.pack(kind, shot, index, 0, 0) + struct.pack("<q", 0) + text.encode()[:500]
+
+
 def decode(data: bytes) -> tuple[bytes, int, int, ScanRecord | None]:
     """(kind, shot, frame, record) of ``encode``'s bytes (record None for a shot's first frame)."""
     kind, shot, index, n, h = _HEAD.unpack_from(data)
     (w,) = struct.unpack_from("<q", data, _HEAD.size)
-    if kind == _START:
+    if kind in (_START, _SKIP):
         return kind, shot, index, None
     if kind == _CUT:
         return kind, shot, index, ScanRecord(True)
@@ -89,83 +107,239 @@ def decode(data: bytes) -> tuple[bytes, int, int, ScanRecord | None]:
                                          bool(flags[3]))
 
 
-def serve(conn, path: str, shots: list[tuple[int, int, int]], width: int, height: int) -> None:
-    """The worker: scan frames [start, end] of each shot of ``path`` as a
-    shot's tracker would, sending each frame's record through ``conn``."""
+# --------------------------------------------------------------------------
+# The worker's side.
+class _Plan:
+    """What annotate has said so far (read from the control pipe by a thread)."""
+
+    def __init__(self):
+        self.cond = threading.Condition()
+        self.starts: list[tuple[int, int]] = []    # (first frame, shot), in order
+        self.stops: dict[int, int] = {}            # shot -> the first frame not scanned
+        self.settled = -1                          # frames through this one are settled
+        self.last: int | None = None               # no frame after this one (the end)
+
+    def read(self, stream) -> None:
+        try:
+            while True:
+                data = stream.read(_CTRL.size)
+                if len(data) < _CTRL.size:
+                    break
+                kind, shot, index = _CTRL.unpack(data)
+                with self.cond:
+                    if kind == _SHOT:
+                        self.starts.append((index, shot))
+                    elif kind == _STOP:
+                        self.stops.setdefault(shot, index)
+                    elif kind == _UPTO:
+                        self.settled = max(self.settled, index)
+                    elif kind == _END:
+                        self.last = index
+                    self.cond.notify_all()
+        finally:
+            with self.cond:                        # annotate went away: no more frames
+                if self.last is None:
+                    self.last = self.settled
+                self.cond.notify_all()
+
+    def wait_for(self, index: int) -> bool:
+        """Whether frame ``index`` is settled (False: past the end)."""
+        with self.cond:
+            while self.settled < index and (self.last is None or self.last >= index):
+                self.cond.wait()
+            return self.settled >= index and (self.last is None or index <= self.last)
+
+
+def serve(path: str, width: int, height: int, control, out) -> None:
+    """The worker: scan each settled frame of ``path`` as its shot's tracker
+    would, writing each frame's record to ``out`` (``control``: annotate's
+    plan, read by a thread)."""
     import cv2
 
     from pipeline.video_annotation.video_io import open_video
     cv2.setNumThreads(1)            # one core: the other is annotate's (its windows are too small to share out)
+    plan = _Plan()
+    threading.Thread(target=plan.read, args=(control,), daemon=True, name="scan-control").start()
+
+    def send(data: bytes) -> None:
+        out.write(_LEN.pack(len(data)) + data)
+        out.flush()
+
     try:
-        os.nice(WORKER_NICE)        # annotate's own passes come first where the cores are busy: it waits on them
-    except OSError:
-        pass
-    try:
-        frames = iter(open_video(path))
         detector = CandidateDetector(width, height)
-        for shot, start, end in shots:
-            detector.reset()
-            for f in frames:
-                if f.index < start:
-                    continue
-                small = detector.reduce(f.image)
-                if not detector.started:
-                    detector.start(small)
-                    conn.send_bytes(encode(shot, f.index, None))
-                else:
-                    scan = detector.scan(f.image, small)
-                    if scan is None:                 # a cut: the tracker starts afresh from this frame
-                        detector.reset()
-                        detector.start(small)
-                    else:
-                        detector.remember(scan)
-                    conn.send_bytes(encode(shot, f.index, ScanRecord.of(detector, scan)))
-                if f.index >= end:
-                    break
-        conn.send_bytes(_HEAD.pack(_DONE, 0, 0, 0, 0) + struct.pack("<q", 0))
+        shot, skipped, at = None, False, 0
+        for f in open_video(path):
+            if not plan.wait_for(f.index):
+                break
+            with plan.cond:
+                while at + 1 < len(plan.starts) and plan.starts[at + 1][0] <= f.index:
+                    at += 1
+                if not plan.starts or plan.starts[at][0] > f.index:
+                    continue                         # before the first shot: nothing to scan
+                k = plan.starts[at][1]
+                stop = plan.stops.get(k)
+            if k != shot:
+                shot, skipped = k, False
+                detector.reset()
+            if skipped:
+                continue
+            if stop is not None and f.index >= stop:    # not a main view so far: its tracker scans if need be
+                skipped = True
+                send(_mark(_SKIP, k, f.index))
+                continue
+            small = detector.reduce(f.image)
+            if not detector.started:
+                detector.start(small)
+                send(encode(k, f.index, None))
+                continue
+            scan = detector.scan(f.image, small)
+            if scan is None:                 # a cut: the tracker starts afresh from this frame
+                detector.reset()
+                detector.start(small)
+            else:
+                detector.remember(scan)
+            send(encode(k, f.index, ScanRecord.of(detector, scan)))
+        send(_mark(_DONE))
     except (BrokenPipeError, EOFError):
-        pass                                         # the parent went away
+        pass                                         # annotate went away
     except Exception as exc:                         # any failure: the tracker scans for itself
         try:
-            conn.send_bytes(_HEAD.pack(_FAIL, 0, 0, 0, 0) + struct.pack("<q", 0) + str(exc).encode()[:500])
+            send(_mark(_FAIL, text=f"{type(exc).__name__}: {exc}"))
         except OSError:
             pass
-    finally:
-        conn.close()
 
 
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 3:
+        print("usage: python -m pipeline.video_annotation.ball2d.scan_worker VIDEO WIDTH HEIGHT "
+              "(started by annotate: control on stdin, records on stdout)", file=sys.stderr)
+        return 2
+    out = sys.stdout.buffer
+    sys.stdout = sys.stderr            # nothing but records on the records' pipe
+    serve(argv[0], int(argv[1]), int(argv[2]), sys.stdin.buffer, out)
+    # the control thread may still be blocked reading annotate's pipe: leave without
+    # the interpreter's shutdown (which would wait on that read's lock)
+    for stream in (out, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(0)
+
+
+# --------------------------------------------------------------------------
+# annotate's side.
 class ScanFeed:
-    """The worker's records, frame by frame (see the module doc)."""
+    """The worker's records, frame by frame (see the module doc). ``shots``:
+    [(shot, first, last frame), ...] when they are known before (the whole
+    plan sent at once); else annotate tells the feed as it goes."""
 
-    def __init__(self, path, shots: list[tuple[int, int, int]], width: int, height: int, ahead: int = AHEAD):
-        ctx = multiprocessing.get_context("spawn")    # no fork of a process with decoder threads
-        self._conn, child = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=serve, args=(child, str(Path(path)), list(shots), int(width), int(height)),
-                                 daemon=True, name="ball-scan")
-        self._proc.start()
-        child.close()
+    def __init__(self, path, width: int, height: int, shots: list[tuple[int, int, int]] | None = None,
+                 ahead: int = AHEAD):
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([str(_ROOT)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "pipeline.video_annotation.ball2d.scan_worker", str(Path(path)), str(int(width)),
+             str(int(height))], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=str(_ROOT))
         self._queue: queue.Queue = queue.Queue(maxsize=max(1, int(ahead)))
         self._stop = threading.Event()
+        self._cond = threading.Condition()
+        self._events: list[bytes] = []          # control not yet written (shot starts and stops, the end)
+        self._settled, self._sent = -1, -1
+        self._ended = False
+        self._own: set[int] = set()             # shots whose tracker scans for itself from a frame on
         self.active = True
         self.adopted = 0
         self._reader = threading.Thread(target=self._read, daemon=True, name="ball-scan-reader")
         self._reader.start()
+        self._writer = threading.Thread(target=self._write, daemon=True, name="ball-scan-control")
+        self._writer.start()
+        if shots is not None:
+            shots = sorted(shots, key=lambda s: s[1])
+            for n, (k, first, last) in enumerate(shots):
+                self.start_shot(k, first)
+                if n + 1 == len(shots) or shots[n + 1][1] > last + 1:
+                    self.stop_shot(k, last + 1)      # the frames after it, up to the next shot: not scanned
+            self.end(max((s[2] for s in shots), default=-1))
+
+    # the plan, as annotate's first pass settles the frames (never waits on the worker)
+    def start_shot(self, shot: int, first: int) -> None:
+        self._event(_CTRL.pack(_SHOT, shot, first))
+
+    def stop_shot(self, shot: int, frame: int) -> None:
+        """Shot ``shot``'s frames from ``frame`` on are not scanned there."""
+        self._event(_CTRL.pack(_STOP, shot, frame))
+
+    def settle(self, frame: int) -> None:
+        with self._cond:
+            if frame > self._settled:
+                self._settled = frame
+                self._cond.notify()
+
+    def end(self, last: int) -> None:
+        """No frame after ``last`` is scanned."""
+        self.settle(last)
+        self._event(_CTRL.pack(_END, 0, last))
+
+    def _event(self, data: bytes) -> None:
+        with self._cond:
+            self._events.append(data)
+            self._cond.notify()
+
+    def _write(self) -> None:
+        pipe = self._proc.stdin
+        try:
+            while True:
+                with self._cond:
+                    while not (self._events or self._settled > self._sent or self._stop.is_set()):
+                        self._cond.wait()
+                    if self._stop.is_set():
+                        return
+                    events, self._events = self._events, []
+                    settled = self._settled
+                # the shot starts before the settled frame that covers them
+                data = b"".join(events) + (_CTRL.pack(_UPTO, 0, settled) if settled > self._sent else b"")
+                self._sent = settled
+                pipe.write(data)
+                pipe.flush()
+                if any(e[:4] == _END for e in events):
+                    return
+        except (BrokenPipeError, OSError, ValueError):
+            pass                                # the worker is gone: the reader says so
 
     def _read(self) -> None:
+        pipe = self._proc.stdout
+        why = "the scan worker ended"
         try:
             while not self._stop.is_set():
-                data = self._conn.recv_bytes()
-                while not self._stop.is_set():
-                    try:
-                        self._queue.put(data, timeout=0.2)
-                        break
-                    except queue.Full:
-                        continue
+                head = pipe.read(_LEN.size)
+                if len(head) < _LEN.size:
+                    break
+                (n,) = _LEN.unpack(head)
+                data = pipe.read(n)
+                if len(data) < n:
+                    break
+                self._put(data)
                 if data[:4] in (_DONE, _FAIL):
                     return
-        except (EOFError, OSError):
-            if not self._stop.is_set():
-                self._queue.put(_HEAD.pack(_FAIL, 0, 0, 0, 0) + struct.pack("<q", 0) + b"the scan worker ended")
+        except (OSError, ValueError) as exc:
+            why = f"the scan worker's pipe failed ({exc})"
+        if not self._stop.is_set():
+            try:
+                code = self._proc.wait(timeout=2)
+                why += f" (exit status {code})"
+            except subprocess.TimeoutExpired:
+                pass
+            self._put(_mark(_FAIL, text=why))
+
+    def _put(self, data: bytes) -> None:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(data, timeout=0.2)
+                return
+            except queue.Full:
+                continue
 
     def _off(self, why: str) -> None:
         if self.active:
@@ -173,10 +347,11 @@ class ScanFeed:
         self.active = False
 
     def get(self, shot: int, index: int) -> ScanRecord | None:
-        """Frame ``index`` of shot ``shot``'s record, None when the feed is off
-        (or for the shot's first frame, which has no scan). Earlier records
-        (a shot annotate does not track) are passed over."""
-        while self.active:
+        """Frame ``index`` of shot ``shot``'s record, None when the feed is off,
+        for the shot's first frame (which has no scan) or where the worker
+        stopped scanning the shot. Earlier records (a shot annotate does not
+        track) are passed over."""
+        while self.active and shot not in self._own:
             data = self._queue.get()
             kind = data[:4]
             if kind == _FAIL:
@@ -191,6 +366,9 @@ class ScanFeed:
             if (rec_shot, rec_index) > (shot, index):
                 self._off(f"record of frame {rec_index} (shot {rec_shot}) where frame {index} (shot {shot}) was due")
                 break
+            if kind == _SKIP:
+                self._own.add(shot)
+                break
             self.adopted += record is not None
             return record
         return None
@@ -200,23 +378,40 @@ class ScanFeed:
         and the tracker must agree on where a shot starts (no record: the
         tracker's detector is not started); where they do not, the feed goes off."""
         record = self.get(shot, index)
-        if self.active and (record is None) == tracker.detector.started:
+        if self.active and shot not in self._own and (record is None) == tracker.detector.started:
             self._off(f"frame {index}: the worker and the tracker disagree on a shot's start")
             return None
         return record
 
     def close(self) -> None:
-        """End the worker (whether or not it finished) and the reader."""
+        """End the worker (whether or not it finished) and the threads; the
+        worker is waited for (its CPU then counts in this process's children)."""
         self._stop.set()
         self.active = False
-        if self._proc.is_alive():
+        with self._cond:
+            self._cond.notify_all()
+        for pipe in (self._proc.stdin,):
+            try:
+                pipe.close()
+            except OSError:
+                pass
+        if self._proc.poll() is None:
             self._proc.terminate()
-        self._proc.join(timeout=5)
+        try:
+            self._proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
         self._reader.join(timeout=1)           # it sees the pipe's end once the worker is gone
-        self._conn.close()
+        self._writer.join(timeout=1)
+        self._proc.stdout.close()
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
