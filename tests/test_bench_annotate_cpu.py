@@ -52,7 +52,11 @@ def test_same_tree_as_baseline(grey, tmp_path):
     for stage in ("decode", "shots", "table", "ball 2D", "3D fit", "players", "annotate process"):
         assert f"  {stage}" in out
     assert "decodes of the clip in annotate 1" in out        # the shots' pass only: no main view
+    assert "  ball scan worker" in out and "  critical path" in out
+    assert "annotate --jobs 2 (this tree), --jobs 1 (baseline)" in out
+    assert "the whole command" in out and out.count("frames/s") == 2 and "CPU (annotate + worker)" in out
     assert "outputs: the same" in out
+    assert (tmp_path / "this_tree_0_command" / "summary.json").is_file()
     assert (tmp_path / "baseline_0" / "summary.json").is_file() and (tmp_path / "this_tree_0" / "summary.json").is_file()
 
 
