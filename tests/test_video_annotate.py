@@ -3,6 +3,8 @@ cut to a close-up), plus bad videos and corrections files; the rotation
 homography into the shot's reference camera."""
 import csv
 import json
+import logging
+import os
 
 import numpy as np
 import pytest
@@ -46,16 +48,61 @@ def run(clip, bad_videos, tmp_path_factory):
     return code, out, json.loads((out / "summary.json").read_text())
 
 
-def test_the_scan_worker_gives_the_same_outputs(run, clip, tmp_path):
-    # --jobs 2: the ball candidates scanned in a second process (ball2d.scan_worker), shot by shot through the cut
+def _same_outputs(a, b, stem, review=True):
+    names = sorted(p.name for p in (a / stem).glob("shot*.csv"))
+    assert any(n.endswith("_track.csv") for n in names)
+    assert sorted(p.name for p in (b / stem).glob("shot*.csv")) == names
+    for name in names:
+        assert (a / stem / name).read_bytes() == (b / stem / name).read_bytes(), name
+    if review:            # (the run fixture's has its corrections)
+        assert (a / "review.csv").read_bytes() == (b / "review.csv").read_bytes()
+    shots = [json.loads((d / "summary.json").read_text())["videos"][0]["shots"] for d in (a, b)]
+    assert shots[0] == shots[1]
+
+
+def test_one_and_two_jobs_give_the_same_outputs(run, clip, tmp_path):
+    # --jobs 2: the ball candidates scanned in a second process (ball2d.scan_worker) fed by pass 1, through the cut;
+    # the default where two cores are free (the run fixture's)
+    _, out, _ = run
+    cores = len(os.sched_getaffinity(0))
+    assert annotate.default_jobs() == (2 if cores >= 2 else 1)
+    one, _ = annotate.run([clip.video], tmp_path / "one", jobs=1)
+    two, _ = annotate.run([clip.video], tmp_path / "two", jobs=2)
+    assert one[0].scan_records == 0
+    # every tracked frame's record but each shot's first (no scan there) came from the worker
+    tracked = [s for s in two[0].shots if s.status == "ok"]
+    assert tracked and two[0].scan_records == sum(s.end - s.start for s in tracked)
+    _same_outputs(tmp_path / "one", tmp_path / "two", clip.video.stem)
+    _same_outputs(tmp_path / "one", out, clip.video.stem, review=False)
+
+
+def test_a_worker_that_dies_leaves_one_line_and_the_same_outputs(run, clip, tmp_path, monkeypatch, caplog):
+    """The worker killed half-way through the ball pass: one logged line, the
+    tracker scans for itself from there, every output whole and the same."""
+    import signal
+
+    from pipeline.video_annotation.ball2d import scan_worker
+
+    class Dying(scan_worker.ScanFeed):
+        calls = 0
+
+        def get(self, shot, index):
+            Dying.calls += 1
+            if Dying.calls == 40:
+                os.kill(self._proc.pid, signal.SIGKILL)
+                self._proc.wait(timeout=10)
+            return super().get(shot, index)
+
+    monkeypatch.setattr(annotate, "ScanFeed", Dying)
+    caplog.set_level(logging.WARNING)
     _, out, _ = run
     results, _ = annotate.run([clip.video], tmp_path, jobs=2)
-    assert results[0].scan_records > 0
-    names = sorted(p.name for p in (out / clip.video.stem).glob("shot*.csv"))
-    assert any(n.endswith("_track.csv") for n in names)
-    assert sorted(p.name for p in (tmp_path / clip.video.stem).glob("shot*.csv")) == names
-    for name in names:
-        assert (tmp_path / clip.video.stem / name).read_bytes() == (out / clip.video.stem / name).read_bytes(), name
+    assert Dying.calls > 40 and 0 < results[0].scan_records < Dying.calls
+    lines = [r.getMessage() for r in caplog.records if r.name.endswith("scan_worker")]
+    assert len(lines) == 1 and "the scan worker ended (exit status -9)" in lines[0]
+    _same_outputs(tmp_path, out, clip.video.stem, review=False)
+    assert sorted(p.name for p in tmp_path.rglob("*")) == sorted(p.name for p in out.rglob("*")
+                                                                 if p.name != "corrections.csv")
 
 
 def test_end_to_end_outputs(run, clip):

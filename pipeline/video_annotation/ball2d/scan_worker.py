@@ -20,8 +20,7 @@ gate, the faint search near its tracks, and the tracking.
     feed.close()
 
 Both directions are plain bytes through pipes: the control as fixed-size
-structs (a thread writes them, coalescing the settled frames into the latest
-one, so annotate never waits on the worker), the records length-prefixed
+structs (written without blocking: annotate never waits on the worker), the records length-prefixed
 (``encode`` / ``decode``: float64 numbers and the bit-packed motion mask;
 nothing is unpickled), read by a thread into a queue of at most ``ahead``
 frames; when it is full the worker blocks on its pipe (memory bounded
@@ -244,17 +243,15 @@ class ScanFeed:
              str(int(height))], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=str(_ROOT))
         self._queue: queue.Queue = queue.Queue(maxsize=max(1, int(ahead)))
         self._stop = threading.Event()
-        self._cond = threading.Condition()
-        self._events: list[bytes] = []          # control not yet written (shot starts and stops, the end)
+        self._control = self._proc.stdin.fileno()
+        os.set_blocking(self._control, False)   # annotate never waits on the worker's pipe
+        self._pending = b""                     # control not yet written (the pipe was full)
         self._settled, self._sent = -1, -1
-        self._ended = False
         self._own: set[int] = set()             # shots whose tracker scans for itself from a frame on
         self.active = True
         self.adopted = 0
         self._reader = threading.Thread(target=self._read, daemon=True, name="ball-scan-reader")
         self._reader.start()
-        self._writer = threading.Thread(target=self._write, daemon=True, name="ball-scan-control")
-        self._writer.start()
         if shots is not None:
             shots = sorted(shots, key=lambda s: s[1])
             for n, (k, first, last) in enumerate(shots):
@@ -263,50 +260,46 @@ class ScanFeed:
                     self.stop_shot(k, last + 1)      # the frames after it, up to the next shot: not scanned
             self.end(max((s[2] for s in shots), default=-1))
 
-    # the plan, as annotate's first pass settles the frames (never waits on the worker)
+    # the plan, as annotate's first pass settles the frames: written straight to
+    # the pipe (a few bytes a frame; the worker reads its control as it comes, so
+    # the pipe does not fill; where it is full what is left waits for the next call)
     def start_shot(self, shot: int, first: int) -> None:
-        self._event(_CTRL.pack(_SHOT, shot, first))
+        self._send(_CTRL.pack(_SHOT, shot, first))
 
     def stop_shot(self, shot: int, frame: int) -> None:
         """Shot ``shot``'s frames from ``frame`` on are not scanned there."""
-        self._event(_CTRL.pack(_STOP, shot, frame))
+        self._send(_CTRL.pack(_STOP, shot, frame))
 
     def settle(self, frame: int) -> None:
-        with self._cond:
-            if frame > self._settled:
-                self._settled = frame
-                self._cond.notify()
+        """Frames through ``frame`` are settled (their shots' starts told before)."""
+        self._settled = max(self._settled, frame)
+        self._send(b"")
 
     def end(self, last: int) -> None:
-        """No frame after ``last`` is scanned."""
-        self.settle(last)
-        self._event(_CTRL.pack(_END, 0, last))
+        """No frame after ``last`` is scanned (what the full pipe held back is written now)."""
+        self._settled = max(self._settled, last)
+        self._send(_CTRL.pack(_END, 0, last), wait=True)
 
-    def _event(self, data: bytes) -> None:
-        with self._cond:
-            self._events.append(data)
-            self._cond.notify()
-
-    def _write(self) -> None:
-        pipe = self._proc.stdin
+    def _send(self, event: bytes, wait: bool = False) -> None:
+        if self._settled > self._sent:          # after the shot starts it covers
+            event += _CTRL.pack(_UPTO, 0, self._settled)
+            self._sent = self._settled
+        self._pending += event
+        if not self._pending or self._control is None:
+            return
         try:
-            while True:
-                with self._cond:
-                    while not (self._events or self._settled > self._sent or self._stop.is_set()):
-                        self._cond.wait()
-                    if self._stop.is_set():
-                        return
-                    events, self._events = self._events, []
-                    settled = self._settled
-                # the shot starts before the settled frame that covers them
-                data = b"".join(events) + (_CTRL.pack(_UPTO, 0, settled) if settled > self._sent else b"")
-                self._sent = settled
-                pipe.write(data)
-                pipe.flush()
-                if any(e[:4] == _END for e in events):
-                    return
-        except (BrokenPipeError, OSError, ValueError):
-            pass                                # the worker is gone: the reader says so
+            if wait:                            # the worker's control thread reads as it comes: no deadlock
+                os.set_blocking(self._control, True)
+            n = os.write(self._control, self._pending)
+            while wait and n < len(self._pending):
+                self._pending = self._pending[n:]
+                n = os.write(self._control, self._pending)
+        except BlockingIOError:
+            return                              # the pipe is full: the rest next time
+        except OSError:                         # the worker is gone: the reader says so
+            self._control, self._pending = None, b""
+            return
+        self._pending = self._pending[n:]
 
     def _read(self) -> None:
         pipe = self._proc.stdout
@@ -388,13 +381,11 @@ class ScanFeed:
         worker is waited for (its CPU then counts in this process's children)."""
         self._stop.set()
         self.active = False
-        with self._cond:
-            self._cond.notify_all()
-        for pipe in (self._proc.stdin,):
-            try:
-                pipe.close()
-            except OSError:
-                pass
+        self._control = None
+        try:
+            self._proc.stdin.close()
+        except OSError:
+            pass
         if self._proc.poll() is None:
             self._proc.terminate()
         try:
@@ -403,7 +394,6 @@ class ScanFeed:
             self._proc.kill()
             self._proc.wait()
         self._reader.join(timeout=1)           # it sees the pipe's end once the worker is gone
-        self._writer.join(timeout=1)
         self._proc.stdout.close()
 
     def __enter__(self):
