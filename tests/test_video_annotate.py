@@ -86,6 +86,9 @@ def test_a_worker_that_dies_leaves_one_line_and_the_same_outputs(run, clip, tmp_
     class Dying(scan_worker.ScanFeed):
         calls = 0
 
+        def __init__(self, *args, **kwargs):        # a short queue: the worker cannot be done by call 40
+            super().__init__(*args, **kwargs, ahead=4)
+
         def get(self, shot, index):
             Dying.calls += 1
             if Dying.calls == 40:
@@ -394,3 +397,25 @@ def test_one_decode_less_and_the_same_outputs(run, clip, tmp_path, monkeypatch):
     shots = {folder: json.loads((tmp_path / folder / "summary.json").read_text())["videos"][0]["shots"]
              for folder in ("one", "two")}
     assert shots["one"] == shots["two"]
+
+
+def test_the_players_blobs_from_the_ball_pass_are_a_pass_of_their_own(clip, tmp_path):
+    """Every PLAYER_EVERY-th frame's blobs come from the ball pass's decode, the
+    hits' from pass 3 (which stops at a shot's last hit): the same player
+    tracks as pass 3 finding them all over the whole shot."""
+    import copy
+
+    from pipeline.video_annotation.video_io import open_video
+    results, _ = annotate.run([clip.video], tmp_path / "run", jobs=1)
+    shots = [s for s in results[0].shots if s.status == "ok" and s.events.hits]
+    assert shots
+    again = copy.deepcopy(shots)
+    annotate._players_pass(open_video(clip.video), again, tmp_path / "run" / clip.video.stem)
+    for a, b in zip(shots, again):
+        pa, pb = a.players, b.players
+        assert len(pa.frames) > 10 and np.array_equal(pa.frames, pb.frames)
+        for name in ("roots", "measured", "boxes", "times"):
+            assert np.array_equal(getattr(pa, name), getattr(pb, name), equal_nan=name != "measured"), name
+        assert sorted(a.info["hit_images"]) == sorted(b.info["hit_images"])
+        for k, img in a.info["hit_images"].items():
+            assert np.array_equal(img, b.info["hit_images"][k])

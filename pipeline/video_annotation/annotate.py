@@ -45,9 +45,11 @@ the downscaled frames at the hits for the review sheet.
           trajectory for bench/bench_events.py;
   pass 3  per main shot: ``players.PlayerFinder`` blobs with the frame's
           camera every PLAYER_EVERY frames (players move slowly; a blob
-          search costs about what a frame's decode and ball tracking do)
+          search costs about what a frame's decode and ball tracking do;
+          found in pass 2b's decode, whose images are converted already)
           and at the hits, whose frames are kept downscaled for the review
-          sheet; ``players.track_players``, then ``demonstrations``:
+          sheet (this decode stops at a shot's last hit);
+          ``players.track_players``, then ``demonstrations``:
           strokes, automatic skill, the corrections.
 A bad video (unreadable, no main shot) or shot (too short, no table, no ball
 track) gets a one-line message in the log and in summary.json; the others
@@ -171,15 +173,16 @@ def to_reference(ref: Camera, cam: Camera, u: float, v: float) -> tuple[float, f
     return float(p[0] / p[2]), float(p[1] / p[2])
 
 
-def _shot_frames(it, shot, on_frame):
-    """Frames [start, end] of a shot from the shared iterator ``it`` (frames in
-    order), each handed to on_frame first."""
+def _shot_frames(it, shot, on_frame, last=None):
+    """Frames [start, end] of a shot (through ``last`` if given) from the shared
+    iterator ``it`` (frames in order), each handed to on_frame first."""
+    last = shot.end if last is None else min(shot.end, last)
     for f in it:
         if f.index < shot.start:
             continue
         on_frame(f)
         yield f
-        if f.index >= shot.end:
+        if f.index >= last:
             return
 
 
@@ -373,18 +376,27 @@ def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed,
             sr.status, sr.message = "error", f"no table found ({reason})"
             continue
         atomic_write_bytes(sub / f"shot{sr.index}_cameras.csv", cameras_csv(sr.cameras).encode())
-    # pass 2b: the 2D ball with each frame's camera known (ball2d.gate), one decode; then 3D
+    # pass 2b: the 2D ball with each frame's camera known (ball2d.gate), one decode; then 3D.
+    # The players' blobs of every PLAYER_EVERY-th frame come from this decode too (they need
+    # only the frame and its camera: the images converted here already); pass 3 does the hits'
+    finder = PlayerFinder()
+    regular: dict[int, tuple[dict, dict]] = {}       # shot -> (frame -> blobs, frame -> time)
     it = iter(video)
     for sr in progress([s for s in work if s.status != "error"], desc=f"{path.name}: ball", unit="shot"):
         tracker = BallTracker(video.width, video.height, fps)
+        blobs, times = regular.setdefault(sr.index, ({}, {}))
 
-        def on_frame(f, tracker=tracker, sr=sr):
+        def on_frame(f, tracker=tracker, sr=sr, blobs=blobs, times=times):
             scan = feed.for_tracker(tracker, sr.index, f.index) if feed is not None else None
-            det = tracker.update(f.image, f.time, f.index, camera=sr.cameras.get(f.index), scan=scan)
+            cam = sr.cameras.get(f.index)
+            det = tracker.update(f.image, f.time, f.index, camera=cam, scan=scan)
             for k in tracker.retracted:   # points the tracker withdrew (a false start)
                 sr.detections.pop(k, None)
             for d in tracker.recovered + ([det] if det is not None else []):
                 sr.detections[d.index] = d
+            if cam is not None and (f.index - sr.start) % PLAYER_EVERY == 0:
+                blobs[f.index] = finder.blobs(f.image, cam)
+                times[f.index] = f.time
 
         for _ in _shot_frames(it, sr, on_frame):
             pass
@@ -395,7 +407,7 @@ def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed,
     # pass 3: players and the frames at the hits
     todo = [sr for sr in work if sr.status == "ok"]
     if todo:
-        _players_pass(video, todo, sub)
+        _players_pass(video, todo, sub, regular, finder)
     for sr in todo:
         _strokes(sr, res, corrections)
     for r in corrections:
@@ -449,28 +461,36 @@ def _ball_3d(sr: ShotResult, fps: float, sub: Path) -> None:
     sr.status, sr.message = "ok", ""
 
 
-def _players_pass(video, shots: list[ShotResult], sub: Path) -> None:
-    """Player blobs per frame (with its camera) and the frames at the hits."""
-    finder = PlayerFinder()
+def _players_pass(video, shots: list[ShotResult], sub: Path, regular: dict | None = None,
+                  finder: PlayerFinder | None = None) -> None:
+    """Player blobs at the hits (with the frame's camera) and the frames at the
+    hits, beside ``regular``'s (shot -> (frame -> blobs, frame -> time): every
+    PLAYER_EVERY-th frame's, from the ball pass; found here where not given).
+    The decode stops at a shot's last hit."""
+    finder = finder or PlayerFinder()
     it = iter(video)
     for sr in shots:
-        blobs, times = {}, {}
+        given = regular is not None and sr.index in regular
+        blobs, times = (dict(d) for d in regular[sr.index]) if given else ({}, {})
         hit_frames = {h.frame for h in sr.events.hits}
         sr.info["hit_images"] = {}
 
-        def on_frame(f, sr=sr, blobs=blobs, times=times, hit_frames=hit_frames):
+        def on_frame(f, sr=sr, blobs=blobs, times=times, hit_frames=hit_frames, given=given):
             cam = sr.cameras.get(f.index)
-            if cam is not None and ((f.index - sr.start) % PLAYER_EVERY == 0 or f.index in hit_frames):
-                blobs[f.index] = finder.blobs(f.image, cam)
+            if cam is not None and (f.index in hit_frames or not given and (f.index - sr.start) % PLAYER_EVERY == 0):
+                if f.index not in blobs:        # (a blob search depends on the frame and its camera only)
+                    blobs[f.index] = finder.blobs(f.image, cam)
                 times[f.index] = f.time
             if f.index in hit_frames:
                 s = TILE_WIDTH / f.image.shape[1]
                 sr.info["hit_images"][f.index] = cv2.resize(f.image, (TILE_WIDTH, round(f.image.shape[0] * s)),
                                                             interpolation=cv2.INTER_AREA)
 
-        for _ in _shot_frames(it, sr, on_frame):
-            pass
-        sr.players = track_players(blobs, sr.cameras, times)
+        if not given or hit_frames:
+            for _ in _shot_frames(it, sr, on_frame, last=max(hit_frames) if given else None):
+                pass
+        order = sorted(blobs)                   # frame order, as one pass over the shot gives them
+        sr.players = track_players({k: blobs[k] for k in order}, sr.cameras, {k: times[k] for k in order})
         rows = ["frame,t,side,x,y,z,measured,box_x0,box_y0,box_x1,box_y1"]
         p = sr.players
         for i, f in enumerate(p.frames):
