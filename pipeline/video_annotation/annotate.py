@@ -12,7 +12,7 @@ Per video (``annotate_video``), streaming: at most one decoded frame is held,
 plus small per-frame records (cameras, ball detections, player blobs) and
 the downscaled frames at the hits for the review sheet.
   pass 1  ``shots.detect_shots``: cuts and main-view shots, and in the same
-          decode (``split_and_calibrate``; not with --jobs 2) each shot's
+          decode (``split_and_calibrate``) each shot's
           per-frame cameras (``table_detect.calibrate_shot``, fed frame by
           frame) where its first DECIDE_SAMPLES table scores say main view
           and the shot's scores stay so (the same cameras as a pass of their
@@ -24,12 +24,13 @@ the downscaled frames at the hits for the review sheet.
           (``ball2d.gate``: candidates where a ball can be and as big as
           one there, tracks judged ballistic; a decode costs far less than
           tracking, see bench/bench_video_labels.py);
-          with --jobs 2 (not the default: on a busy machine the two
-          processes compete) each frame's candidate scan, which
-          needs only the frames, comes from ``ball2d.scan_worker``: a process
-          started after pass 1 that decodes and scans the shots while this
-          one calibrates their tables (the same records, so the same track;
-          memory bounded by its queue of AHEAD frames);
+          with --jobs 2 (the default where two cores are free to this
+          process, ``default_jobs``) each frame's candidate scan, which
+          needs only the frames and the shots' starts, comes from
+          ``ball2d.scan_worker``: a process started before pass 1 that
+          decodes and scans each frame as pass 1 settles it, while this one
+          finds the shots and calibrates their tables (the same records, so
+          the same track; memory bounded by its queue of AHEAD frames);
           then ``ball3d.reconstruct_ball_3d`` on the detected points (the
           tracker's bridged points are its predictions, not measurements),
           all in one reference camera, the shot's first calibrated one (the
@@ -44,9 +45,11 @@ the downscaled frames at the hits for the review sheet.
           trajectory for bench/bench_events.py;
   pass 3  per main shot: ``players.PlayerFinder`` blobs with the frame's
           camera every PLAYER_EVERY frames (players move slowly; a blob
-          search costs about what a frame's decode and ball tracking do)
+          search costs about what a frame's decode and ball tracking do;
+          found in pass 2b's decode, whose images are converted already)
           and at the hits, whose frames are kept downscaled for the review
-          sheet; ``players.track_players``, then ``demonstrations``:
+          sheet (this decode stops at a shot's last hit);
+          ``players.track_players``, then ``demonstrations``:
           strokes, automatic skill, the corrections.
 A bad video (unreadable, no main shot) or shot (too short, no table, no ball
 track) gets a one-line message in the log and in summary.json; the others
@@ -79,6 +82,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -169,39 +173,68 @@ def to_reference(ref: Camera, cam: Camera, u: float, v: float) -> tuple[float, f
     return float(p[0] / p[2]), float(p[1] / p[2])
 
 
-def _shot_frames(it, shot, on_frame):
-    """Frames [start, end] of a shot from the shared iterator ``it`` (frames in
-    order), each handed to on_frame first."""
+def _shot_frames(it, shot, on_frame, last=None):
+    """Frames [start, end] of a shot (through ``last`` if given) from the shared
+    iterator ``it`` (frames in order), each handed to on_frame first."""
+    last = shot.end if last is None else min(shot.end, last)
     for f in it:
         if f.index < shot.start:
             continue
         on_frame(f)
         yield f
-        if f.index >= shot.end:
+        if f.index >= last:
             return
 
 
 # --------------------------------------------------------------------------
 # One video.
+def default_jobs() -> int:
+    """2 (the ball scan in a worker process beside the first pass) where this
+    process may run on two cores or more, else 1."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return 2 if cores >= 2 else 1
+
+
 def annotate_video(path, out: Path, corrections: list[dict] | None = None, folder: str | None = None,
-                   manual: dict[int, ManualTable] | None = None, jobs: int = 1) -> VideoResult:
+                   manual: dict[int, ManualTable] | None = None, jobs: int | None = None) -> VideoResult:
     """One video; its shot CSVs go to ``out/<folder>`` (default: its stem, made safe).
     ``manual``: shot index -> a manual table calibration, which wins (held
     for the shot; the shot is annotated whatever the shot detector said).
-    ``jobs``: 2 or more scans the ball candidates in a worker process while
-    the tables are calibrated here (``ball2d.scan_worker``; the same result,
-    less CPU in this process, sooner only where a core is free: on a busy
-    machine the two processes compete); 1 (the default) does everything in
-    this process."""
+    ``jobs``: 2 or more scans the ball candidates in a worker process started
+    before the first pass, fed the frames as the shot splitter settles them
+    (``ball2d.scan_worker``: the same records, so the same outputs; this
+    process finds the shots and the tables meanwhile); 1 does everything in
+    this process; None: ``default_jobs()``."""
     path = Path(path)
     manual = manual or {}
+    jobs = default_jobs() if jobs is None else int(jobs)
     folder = folder or safe_name(path.stem)
     corrections = [dict(r) for r in demonstrations.rows_for(corrections or [], str(path))]   # this video's, own flags
     try:
         video = open_video(path)
+    except VideoError as exc:
+        return VideoResult(path, "error", str(exc))
+    # the ball candidates' scan needs only the frames and the shots' starts: a worker runs it beside pass 1
+    feed = None
+    if jobs >= 2:
+        try:
+            feed = ScanFeed(path, video.width, video.height)
+        except OSError as exc:          # no second process here (limits): the same work in this one
+            log.warning("%s: no ball scan worker (%s); scanning in this process", path, exc)
+    try:
+        return _annotate_video(video, path, out, corrections, folder, manual, feed)
+    finally:
+        if feed is not None:
+            feed.close()
+
+
+def _annotate_video(video, path, out, corrections, folder, manual, feed) -> VideoResult:
+    try:
         fps = float(video.fps)
-        # with --jobs 2 the tables are calibrated beside the worker's scan, after the shots are known
-        shots, early = split_and_calibrate(video, fps, calibrate=jobs < 2, skip=set(manual))
+        shots, early = split_and_calibrate(video, fps, skip=set(manual), feed=feed)
     except VideoError as exc:
         return VideoResult(path, "error", str(exc))
     except ShotError as exc:
@@ -225,23 +258,15 @@ def annotate_video(path, out: Path, corrections: list[dict] | None = None, folde
         res.message = "no usable main-view shot (" + "; ".join(f"shot {s.index}: {s.message}" for s in res.shots) + ")"
         return res
     sub = inside(out, folder)
-    # the ball candidates' scan needs only the frames: a worker runs it beside the table pass
-    feed = None
-    if jobs >= 2:
-        try:
-            feed = ScanFeed(path, [(s.index, s.start, s.end) for s in work], video.width, video.height)
-        except OSError as exc:          # no second process here (limits): the same work in this one
-            log.warning("%s: no ball scan worker (%s); scanning in this process", path, exc)
     try:
         _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed, early)
     finally:
         if feed is not None:
             res.scan_records = feed.adopted
-            feed.close()
     return res
 
 
-def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozenset()):
+def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozenset(), feed=None):
     """Pass 1: the shots (``shots.ShotSplitter``, = ``detect_shots``) and, in the
     same decode, the cameras of each shot that looks like the main view as it
     goes (``table_detect.ShotCalibrator``, = ``calibrate_shot``: the same
@@ -254,7 +279,10 @@ def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozense
     below it (a close-up's frames are not searched for a table all through).
     A shot that ends main and long enough keeps its calibration; one without
     (dropped, or ``skip``: a manual table wins) is calibrated by the second
-    pass as before. Returns (shots, {shot index: (ShotCalibration, {frame: time})})."""
+    pass as before. ``feed``: the ball scan worker's (``ball2d.scan_worker.ScanFeed``),
+    told each settled frame, each shot's start and where a shot stops looking
+    like the main view (the worker does not scan its rest: its tracker will,
+    should it end main). Returns (shots, {shot index: (ShotCalibration, {frame: time})})."""
     splitter = ShotSplitter(fps)
     early: dict[int, tuple] = {}
     shot = {"cal": None, "times": None, "held": None}     # the open shot's
@@ -278,14 +306,19 @@ def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozense
                 continue
             _, index, frame = event
             acc = splitter.current
+            k = len(splitter.shots)
             if index == acc.start:
-                shot.update(cal=None, times=None, held=[] if calibrate and len(splitter.shots) not in skip else None)
+                shot.update(cal=None, times=None, held=[] if calibrate and k not in skip else None)
+                if feed is not None:
+                    feed.start_shot(k, index)
             main = bool(acc.samples) and float(np.median([score for score, _ in acc.samples])) >= MAIN_SCORE
             if shot["held"] is not None:
                 shot["held"].append(frame)
                 if len(acc.samples) >= DECIDE_SAMPLES:
                     if main:
                         start(shot["held"])
+                    elif feed is not None:
+                        feed.stop_shot(k, index + 1)
                     shot["held"] = None
             elif shot["cal"] is not None:
                 if main:
@@ -293,10 +326,16 @@ def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozense
                     shot["cal"].add(frame)
                 else:                 # not the main view so far: the second pass calibrates it if it is
                     shot.update(cal=None, times=None)
+                    if feed is not None:
+                        feed.stop_shot(k, index)
+            if feed is not None:
+                feed.settle(index)
 
     for frame in video:
         settled(splitter.push(frame))
     settled(splitter.finish())
+    if feed is not None:
+        feed.end(splitter.shots[-1].end if splitter.shots else -1)
     return splitter.shots, early
 
 
@@ -337,18 +376,27 @@ def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed,
             sr.status, sr.message = "error", f"no table found ({reason})"
             continue
         atomic_write_bytes(sub / f"shot{sr.index}_cameras.csv", cameras_csv(sr.cameras).encode())
-    # pass 2b: the 2D ball with each frame's camera known (ball2d.gate), one decode; then 3D
+    # pass 2b: the 2D ball with each frame's camera known (ball2d.gate), one decode; then 3D.
+    # The players' blobs of every PLAYER_EVERY-th frame come from this decode too (they need
+    # only the frame and its camera: the images converted here already); pass 3 does the hits'
+    finder = PlayerFinder()
+    regular: dict[int, tuple[dict, dict]] = {}       # shot -> (frame -> blobs, frame -> time)
     it = iter(video)
     for sr in progress([s for s in work if s.status != "error"], desc=f"{path.name}: ball", unit="shot"):
         tracker = BallTracker(video.width, video.height, fps)
+        blobs, times = regular.setdefault(sr.index, ({}, {}))
 
-        def on_frame(f, tracker=tracker, sr=sr):
+        def on_frame(f, tracker=tracker, sr=sr, blobs=blobs, times=times):
             scan = feed.for_tracker(tracker, sr.index, f.index) if feed is not None else None
-            det = tracker.update(f.image, f.time, f.index, camera=sr.cameras.get(f.index), scan=scan)
+            cam = sr.cameras.get(f.index)
+            det = tracker.update(f.image, f.time, f.index, camera=cam, scan=scan)
             for k in tracker.retracted:   # points the tracker withdrew (a false start)
                 sr.detections.pop(k, None)
             for d in tracker.recovered + ([det] if det is not None else []):
                 sr.detections[d.index] = d
+            if cam is not None and (f.index - sr.start) % PLAYER_EVERY == 0:
+                blobs[f.index] = finder.blobs(f.image, cam)
+                times[f.index] = f.time
 
         for _ in _shot_frames(it, sr, on_frame):
             pass
@@ -359,7 +407,7 @@ def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed,
     # pass 3: players and the frames at the hits
     todo = [sr for sr in work if sr.status == "ok"]
     if todo:
-        _players_pass(video, todo, sub)
+        _players_pass(video, todo, sub, regular, finder)
     for sr in todo:
         _strokes(sr, res, corrections)
     for r in corrections:
@@ -413,28 +461,36 @@ def _ball_3d(sr: ShotResult, fps: float, sub: Path) -> None:
     sr.status, sr.message = "ok", ""
 
 
-def _players_pass(video, shots: list[ShotResult], sub: Path) -> None:
-    """Player blobs per frame (with its camera) and the frames at the hits."""
-    finder = PlayerFinder()
+def _players_pass(video, shots: list[ShotResult], sub: Path, regular: dict | None = None,
+                  finder: PlayerFinder | None = None) -> None:
+    """Player blobs at the hits (with the frame's camera) and the frames at the
+    hits, beside ``regular``'s (shot -> (frame -> blobs, frame -> time): every
+    PLAYER_EVERY-th frame's, from the ball pass; found here where not given).
+    The decode stops at a shot's last hit."""
+    finder = finder or PlayerFinder()
     it = iter(video)
     for sr in shots:
-        blobs, times = {}, {}
+        given = regular is not None and sr.index in regular
+        blobs, times = (dict(d) for d in regular[sr.index]) if given else ({}, {})
         hit_frames = {h.frame for h in sr.events.hits}
         sr.info["hit_images"] = {}
 
-        def on_frame(f, sr=sr, blobs=blobs, times=times, hit_frames=hit_frames):
+        def on_frame(f, sr=sr, blobs=blobs, times=times, hit_frames=hit_frames, given=given):
             cam = sr.cameras.get(f.index)
-            if cam is not None and ((f.index - sr.start) % PLAYER_EVERY == 0 or f.index in hit_frames):
-                blobs[f.index] = finder.blobs(f.image, cam)
+            if cam is not None and (f.index in hit_frames or not given and (f.index - sr.start) % PLAYER_EVERY == 0):
+                if f.index not in blobs:        # (a blob search depends on the frame and its camera only)
+                    blobs[f.index] = finder.blobs(f.image, cam)
                 times[f.index] = f.time
             if f.index in hit_frames:
                 s = TILE_WIDTH / f.image.shape[1]
                 sr.info["hit_images"][f.index] = cv2.resize(f.image, (TILE_WIDTH, round(f.image.shape[0] * s)),
                                                             interpolation=cv2.INTER_AREA)
 
-        for _ in _shot_frames(it, sr, on_frame):
-            pass
-        sr.players = track_players(blobs, sr.cameras, times)
+        if not given or hit_frames:
+            for _ in _shot_frames(it, sr, on_frame, last=max(hit_frames) if given else None):
+                pass
+        order = sorted(blobs)                   # frame order, as one pass over the shot gives them
+        sr.players = track_players({k: blobs[k] for k in order}, sr.cameras, {k: times[k] for k in order})
         rows = ["frame,t,side,x,y,z,measured,box_x0,box_y0,box_x1,box_y1"]
         p = sr.players
         for i, f in enumerate(p.frames):
@@ -637,10 +693,10 @@ def _truth_for(path: Path):
 
 # --------------------------------------------------------------------------
 def run(videos: list[Path], out: Path, corrections_path: Path | None = None,
-        tables_dir: Path | None = None, jobs: int = 1) -> tuple[list[VideoResult], dict]:
+        tables_dir: Path | None = None, jobs: int | None = None) -> tuple[list[VideoResult], dict]:
     """Annotate every video; write the artifact, review and summary. Returns
     (results, summary). tables_dir: manual table calibrations (manual_table);
-    jobs: processes per video (annotate_video)."""
+    jobs: processes per video (annotate_video; None: default_jobs())."""
     corrections = demonstrations.load_corrections(corrections_path) if corrections_path else []
     manual = load_manual_tables(tables_dir) if tables_dir else {}
     out.mkdir(parents=True, exist_ok=True)
@@ -719,9 +775,10 @@ def main(argv=None) -> int:
                     help="folder of manual table calibrations, one per shot: <video stem>.shot<k>.camera.json "
                          "(a camera file) or <video stem>.shot<k>.corners.json (clicked keypoints); they win")
     ap.add_argument("--seed", type=int, default=0, help="seed of the built-in sample clip")
-    ap.add_argument("--jobs", type=int, default=1, choices=(1, 2),
+    ap.add_argument("--jobs", type=int, default=None, choices=(1, 2),
                     help="processes per video: 2 scans the ball candidates in a second process beside the "
-                         "table pass (the same result; sooner only where a core is free); 1 (default): one")
+                         "shots' and tables' pass (the same result); 1: one; default: 2 where two cores or "
+                         "more are available, else 1")
     ap.add_argument("-v", "--verbose", action="count", default=0)
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
