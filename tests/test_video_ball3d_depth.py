@@ -63,3 +63,19 @@ def test_near_views_unchanged_without_a_low_winner(name, monkeypatch):
     traj = reconstruct_ball_3d(cams[name], t, cams[name].project(p))
     assert np.linalg.norm(traj.pos - p, axis=1).mean() < 0.02
     assert not calls
+
+
+def test_depth_starts_without_the_batched_solve(monkeypatch):
+    """Where the batched normal equations are singular somewhere, every system
+    is solved by least squares instead: the same starts where both work."""
+    t, p = shot(DEEP, 0.42)
+    args = (BACK, t - t[0], rays(BACK, BACK.project(p)), 1 / FPS)
+    batched = multistart.depth_starts(*args)
+
+    def singular(*a, **k):
+        raise np.linalg.LinAlgError("Singular matrix")
+    monkeypatch.setattr(multistart.np.linalg, "solve", singular)
+    one_by_one = multistart.depth_starts(*args)
+    assert len(one_by_one) == len(batched) > 100
+    for (t1, s1, _), (t2, s2, _) in zip(batched, one_by_one):
+        assert t1 == t2 and np.allclose(s1, s2, atol=1e-6)

@@ -154,7 +154,10 @@ def depth_starts(camera, tau, xn, frame, params: BallParams = BallParams()):
         F += 0.5 * np.where(BEF, a_in[:, None], a_out[:, None]) * (S ** 2)[..., None]
         rhs = np.concatenate([t[0] - xn[:, 0] * t[2] - np.einsum("mi,nmi->nm", ax, F),
                               t[1] - xn[:, 1] * t[2] - np.einsum("mi,nmi->nm", ay, F)], 1)
-        th = np.linalg.solve(AtA, np.einsum("nri,nr->ni", A, rhs)[..., None])[..., 0]
+        try:
+            th = np.linalg.solve(AtA, np.einsum("nri,nr->ni", A, rhs)[..., None])[..., 0]
+        except np.linalg.LinAlgError:     # a degenerate system somewhere (rays in a line): one by one
+            th = np.stack([np.linalg.lstsq(A[n], rhs[n], rcond=None)[0] for n in range(len(A))])
         v_in = th[:, 1:4]
         a_in = acceleration(v_in, np.zeros_like(v_in), params)
         a_out = acceleration(D * v_in, np.zeros_like(v_in), params)
