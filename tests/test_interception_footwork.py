@@ -113,8 +113,11 @@ def test_footwork_meets_a_ball_across_the_body_that_the_planted_player_missed(mo
     pos, vel, spin = launch.LaunchDistribution().sample(rng, 64, env.ball.params)
     aims = np.stack([rng.uniform(0.35, 1.05, 64), rng.uniform(-0.5, 0.5, 64)], 1)
     ball, aim = (pos[50:51], vel[50:51], spin[50:51]), aims[50:51]
-    planted = _stroke(env, ball, aim, dataclasses.replace(StrokeTiming(), turn_limit=0.0))
-    turned = _stroke(env, ball, aim, StrokeTiming())
+    # and the unlimited take-back it was found with (with the take-back at its speed, the
+    # planted player meets it too: docs/results, "Ninth session")
+    found = dataclasses.replace(StrokeTiming(), takeback_speed=float("inf"))
+    planted = _stroke(env, ball, aim, dataclasses.replace(found, turn_limit=0.0))
+    turned = _stroke(env, ball, aim, found)
     assert not planted[0] and planted[3] == 0.0
     assert turned[0] and turned[3] == pytest.approx(StrokeTiming().turn_limit)
     # the turn lifts no foot off the floor (the planted player's swing lifts one 5 cm here)

@@ -7,15 +7,20 @@ import torch
 from data_schemas.skills import SKILLS
 from training.skills import eval as skills_eval
 from training.skills.interception import planner
-from training.skills.interception.controller import InterceptionController
+from training.skills.interception.controller import InterceptionController, StrokeTiming
 from world import launch
 from world.referee import AGENT, BOUNCED, OPP, REASONS
+
+
+FOUND_TIMING = StrokeTiming(takeback_speed=float("inf"))
 
 
 def _return(env, ball, aim, skill="forehand_drive"):
     """One ball, full physics, until the return's bounce or the referee's decision:
     (hit, legally returned, the referee's reason when the point was lost)."""
-    ctrl = InterceptionController(ready_place=(0.0, 0.0)).bind(env)    # the world's start, where it was found
+    # the world's start and the unlimited take-back, where it was found (with the take-back at
+    # its speed, docs/results "Ninth session", the 0.15 m margin returns this ball too)
+    ctrl = InterceptionController(ready_place=(0.0, 0.0), timing=FOUND_TIMING).bind(env)
     env.reset(None, ball_state=ball)
     ctrl.reset([0])
     env.set_targets(0, aim)

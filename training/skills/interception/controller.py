@@ -38,6 +38,9 @@ from world.referee import AGENT, BOUNCED
 @dataclasses.dataclass(frozen=True)
 class StrokeTiming:
     takeback: float = 0.2       # s the paddle takes to go back before the forward swing
+    # m/s: the take-back's mean speed at most (inf: none; faster take-backs left the arm far
+    # behind the path, docs/results/2026-12-24-players.md, "Ninth session")
+    takeback_speed: float = 1.5
     windup: float = 0.55        # s of forward swing before the contact (longer: a gentler swing the PD arm follows)
     backswing: float = 0.5      # its length per (windup x blade speed); >= 1/3 keeps the cubic going forwards
     follow: float = 0.15        # s after it
@@ -186,6 +189,7 @@ class InterceptionController:
         self.contact_joints = np.tile(self.ready, (n, 1))   # the posture planned for the contact
         self.takeback = np.zeros(n)                # s the take-back of the current stroke lasts
         self.windup = np.full(n, self.timing.windup)   # s its forward swing lasts
+        self.back_share = np.ones(n)               # how far towards the backswing point the take-back goes
         self.since_contact = np.full(n, np.inf)
         self.last_ball_vx = np.zeros(n)
         self.style_skill = np.full(n, -1)           # the skill whose style the current stroke plays
@@ -205,6 +209,7 @@ class InterceptionController:
         self.met[ids] = False
         self.since_contact[ids] = np.inf
         self.joints[ids] = self.ready
+        self.contact_joints[ids] = self.ready   # the contact IK starts from it: nothing of the last episode
         self.style_skill[ids] = -1
         self.turn[ids] = 0.0
         self.turn_target[ids] = 0.0
@@ -272,7 +277,8 @@ class InterceptionController:
                 # the take-back fits in the time before the forward swing (none when the plan comes late)
                 # a ball that comes late gets a shorter forward swing and no take-back
                 self.windup[first] = np.clip(self.plan_time[first], MIN_WINDUP, self.timing.windup)
-                self.takeback[first] = np.clip(self.plan_time[first] - self.windup[first], 0.0, self.timing.takeback)
+                for i in first:
+                    self._fit_takeback(i, root_pos[i], root_mat[i])
         # the ball was met or has gone past: follow through, then recover
         passed = self.have_plan & (self.clock > self.plan_time + self.timing.follow)
         hit_now = self.have_plan & ~self.met & passed
@@ -463,16 +469,37 @@ class InterceptionController:
         length = float(np.clip(self.timing.backswing * self.windup[i] * speed, *BACKSWING_RANGE))
         return min(self.windup[i], 3.0 * length / max(speed, 1e-6)), length
 
-    def _goal(self, i: int, root_pos, root_mat, ahead: float):
-        """The path's paddle point and face (pelvis frame) ``ahead`` s from now."""
-        timing = self.timing
-        t = self.clock[i] + ahead
+    def _backswing(self, i: int, root_pos, root_mat):
+        """(contact, blade velocity, face normal, backswing point) in the pelvis frame, and
+        the forward swing's duration."""
         contact = self._to_pelvis(self.point[i], root_pos, root_mat)
         velocity = root_mat.T @ self.velocity[i]
         normal = root_mat.T @ self.normal[i] * self.face[i]
         windup, reach_back = self._swing(i)
-        swing_start = self.plan_time[i] - windup
         back = contact - velocity / max(np.linalg.norm(velocity), 1e-6) * reach_back
+        back = self.start_point[i] + self.back_share[i] * (back - self.start_point[i])
+        return contact, velocity, normal, back, windup
+
+    def _fit_takeback(self, i: int, root_pos, root_mat) -> None:
+        """A new plan's take-back: it fits in the time before the forward swing, at most
+        ``takeback`` s or, longer, what its length takes at ``takeback_speed``; where the time
+        is too short for that, it stops short of the backswing point at that speed (a path
+        that jumped there left the arm up to a metre behind it, and its catch-up met the ball
+        at twice the planned blade speed: docs/results, "Ninth session")."""
+        timing = self.timing
+        self.back_share[i] = 1.0
+        length = float(np.linalg.norm(self._backswing(i, root_pos, root_mat)[3] - self.start_point[i]))
+        longest = max(timing.takeback, length / timing.takeback_speed)
+        self.takeback[i] = np.clip(self.plan_time[i] - self.windup[i], 0.0, longest)
+        if np.isfinite(timing.takeback_speed):
+            self.back_share[i] = min(1.0, self.takeback[i] * timing.takeback_speed / max(length, 1e-6))
+
+    def _goal(self, i: int, root_pos, root_mat, ahead: float):
+        """The path's paddle point and face (pelvis frame) ``ahead`` s from now."""
+        timing = self.timing
+        t = self.clock[i] + ahead
+        contact, velocity, normal, back, windup = self._backswing(i, root_pos, root_mat)
+        swing_start = self.plan_time[i] - windup
         if t < swing_start:
             # wait, then take the paddle back (over the time there is, at most timing.takeback),
             # the face turning towards the stroke's
