@@ -29,6 +29,10 @@ misses    per skill and source, the balls not hit, each in one kind (miss_kinds)
           residual over 3 cm) left or right of the pelvis, or in reach and the swing
           missed; the hit balls not returned, by the referee's reason; and how many of
           the launches are faults of the launch itself (first bounce not on the agent's half).
+blade     for a planning controller, per hit the paddle's speed along the planned face normal
+          over the control step of the hit (the site's mean velocity) over the planned blade
+          speed: median, 10-90 %, the share within 20 % of the plan, the hits over 1.4 and
+          under 0.6 times it (a fast blade sends the ball long, a slow one into the net).
 
 Printed: one table, every rate with its 95 % Wilson interval (Avg Hits: 95 % normal),
 the issue's targets beside it (hits >= 90 %, returns >= 75 %, landing error median
@@ -137,6 +141,9 @@ def single_balls(ctrl, skill: str, launches: "skills_eval.Launches", hc: "skills
     reason = np.full(n, -1)                    # the referee's reason when the point was lost (REASONS)
     planned = np.zeros(n, bool)                # a contact was planned at some time
     frozen, residual = np.full((n, 3), np.nan), np.full(n, np.nan)   # the plan read FREEZE_LOOK s before it
+    # the blade's speed along the planned face normal over the control step of the first hit,
+    # and the planned one (planning controllers)
+    blade, blade_plan = np.full(n, np.nan), np.full(n, np.nan)
     if targets is None:
         targets = np.stack([rng.uniform(*hc.target_x, n), rng.uniform(*hc.target_y, n)], -1)
     max_steps = int(math.ceil(hc.ball_time / env.control_dt)) + 2
@@ -167,9 +174,17 @@ def single_balls(ctrl, skill: str, launches: "skills_eval.Launches", hc: "skills
                         frozen[ids[w]] = contact = rot.T @ (ctrl.point[w] - root)
                         posture = ctrl.contact_posture(w, root, rot)
                         residual[ids[w]] = np.linalg.norm(ctrl.ik.paddle_pose(posture)[0] - contact)
+            if planning:
+                normal, planned_v = ctrl.normal.copy(), ctrl.velocity.copy()
+                before = env.state()[0]["paddle"].copy()
             res = env.step(ctrl.act(obs, cmd, target))
             ev = res.events
             h = active & (ev["paddle"].numpy() == AGENT)
+            if planning:
+                first = h & ~hit[pad]
+                moved = (env.state()[0]["paddle"] - before) / env.control_dt
+                blade[ids[first[:k]]] = np.einsum("ij,ij->i", moved, normal)[:k][first[:k]]
+                blade_plan[ids[first[:k]]] = np.einsum("ij,ij->i", planned_v, normal)[:k][first[:k]]
             hit[ids[h[:k]]] = True
             height = env.state()[0]["pos"][:, 0, 2] - scene.FLOOR_Z
             down = active & (height < hc.fall_height)
@@ -197,6 +212,7 @@ def single_balls(ctrl, skill: str, launches: "skills_eval.Launches", hc: "skills
             "miss_contacts_m": {kind: np.round(frozen[mask], 2).tolist() for kind, mask in kinds.items()
                                 if "reach" in kind and mask.any()},
             "hit_not_returned": dict(sorted(endings.items())),
+            "blade_speed_ratio": _ratio_summary(blade / blade_plan) if planning else None,
             "launch_faults": int(alone["fault"].sum()), "bounce_twice_alone": int(alone["bounces_twice"].sum()),
             "without_short_balls": {"balls": int((~alone["bounces_twice"]).sum()),
                                     "paddle_hits": int((hit & ~alone["bounces_twice"]).sum()),
@@ -205,6 +221,22 @@ def single_balls(ctrl, skill: str, launches: "skills_eval.Launches", hc: "skills
                          "short": alone["bounces_twice"].tolist(),
                          "reach_residual_m": [None if np.isnan(r) else round(float(r), 3) for r in residual],
                          "miss": [next((kind for kind, mask in kinds.items() if mask[i]), "") for i in range(n)]}}
+
+
+BLADE_BAND = 0.2     # the share of hits whose blade speed is within 20 % of the plan
+
+
+def _ratio_summary(ratio: np.ndarray) -> dict | None:
+    """The hits' blade speed at contact over the planned one (along the planned face normal;
+    the paddle site's mean velocity over the control step of the hit): median, 10-90 %,
+    the share within BLADE_BAND of the plan, and over 1.4 times it."""
+    ratio = ratio[np.isfinite(ratio)]
+    if ratio.size == 0:
+        return None
+    return {"hits": int(ratio.size), "median": float(np.median(ratio)),
+            "p10_p90": [float(v) for v in np.percentile(ratio, [10, 90])],
+            "within_band": float(np.mean(np.abs(ratio - 1) <= BLADE_BAND)), "over_1_4": int((ratio > 1.4).sum()),
+            "under_0_6": int((ratio < 0.6).sum())}
 
 
 def rate(k: int, n: int) -> dict:
@@ -306,7 +338,10 @@ def misses_text(result: dict) -> str:
                          + f" | launches: {c['launch_faults']} faults, {c['bounce_twice_alone']} bounce twice "
                            "on the table with nobody playing"
                          + (f" | without those: hits {w['paddle_hits']}/{w['balls']}, returns {w['legal_returns']}/"
-                            f"{w['balls']}" if (w := c.get("without_short_balls")) else ""))
+                            f"{w['balls']}" if (w := c.get("without_short_balls")) else "")
+                         + (f" | blade speed at contact / plan: median {b['median']:.2f}, 10-90 % "
+                            f"{b['p10_p90'][0]:.2f}-{b['p10_p90'][1]:.2f}, within 20 % {100 * b['within_band']:.0f} %, "
+                            f"over 1.4x {b['over_1_4']}, under 0.6x {b['under_0_6']}" if (b := c.get("blade_speed_ratio")) else ""))
     return "\n".join(lines)
 
 
