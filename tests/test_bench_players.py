@@ -193,6 +193,17 @@ def test_miss_kinds_put_every_missed_ball_in_one_kind():
         "fell": 1, "bounces twice on the table": 1, "missed (no plan to read)": 4}
 
 
+def test_blade_speed_ratio_summary():
+    """The hits' blade speed over the planned one: balls not hit (NaN) left out, the share
+    within 20 % of the plan, the fast and slow outliers counted."""
+    got = bench_players._ratio_summary(np.array([1.0, 1.1, 0.5, 1.5, np.nan, 0.9]))
+    assert got["hits"] == 5 and got["median"] == pytest.approx(1.0)
+    assert got["within_band"] == pytest.approx(3 / 5)
+    assert (got["over_1_4"], got["under_0_6"]) == (1, 1)
+    assert got["p10_p90"][0] == pytest.approx(np.percentile([1.0, 1.1, 0.5, 1.5, 0.9], 10))
+    assert bench_players._ratio_summary(np.array([np.nan])) is None
+
+
 def test_ball_alone_finds_short_balls_and_faults():
     params = ball.BallParams()
     fixed = dict(start_x=(1.5, 1.5), start_y=(0.0, 0.0), start_z=(0.2, 0.2), land_y=(0.0, 0.3), sidespin=(0, 0))
