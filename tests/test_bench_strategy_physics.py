@@ -49,9 +49,19 @@ def test_cooperation_keys():
                     "self_N": ("cooperation_vs_video_iter5", "cooperation_vs_video_iter5")}
 
 
-def test_stroke_logs_only_for_cooperation_and_npz(tmp_path, capsys):
-    for argv in (["--strokes", str(tmp_path / "s.npz")], ["--mode", "cooperation", "--strokes", str(tmp_path / "s.txt")]):
+def test_stroke_logs_need_an_npz_name_in_either_mode(tmp_path, capsys):
+    for argv in (["--strokes", str(tmp_path / "s.txt")], ["--mode", "cooperation", "--strokes", str(tmp_path / "s.txt")]):
         assert bench.run_main(bench.main, [str(tmp_path), *argv]) == 2
         err = capsys.readouterr().err.strip()
-        assert "--strokes" in err and "only with --mode cooperation" in err and len(err.splitlines()) == 1
+        assert "--strokes" in err and "ending in .npz" in err and len(err.splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
+
+
+def test_competition_stroke_logs_need_the_runs_stroke_model(tmp_path, capsys):
+    cfg = yaml.safe_load(open(ROOT / "configs/strategy_tiny.yaml"))
+    (tmp_path / "run.json").write_text(json.dumps({"config": cfg, "stroke_model": "s.json",
+                                                   "checkpoints": {"competition_vs_random_iter0": "c.json"}}))
+    assert bench.run_main(bench.main, [str(tmp_path), "--rows", "iteration_0", "--strokes",
+                                       str(tmp_path / "s.npz")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "s.json" in err and len(err.splitlines()) == 1
