@@ -89,3 +89,23 @@ def test_train_fits_on_a_saved_table_without_rolling_out(tmp_path, capsys):
                        str(path), "--players", "ours", "-q"])
     assert code == 2 and "rollouts of players 'interception'" in capsys.readouterr().err
     assert not (tmp_path / "run2").exists()
+
+
+def test_merge_cli_keeps_rows_in_order_and_records_its_inputs(tmp_path, capsys):
+    from core.cli import run_main
+
+    a = rollout_table.save(tmp_path / "a.npz", _table(40, 0), META)
+    b = rollout_table.save(tmp_path / "b.npz", _table(25, 1), {**META, "row": "iteration_5", "strokes_of": "ours"})
+    out = tmp_path / "ab.npz"
+    assert run_main(rollout_table.main, ["--out", str(out), str(a), str(b)]) == 0
+    got, meta = rollout_table.load(out)
+    assert meta["strokes"] == 65 and [m["strokes"] for m in meta["merged_from"]] == [40, 25]
+    assert meta["merged_from"][1]["row"] == "iteration_5" and len(meta["merged_from"][0]["sha256"]) == 64
+    np.testing.assert_array_equal(got["target"][40:], _table(25, 1)["target"])
+    other = rollout_table.save(tmp_path / "c.npz", _table(10, 2), {**META, "players": "ours"})
+    for argv, message in (([str(a), str(other)], "different players"), ([str(out)], "is one of the inputs"),
+                          ([str(tmp_path / "absent.npz")], "no such rollout table")):
+        assert run_main(rollout_table.main, ["--out", str(out), *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1
+    assert rollout_table.load(out)[1]["strokes"] == 65       # a refused merge leaves the old file

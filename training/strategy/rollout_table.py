@@ -2,6 +2,7 @@
 
     save(path, table, meta)   -> writes an .npz (atomic): the ROLLOUT_COLUMNS arrays and a JSON meta
     load(path)                -> (table, meta), checked; ValueError naming the file and the problem
+    python -m training.strategy.rollout_table --out ALL.npz A.npz B.npz ...   (the rows of A, B, ... in order)
 
 A physics stroke model needs hundreds of rollouts of the players (about a second of
 wall time each on 2 cores); training.strategy.train writes them beside the model
@@ -112,3 +113,51 @@ def load(path, registry: SkillRegistry = SKILL_REGISTRY) -> tuple[dict, dict]:
         arrays["source"], arrays["next_returned"] = source.astype(int), nxt.astype(int)
     arrays = {k: v for k, v in with_v2_columns(arrays).items() if k in COLUMNS}
     return arrays, meta
+
+
+def merge_files(paths, out) -> dict:
+    """Write ``out``: the rows of the tables at ``paths``, in order, all of the same players; its
+    meta records each input's path, sha256, stroke count, producer and seed. Returns that meta."""
+    from data_schemas.base import sha256_file
+
+    loaded = [load(p) for p in paths]
+    players = {m.get("players") for _, m in loaded}
+    if len(players) != 1:
+        raise ValueError(f"rollout tables of different players ({', '.join(sorted(map(str, players)))}): "
+                         f"one stroke model is of one set of players")
+    table = concatenate([t for t, _ in loaded])
+    meta = {"players": players.pop(), "skills_folder": loaded[0][1].get("skills_folder"),
+            "skills": loaded[0][1]["skills"], "seed": None, "produced_by": "training.strategy.rollout_table (merge)",
+            "merged_from": [{"path": str(p), "sha256": sha256_file(p), "strokes": int(m["strokes"]),
+                             "produced_by": m.get("produced_by"), "seed": m.get("seed"), "row": m.get("row"),
+                             "strokes_of": m.get("strokes_of")} for p, (_, m) in zip(paths, loaded)]}
+    save(out, table, meta)
+    return {"strokes": int(len(table["skill"])), **meta}
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    from core.cli import InputError
+
+    ap = argparse.ArgumentParser(prog="python -m training.strategy.rollout_table",
+                                 description="Merge rollout tables of the same players into one (rows in order).")
+    ap.add_argument("--out", required=True, type=Path, help="the merged table (.npz)")
+    ap.add_argument("tables", nargs="+", type=Path)
+    args = ap.parse_args(argv)
+    if args.out.suffix != ".npz":
+        raise InputError(f"--out {args.out}: must end in .npz")
+    if args.out.resolve() in {p.resolve() for p in args.tables}:
+        raise InputError(f"--out {args.out}: is one of the inputs")
+    try:
+        meta = merge_files(args.tables, args.out)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    print(f"wrote {args.out}: {meta['strokes']} strokes from {len(args.tables)} tables")
+    return 0
+
+
+if __name__ == "__main__":
+    from core.cli import run_main
+
+    raise SystemExit(run_main(main))
