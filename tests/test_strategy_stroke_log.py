@@ -108,3 +108,34 @@ def test_a_physics_competition_is_logged_stroke_by_stroke():
     assert set(np.unique(log["point"])) <= {0, 1}
     for p in np.unique(log["point"]):
         assert len(set(log["winner"][log["point"] == p])) == 1
+
+
+def _bench():
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("bench_stroke_log", root / "bench/bench_stroke_log.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_log_bench_pools_files_and_compares_per_player(tmp_path, capsys):
+    bench = _bench()
+    log = stroke_log.build(_result(), _model())
+    a = stroke_log.save(tmp_path / "a_log.npz", log, {})
+    b = stroke_log.save(tmp_path / "b_log.npz", log, {})
+    pooled = bench.pooled([a, b])
+    assert len(pooled["point"]) == 10 and sorted(set(pooled["point"].tolist())) == [0, 1, 2, 3, 4, 5]
+    assert bench.run_main(bench.main, [str(a), str(b)]) == 0
+    out = capsys.readouterr().out
+    # two files of 3 points: we won 2 of the 4 decided; ours: 4 strokes, half landed
+    assert "6 points" in out and "we won 2/4 = 0.500" in out
+    p = np.mean(log["predicted"][[1, 3]])
+    assert f"| all | 4 | 0.500 [0.010, 0.990] | {p:.3f} | {100 * (p - 0.5):+.1f} |" in out
+    for argv, message in (([str(a), "--run", str(tmp_path)], "--run and --checkpoint go together"),
+                          ([str(tmp_path / "absent.npz")], "no such stroke log")):
+        assert bench.run_main(bench.main, argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1
