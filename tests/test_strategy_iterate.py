@@ -82,6 +82,7 @@ def test_config_refuses_bad_recency_and_explore():
     from training.strategy import config as strategy_config
 
     tiny = Path(__file__).resolve().parents[1] / "configs/strategy_tiny.yaml"
-    for key, value, msg in (("iterate.recency", 0.5, "recency"), ("iterate.explore", 1.0, "explore")):
+    for key, value, msg in (("iterate.recency", 0.5, "recency"), ("iterate.explore", 1.0, "explore"),
+                            ("stroke_model.pessimism", -0.5, "pessimism")):
         with pytest.raises(Exception, match=msg):
             strategy_config.load(tiny, {key: value})

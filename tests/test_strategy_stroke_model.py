@@ -139,3 +139,58 @@ def test_fit_quality_on_held_out_rollouts_of_the_prior():
     wrong = stroke_model.StrokeModel.fit(fit_part)
     wrong.w_success[:, 0] = -40.0
     assert stroke_model.fit_quality(wrong, held)["all"]["gap_points"] < -40
+
+
+def test_the_logit_sd_is_large_where_the_rollouts_held_few_strokes_and_lcb_lowers_only_the_agents():
+    rng = np.random.default_rng(3)
+    true = _known()
+    n = 6000
+    target = np.stack([rng.uniform(0.1, 1.25, n), rng.uniform(-0.6, 0.6, n)], 1)
+    table = _table(true, rng, n, target)
+    # skill 1 keeps 60 rows of its ~1200: its weights are far less certain
+    keep = (table["skill"] != 1) | (np.cumsum(table["skill"] == 1) <= 60)
+    fit = stroke_model.StrokeModel.fit({k: v[keep] for k, v in table.items()})
+    pos, vel, spin = _incoming(rng, 2000)
+    tgt = target[:2000]
+    sd = {k: fit.success_logit_sd(pos, vel, spin, np.full(2000, k), tgt) for k in (0, 1)}
+    assert np.median(sd[1]) > 3 * np.median(sd[0]) and np.median(sd[0]) < 0.3
+    p0 = fit.success_prob(pos, vel, spin, np.full(2000, 1), tgt)
+    p1 = fit.success_prob(pos, vel, spin, np.full(2000, 1), tgt, lcb=1.0)
+    assert np.all(p1 <= p0) and (p0 - p1).mean() > 0.05
+    np.testing.assert_allclose(fit.success_prob(pos, vel, spin, np.full(2000, 1), tgt, lcb=0.0), p0)
+    # the match's pessimism lowers the agent's strokes only
+    strat = opponents.RandomOpponent()
+    plain = match.Match(fit).play((strat, strat), 1500, np.random.default_rng(4))
+    pess = match.Match(fit, pessimism=3.0).play((strat, strat), 1500, np.random.default_rng(4))
+
+    def landed(res, player):
+        m = res.records["player"] == player
+        return np.mean(res.records["outcome"][m] == stroke_model.SUCCESS)
+
+    assert landed(pess, 0) < landed(plain, 0) - 0.05
+    first = lambda res: (res.records["stroke"] == 0) & (res.records["player"] == 1)   # noqa: E731
+    assert abs(np.mean(pess.records["outcome"][first(pess)] == 0) - np.mean(plain.records["outcome"][first(plain)] == 0)) < 0.02
+    with pytest.raises(ValueError, match="pessimism"):
+        match.Match(fit, pessimism=-1)
+
+
+def test_the_covariance_is_saved_and_a_model_without_it_still_loads(tmp_path):
+    import json
+
+    rng = np.random.default_rng(1)
+    n = 3000
+    fit = stroke_model.StrokeModel.fit(_table(_known(), rng, n, np.stack([rng.uniform(0.1, 1.2, n),
+                                                                           rng.uniform(-0.6, 0.6, n)], 1)))
+    fit.save(tmp_path / "sm.json")
+    back = stroke_model.StrokeModel.load(tmp_path / "sm.json")
+    np.testing.assert_allclose(back.w_cov, fit.w_cov)
+    d = json.loads((tmp_path / "sm.json").read_text())
+    del d["w_cov"]
+    (tmp_path / "old.json").write_text(json.dumps(d))
+    old = stroke_model.StrokeModel.load(tmp_path / "old.json")
+    assert old.w_cov is None
+    pos, vel, spin = _incoming(rng, 5)
+    np.testing.assert_allclose(old.success_prob(pos, vel, spin, np.zeros(5, int), np.full((5, 2), 0.6)),
+                               fit.success_prob(pos, vel, spin, np.zeros(5, int), np.full((5, 2), 0.6)))
+    with pytest.raises(ValueError, match="refit"):
+        old.success_prob(pos, vel, spin, np.zeros(5, int), np.full((5, 2), 0.6), lcb=1.0)

@@ -240,6 +240,12 @@ def fit_logistic(X, y, ridge=1e-3, iters=30):
     return w
 
 
+def logistic_cov(X, w, ridge=1e-3):
+    """The weights' covariance at the fit (Laplace: the inverse Hessian of the penalised log-likelihood)."""
+    p = _sigmoid(X @ w)
+    return np.linalg.inv((X * (p * (1 - p))[:, None]).T @ X + ridge * np.eye(X.shape[1]))
+
+
 @dataclasses.dataclass
 class StrokeModel:
     w_success: np.ndarray      # (K, F)
@@ -252,21 +258,35 @@ class StrokeModel:
     source: str = "prior"      # where the rollout table came from: "prior" or "physics"
     borrowed: tuple = ()       # skills whose landing/speed/spin came from a fallback model (too few successes)
     registry: SkillRegistry = SKILL_REGISTRY   # the skills indexed by the K rows
+    w_cov: np.ndarray | None = None   # (K, F, F): the success weights' covariance (None: a model saved without it)
 
     def __post_init__(self):
         if len(self.w_success) != len(self.registry):
             raise ValueError(f"stroke model: {len(self.w_success)} skill rows, the registry has {len(self.registry)} "
                              f"({', '.join(self.registry.names)})")
 
-    def success_prob(self, pos, vel, spin, skill, target):
+    def success_logit_sd(self, pos, vel, spin, skill, target):
+        """The success logit's standard deviation per stroke (Laplace, from ``w_cov``): large
+        where the rollouts held few strokes like it."""
+        if self.w_cov is None:
+            raise ValueError("stroke model: no weight covariance (fitted before it was kept): refit it")
         f = features(pos, vel, spin, target)
-        return _sigmoid(np.einsum("nf,nf->n", f, self.w_success[skill]))
+        return np.sqrt(np.maximum(np.einsum("nf,nfg,ng->n", f, self.w_cov[skill], f), 0.0))
 
-    def sample(self, pos, vel, spin, skill, target, rng):
+    def success_prob(self, pos, vel, spin, skill, target, lcb=0.0):
+        """Success probability; ``lcb`` (scalar or per stroke, >= 0): that many standard
+        deviations of the logit below its fit (a pessimistic model where samples are few)."""
+        f = features(pos, vel, spin, target)
+        logit = np.einsum("nf,nf->n", f, self.w_success[skill])
+        if np.any(np.asarray(lcb) > 0):
+            logit = logit - np.asarray(lcb) * self.success_logit_sd(pos, vel, spin, skill, target)
+        return _sigmoid(logit)
+
+    def sample(self, pos, vel, spin, skill, target, rng, lcb=0.0):
         """Outcome (int, OUTCOMES), landing (N, 2), speed, topspin of N strokes;
-        NaN landing/speed/topspin where the stroke failed."""
+        NaN landing/speed/topspin where the stroke failed. ``lcb``: as in success_prob."""
         n = len(pos)
-        ok = rng.random(n) < self.success_prob(pos, vel, spin, skill, target)
+        ok = rng.random(n) < self.success_prob(pos, vel, spin, skill, target, lcb)
         cum = np.cumsum(self.fail_probs[skill], 1)
         kind = 1 + (rng.random(n)[:, None] > cum[:, :2]).sum(1)
         outcome = np.where(ok, SUCCESS, kind)
@@ -297,7 +317,7 @@ class StrokeModel:
         F, K, names = f.shape[1], len(registry), registry.names
         if fallback is not None and fallback.registry != registry:
             raise ValueError(f"fallback model's skills {fallback.registry.names} differ from {names}")
-        w, fail = np.zeros((K, F)), np.full((K, 3), 1 / 3)
+        w, fail, cov = np.zeros((K, F)), np.full((K, 3), 1 / 3), np.zeros((K, F, F))
         var, spd, spd_sd = np.zeros((K, 2, 2)), np.zeros((K, 2)), np.zeros(K)
         spin_m, spin_sd = np.zeros(K), np.zeros(K)
         borrowed = []
@@ -307,6 +327,7 @@ class StrokeModel:
                 raise ValueError(f"rollout table: {m.sum()} rows of skill {names[k]}, need at least {F}")
             ok = m & (outcome == SUCCESS)
             w[k] = fit_logistic(f[m], (outcome[m] == SUCCESS).astype(float), ridge)
+            cov[k] = logistic_cov(f[m], w[k], ridge)
             counts = np.array([(m & (outcome == o)).sum() for o in (MISS, NET, OUT)], float)
             fail[k] = (counts + 0.5) / (counts.sum() + 1.5)     # add-half: no zero probability
             if ok.sum() < min_success:
@@ -324,7 +345,7 @@ class StrokeModel:
             spd[k] = np.linalg.lstsq(A, table["speed"][ok], rcond=None)[0]
             spd_sd[k] = np.std(table["speed"][ok] - A @ spd[k])
             spin_m[k], spin_sd[k] = np.mean(table["topspin"][ok]), np.std(table["topspin"][ok])
-        return cls(w, fail, var, spd, spd_sd, spin_m, spin_sd, source, tuple(borrowed), registry)
+        return cls(w, fail, var, spd, spd_sd, spin_m, spin_sd, source, tuple(borrowed), registry, cov)
 
     def to_json(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "registry"}
@@ -351,7 +372,9 @@ class StrokeModel:
             raise ValueError(f"{path}: skills or features differ from this code's")
         names = [f.name for f in dataclasses.fields(cls)]
         vals = {k: (d[k] if k == "source" else np.asarray(d[k], float)) for k in names
-                if k not in ("borrowed", "registry")}
+                if k not in ("borrowed", "registry", "w_cov")}
+        if d.get("w_cov") is not None:     # absent from models saved before it was kept
+            vals["w_cov"] = np.asarray(d["w_cov"], float)
         return cls(**vals, borrowed=tuple(d.get("borrowed", ())), registry=registry)
 
 
