@@ -6,7 +6,8 @@
 LOG: stroke logs of full-physics cells (bench/bench_strategy_physics.py --strokes
 writes FILE_ROW_log.npz; training.strategy.stroke_log), pooled. Every logged stroke
 carries the run's stroke model's success probability for its ball at the contact,
-skill and target; this prints, per player (ours, theirs) and by source (launched:
+skill and target (and its logit's standard deviation, where the model kept the weights'
+covariance); this prints, per player (ours, theirs) and by source (launched:
 the point's first stroke; rally: a return) and skill, the share of strokes, the share
 that landed in physics with a 95 % normal interval, the mean prediction and the gap in
 points; the calibration of the prediction on these strokes; and by the target's margin
@@ -58,8 +59,11 @@ def line(label, m, log, support=None):
     y = (log["outcome"][m] == stroke_model.SUCCESS).astype(float)
     s, p = y.mean(), log["predicted"][m].mean()
     half = 1.96 * np.sqrt(s * (1 - s) / n)
+    sd = log["predicted_sd"][m]
+    sd = f"{np.mean(sd):.2f}" if np.isfinite(sd).all() else "-"
     sup = "" if support is None else f" | {support}"
-    return f"| {label} | {n} | {s:.3f} [{max(s - half, 0):.3f}, {min(s + half, 1):.3f}] | {p:.3f} | {100 * (p - s):+.1f}{sup} |"
+    return (f"| {label} | {n} | {s:.3f} [{max(s - half, 0):.3f}, {min(s + half, 1):.3f}] | {p:.3f} | "
+            f"{100 * (p - s):+.1f} | {sd}{sup} |")
 
 
 def main(argv=None) -> int:
@@ -90,12 +94,12 @@ def main(argv=None) -> int:
     lo, hi = wilson(won, decided)
     print(f"# {len(args.logs)} stroke log(s), {len(first)} points, {int(use.sum())} strokes with an outcome and a "
           f"prediction; physics: we won {won}/{decided} = {won / max(decided, 1):.3f} [{lo:.3f}, {hi:.3f}]")
-    head = "| strokes | n | landed in physics [95 %] | predicted | gap (points)"
+    head = "| strokes | n | landed in physics [95 %] | predicted | gap (points) | logit sd"
     for p, who in ((0, "ours"), (1, "theirs")):
         mine = use & (log["player"] == p)
         print(f"\n{who}:")
         print(head + (" | table rows, same skill and source |" if table is not None else " |"))
-        print("|---|---|---|---|---|" + ("---|" if table is not None else ""))
+        print("|---|---|---|---|---|---|" + ("---|" if table is not None else ""))
         for src, sm, tsrc in (("all", mine, None), ("launched", mine & launched, rollout_table.LAUNCHED),
                               ("rally", mine & ~launched, rollout_table.RALLY)):
             out = line(src, sm, log)

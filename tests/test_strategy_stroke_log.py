@@ -47,6 +47,10 @@ def test_log_rows_carry_the_stroke_the_point_and_the_models_prediction(tmp_path)
                               log["skill"][[0, 1, 3, 4]], log["target"][[0, 1, 3, 4]])
     np.testing.assert_allclose(log["predicted"][[0, 1, 3, 4]], want)
     assert np.isnan(log["predicted"][2]) and np.isnan(stroke_log.build(_result())["predicted"]).all()
+    sd = model.success_logit_sd(log["pos"][[0, 1]], log["vel"][[0, 1]], log["spin"][[0, 1]], log["skill"][[0, 1]],
+                                log["target"][[0, 1]])
+    np.testing.assert_allclose(log["predicted_sd"][[0, 1]], sd)
+    assert np.all(sd > 0) and np.isnan(log["predicted_sd"][2])
     path = stroke_log.save(tmp_path / "log.npz", log, {"run": "x"})
     got, meta = stroke_log.load(path)
     assert meta["strokes"] == 5 and meta["run"] == "x"
@@ -133,7 +137,8 @@ def test_the_log_bench_pools_files_and_compares_per_player(tmp_path, capsys):
     # two files of 3 points: we won 2 of the 4 decided; ours: 4 strokes, half landed
     assert "6 points" in out and "we won 2/4 = 0.500" in out
     p = np.mean(log["predicted"][[1, 3]])
-    assert f"| all | 4 | 0.500 [0.010, 0.990] | {p:.3f} | {100 * (p - 0.5):+.1f} |" in out
+    sd = np.mean(log["predicted_sd"][[1, 3]])
+    assert f"| all | 4 | 0.500 [0.010, 0.990] | {p:.3f} | {100 * (p - 0.5):+.1f} | {sd:.2f} |" in out
     for argv, message in (([str(a), "--run", str(tmp_path)], "--run and --checkpoint go together"),
                           ([str(tmp_path / "absent.npz")], "no such stroke log")):
         assert bench.run_main(bench.main, argv) == 2

@@ -13,7 +13,10 @@ at the contact (``pos``, ``vel``, ``spin``: as the rollout tables take it), the
 outcome, the landing and its error to the target, the point's winner and server,
 whether the stroke was still open at the time cap (``capped``: no outcome), and
 ``predicted``: the stroke model's success probability for that ball, skill and target
-(NaN without a model, or where the ball at the contact is unknown).
+(NaN without a model, or where the ball at the contact is unknown), and ``predicted_sd``:
+the standard deviation of that prediction's logit (stroke_model.StrokeModel.success_logit_sd:
+large where the model's rollouts held few strokes like it; NaN for a model without the
+weights' covariance).
 
 The file is an .npz of plain arrays (read with allow_pickle=False) with a JSON meta
 record (kind, version, the run and cell it came from).
@@ -35,7 +38,7 @@ KIND, VERSION = "stroke_log", 1
 # column -> trailing shape
 COLUMNS = {"point": (), "player": (), "stroke": (), "skill": (), "target": (2,), "pos": (3,), "vel": (3,),
            "spin": (3,), "outcome": (), "landing": (2,), "landing_error": (2,), "speed": (), "topspin": (),
-           "capped": (), "winner": (), "server": (), "predicted": ()}
+           "capped": (), "winner": (), "server": (), "predicted": (), "predicted_sd": ()}
 
 
 def build(result, model: stroke_model.StrokeModel | None = None, registry: SkillRegistry = SKILL_REGISTRY) -> dict:
@@ -60,11 +63,14 @@ def build(result, model: stroke_model.StrokeModel | None = None, registry: Skill
            "topspin": np.where(ok, np.asarray(rec["topspin"], float), np.nan),
            "capped": np.asarray(rec.get("capped", np.zeros(n, bool)), bool),
            "winner": np.asarray(result.winner, int)[point], "server": np.asarray(result.server, int)[point],
-           "predicted": np.full(n, np.nan)}
+           "predicted": np.full(n, np.nan), "predicted_sd": np.full(n, np.nan)}
     if model is not None and n:
         known = np.all(np.isfinite(ball_in), 1)
         log["predicted"][known] = model.success_prob(ball_in[known, :3], ball_in[known, 3:6], ball_in[known, 6:],
                                                      log["skill"][known], target[known])
+        if model.w_cov is not None:
+            log["predicted_sd"][known] = model.success_logit_sd(ball_in[known, :3], ball_in[known, 3:6],
+                                                                ball_in[known, 6:], log["skill"][known], target[known])
     return log
 
 
