@@ -16,7 +16,9 @@ of its rows share each row's skill and source (the fit's support where the strat
 plays). ``--run RUN --checkpoint KEY``: the same strategy against random op on the
 run's stroke model (training.strategy.match.Match, ``--model-points`` points, seeded):
 its win rate and the players' landed shares there beside the physics ones, so that
-the physics-vs-model gap in win rate can be split into the players' strokes. Figures
+the physics-vs-model gap in win rate can be split into the players' strokes, and the
+landed strokes' speed, topspin and landing error beside the model's for the same balls
+and skills (what the model makes of the ball the other player then meets). Figures
 are counts and means of the logs: no timing is measured.
 """
 from __future__ import annotations
@@ -176,6 +178,25 @@ def model_world(args, log, use, launched) -> None:
                 la = f"{ok[a].mean():.3f}" if a.any() else "-"
                 lb = f"{np.mean(log['outcome'][b] == stroke_model.SUCCESS):.3f}" if b.any() else "-"
                 print(f"| {who}, {name} | {a.sum() / mm.sum():.2f}, {la} | {b.sum() / max(pm.sum(), 1):.2f}, {lb} |")
+    # what a landed stroke does to the ball: the other player's next ball
+    ok_log = use & (log["outcome"] == stroke_model.SUCCESS)
+    s_in = np.linalg.norm(log["vel"], axis=1) / 10
+    print("\nlanded strokes in physics against the model's shot for the same ball and skill (means): "
+          "speed m/s, topspin rad/s, landing error RMS x / y m")
+    print("| player, skill | landed | speed physics / model | topspin physics / model | landing RMS physics / model |")
+    print("|---|---|---|---|---|")
+    for p, who in ((0, "ours"), (1, "theirs")):
+        for j, name in enumerate(NAMES):
+            m = ok_log & (log["player"] == p) & (log["skill"] == j)
+            if not m.any():
+                continue
+            spd = model.speed_coef[j, 0] + model.speed_coef[j, 1] * s_in[m]
+            var = model.var_coef[j, :, 0] + model.var_coef[j, :, 1] * s_in[m, None]
+            rms = np.sqrt(np.nanmean(log["landing_error"][m] ** 2, 0))
+            mrms = np.sqrt(np.mean(np.maximum(var, 1e-6), 0))
+            print(f"| {who}, {name} | {m.sum()} | {np.mean(log['speed'][m]):.2f} / {spd.mean():.2f} | "
+                  f"{np.mean(log['topspin'][m]):.0f} / {model.spin_mean[j]:.0f} | "
+                  f"{rms[0]:.2f}, {rms[1]:.2f} / {mrms[0]:.2f}, {mrms[1]:.2f} |")
 
 
 if __name__ == "__main__":
