@@ -67,6 +67,10 @@ def test_table_from_records_marks_the_source_and_whether_the_next_player_returne
     table, player = rally_rollouts.table_from_records(capped, with_player=True)
     assert table["next_returned"].tolist() == [1, -1, -1] and table["skill"].tolist() == [0, 3, 2]
     assert player.tolist() == [1, 0, 0]
+    unknown = _records()
+    unknown["ball_in"][1, 4] = np.nan      # a ball never measured: no features, not a row
+    table = rally_rollouts.table_from_records(unknown)
+    assert table["skill"].tolist() == [0, 1, 2] and np.isfinite(table["vel"]).all()
 
 
 def test_collection_with_still_players_is_seeded_and_validated(tmp_path):

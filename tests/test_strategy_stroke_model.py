@@ -194,3 +194,12 @@ def test_the_covariance_is_saved_and_a_model_without_it_still_loads(tmp_path):
                                fit.success_prob(pos, vel, spin, np.zeros(5, int), np.full((5, 2), 0.6)))
     with pytest.raises(ValueError, match="refit"):
         old.success_prob(pos, vel, spin, np.zeros(5, int), np.full((5, 2), 0.6), lcb=1.0)
+
+
+def test_a_row_with_an_unknown_ball_is_refused_by_the_fit():
+    rng = np.random.default_rng(2)
+    n = 600
+    table = _table(_known(), rng, n, np.stack([rng.uniform(0.1, 1.2, n), rng.uniform(-0.6, 0.6, n)], 1))
+    table["vel"][7, 1] = np.nan
+    with pytest.raises(ValueError, match="1 row"):
+        stroke_model.StrokeModel.fit(table)

@@ -71,7 +71,8 @@ class Feeder:
 def table_from_records(records: dict, registry: SkillRegistry = SKILL_REGISTRY, with_player: bool = False):
     """A version-2 rollout table (rollout_table.COLUMNS) of a tracked PhysicsMatch's
     records (PhysicsMatch(track_balls=True)): one row per stroke, less those still open
-    at the time cap (no outcome; the stroke before one has next_returned -1). With
+    at the time cap (no outcome; the stroke before one has next_returned -1) and those
+    whose ball at the contact is unknown (NaN: no features). With
     ``with_player``: (table, the striker of each row)."""
     k = len(registry)
     c = np.asarray(records["c"], float).reshape(-1, k + 2)
@@ -96,9 +97,11 @@ def table_from_records(records: dict, registry: SkillRegistry = SKILL_REGISTRY, 
              "topspin": np.asarray(records["topspin"], float) * nan,
              "source": np.where(stroke > 0, rollout_table.RALLY, rollout_table.LAUNCHED),
              "next_returned": next_returned}
-    # a stroke still open at the time cap has no outcome: not a row
-    table = {k: np.asarray(v)[~capped] for k, v in table.items()}
-    return (table, np.asarray(records["player"], int)[~capped]) if with_player else table
+    # a stroke still open at the time cap has no outcome, one whose ball was never measured no
+    # features (about 1 in 700 strokes of a competition bench): neither is a row
+    keep = ~capped & np.all(np.isfinite(ball_in), 1)
+    table = {k: np.asarray(v)[keep] for k, v in table.items()}
+    return (table, np.asarray(records["player"], int)[keep]) if with_player else table
 
 
 def collect(controllers, points: int, rng: np.random.Generator, env_cfg: EnvConfig, explore: float = 0.5,

@@ -312,6 +312,9 @@ class StrokeModel:
         taken from ``fallback`` (listed in ``borrowed``) or it is an error. Its
         success probability is always fitted on the table."""
         f = features(table["pos"], table["vel"], table["spin"], table["target"])
+        if not np.isfinite(f).all():    # one such row makes every weight of its skill NaN
+            raise ValueError(f"rollout table: {int((~np.isfinite(f).all(1)).sum())} row(s) with an unknown ball "
+                             f"(NaN pos, vel or spin): drop them before fitting")
         s_in = np.linalg.norm(table["vel"], axis=1) / 10
         skill, outcome = np.asarray(table["skill"]), np.asarray(table["outcome"])
         F, K, names = f.shape[1], len(registry), registry.names
