@@ -82,7 +82,6 @@ def test_config_refuses_bad_recency_and_explore():
     from training.strategy import config as strategy_config
 
     tiny = Path(__file__).resolve().parents[1] / "configs/strategy_tiny.yaml"
-    for key, value, msg in (("iterate.recency", 0.5, "recency"), ("iterate.explore", 1.0, "explore"),
-                            ("stroke_model.pessimism", -0.5, "pessimism")):
+    for key, value, msg in (("iterate.recency", 0.5, "recency"), ("iterate.explore", 1.0, "explore")):
         with pytest.raises(Exception, match=msg):
             strategy_config.load(tiny, {key: value})

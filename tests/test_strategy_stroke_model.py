@@ -141,7 +141,7 @@ def test_fit_quality_on_held_out_rollouts_of_the_prior():
     assert stroke_model.fit_quality(wrong, held)["all"]["gap_points"] < -40
 
 
-def test_the_logit_sd_is_large_where_the_rollouts_held_few_strokes_and_lcb_lowers_only_the_agents():
+def test_the_logit_sd_is_large_where_the_rollouts_held_few_strokes():
     rng = np.random.default_rng(3)
     true = _known()
     n = 6000
@@ -154,24 +154,6 @@ def test_the_logit_sd_is_large_where_the_rollouts_held_few_strokes_and_lcb_lower
     tgt = target[:2000]
     sd = {k: fit.success_logit_sd(pos, vel, spin, np.full(2000, k), tgt) for k in (0, 1)}
     assert np.median(sd[1]) > 3 * np.median(sd[0]) and np.median(sd[0]) < 0.3
-    p0 = fit.success_prob(pos, vel, spin, np.full(2000, 1), tgt)
-    p1 = fit.success_prob(pos, vel, spin, np.full(2000, 1), tgt, lcb=1.0)
-    assert np.all(p1 <= p0) and (p0 - p1).mean() > 0.05
-    np.testing.assert_allclose(fit.success_prob(pos, vel, spin, np.full(2000, 1), tgt, lcb=0.0), p0)
-    # the match's pessimism lowers the agent's strokes only
-    strat = opponents.RandomOpponent()
-    plain = match.Match(fit).play((strat, strat), 1500, np.random.default_rng(4))
-    pess = match.Match(fit, pessimism=3.0).play((strat, strat), 1500, np.random.default_rng(4))
-
-    def landed(res, player):
-        m = res.records["player"] == player
-        return np.mean(res.records["outcome"][m] == stroke_model.SUCCESS)
-
-    assert landed(pess, 0) < landed(plain, 0) - 0.05
-    first = lambda res: (res.records["stroke"] == 0) & (res.records["player"] == 1)   # noqa: E731
-    assert abs(np.mean(pess.records["outcome"][first(pess)] == 0) - np.mean(plain.records["outcome"][first(plain)] == 0)) < 0.02
-    with pytest.raises(ValueError, match="pessimism"):
-        match.Match(fit, pessimism=-1)
 
 
 def test_the_covariance_is_saved_and_a_model_without_it_still_loads(tmp_path):
@@ -193,7 +175,7 @@ def test_the_covariance_is_saved_and_a_model_without_it_still_loads(tmp_path):
     np.testing.assert_allclose(old.success_prob(pos, vel, spin, np.zeros(5, int), np.full((5, 2), 0.6)),
                                fit.success_prob(pos, vel, spin, np.zeros(5, int), np.full((5, 2), 0.6)))
     with pytest.raises(ValueError, match="refit"):
-        old.success_prob(pos, vel, spin, np.zeros(5, int), np.full((5, 2), 0.6), lcb=1.0)
+        old.success_logit_sd(pos, vel, spin, np.zeros(5, int), np.full((5, 2), 0.6))
 
 
 def test_a_row_with_an_unknown_ball_is_refused_by_the_fit():

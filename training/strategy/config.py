@@ -31,9 +31,6 @@ class StrokeModelSection:
     holdout: float = 0.25         # physics: share of the rollouts kept out of the fit to measure it
     num_envs: int = 16            # worlds of the physics rollouts
     rollouts_path: str | None = None   # physics: a saved rollout table (training.strategy.rollout_table) to fit on
-    # training only (iterations and PPO): our strokes succeed this many logit SDs below the fit
-    # (training.strategy.match.Match's pessimism); evaluation uses the fit itself
-    pessimism: float = 0.0
 
     def __post_init__(self):
         if self.source not in ("prior", "physics"):
@@ -43,8 +40,6 @@ class StrokeModelSection:
         if self.source == "physics" and self.players == "ours" and not self.skills:
             raise ValueError("stroke_model: source physics with players ours needs skills: <train-skills folder> "
                              "(or players: interception)")
-        if not self.pessimism >= 0.0:
-            raise ValueError(f"stroke_model: pessimism {self.pessimism} must be >= 0")
         if not 0.0 <= self.holdout < 1.0:
             raise ValueError(f"stroke_model: holdout {self.holdout} is not in [0, 1)")
 

@@ -80,7 +80,7 @@ def iterate(model: stroke_model.StrokeModel, demo_o, demo_c, opponent, mode: str
         ours = cvae.CVAEPolicy(net)
         if cfg.iterate.explore > 0:
             ours = Exploring(ours, cfg.iterate.explore, model.registry)
-        res = match.Match(model, pessimism=cfg.stroke_model.pessimism).play((ours, opponent), cfg.iterate.points, rng)
+        res = match.Match(model).play((ours, opponent), cfg.iterate.points, rng)
         keep = keep_mask(res.records, res.winner, mode, cfg.iterate.keep)
         data_o.append(res.records["o"][keep])
         data_c.append(res.records["c"][keep])
@@ -185,7 +185,7 @@ def train_ppo(model: stroke_model.StrokeModel, opponent, mode: str, cfg: Strateg
     opt = torch.optim.Adam(pol.parameters(), lr=p_cfg.lr)
     stats = []
     for up in range(p_cfg.updates):
-        res = match.Match(model, pessimism=cfg.stroke_model.pessimism).play((pol, opponent), p_cfg.points, rng)
+        res = match.Match(model).play((pol, opponent), p_cfg.points, rng)
         if up == 0:
             o_all = res.records["o"]
             pol.o_mean.copy_(torch.as_tensor(o_all.mean(0), dtype=torch.float32))

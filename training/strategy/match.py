@@ -79,15 +79,8 @@ class MatchResult:
 
 
 class Match:
-    """``pessimism``: the AGENT's strokes succeed with the model's probability that many
-    logit standard deviations low (stroke_model.StrokeModel.success_prob's lcb), the
-    other player's as fitted: a strategy trained on it does not count on strokes the
-    rollouts hardly held, and its opponent is not made weaker there."""
-
-    def __init__(self, model: stroke_model.StrokeModel, max_strokes: int = 80, pessimism: float = 0.0):
-        if not pessimism >= 0:
-            raise ValueError(f"pessimism {pessimism}: must be >= 0")
-        self.model, self.max_strokes, self.pessimism = model, max_strokes, float(pessimism)
+    def __init__(self, model: stroke_model.StrokeModel, max_strokes: int = 80):
+        self.model, self.max_strokes = model, max_strokes
 
     def play(self, strategies, n: int, rng: np.random.Generator, first_server: int = AGENT) -> MatchResult:
         """Play n points between strategies[0] (AGENT) and strategies[1] (OPP),
@@ -122,8 +115,7 @@ class Match:
                     c[m] = strategies[player].act(o[m], rng)
             skill = np.argmax(c[:, :nskill], 1)
             target = clip_target(c[:, nskill:])
-            lcb = np.where(r == AGENT, self.pessimism, 0.0) if self.pessimism > 0 else 0.0
-            outcome, land, speed, topspin = self.model.sample(p, v, w, skill, target, rng, lcb)
+            outcome, land, speed, topspin = self.model.sample(p, v, w, skill, target, rng)
             outcome[short > REACH] = stroke_model.MISS
             ok = outcome == stroke_model.SUCCESS
             if ok.any():

@@ -273,20 +273,15 @@ class StrokeModel:
         f = features(pos, vel, spin, target)
         return np.sqrt(np.maximum(np.einsum("nf,nfg,ng->n", f, self.w_cov[skill], f), 0.0))
 
-    def success_prob(self, pos, vel, spin, skill, target, lcb=0.0):
-        """Success probability; ``lcb`` (scalar or per stroke, >= 0): that many standard
-        deviations of the logit below its fit (a pessimistic model where samples are few)."""
+    def success_prob(self, pos, vel, spin, skill, target):
         f = features(pos, vel, spin, target)
-        logit = np.einsum("nf,nf->n", f, self.w_success[skill])
-        if np.any(np.asarray(lcb) > 0):
-            logit = logit - np.asarray(lcb) * self.success_logit_sd(pos, vel, spin, skill, target)
-        return _sigmoid(logit)
+        return _sigmoid(np.einsum("nf,nf->n", f, self.w_success[skill]))
 
-    def sample(self, pos, vel, spin, skill, target, rng, lcb=0.0):
+    def sample(self, pos, vel, spin, skill, target, rng):
         """Outcome (int, OUTCOMES), landing (N, 2), speed, topspin of N strokes;
-        NaN landing/speed/topspin where the stroke failed. ``lcb``: as in success_prob."""
+        NaN landing/speed/topspin where the stroke failed."""
         n = len(pos)
-        ok = rng.random(n) < self.success_prob(pos, vel, spin, skill, target, lcb)
+        ok = rng.random(n) < self.success_prob(pos, vel, spin, skill, target)
         cum = np.cumsum(self.fail_probs[skill], 1)
         kind = 1 + (rng.random(n)[:, None] > cum[:, :2]).sum(1)
         outcome = np.where(ok, SUCCESS, kind)
