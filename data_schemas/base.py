@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import io
 import json
 import math
 import os
@@ -78,6 +79,33 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def save_npz_with_meta(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], head: dict) -> Path:
+    """One compressed .npz holding the arrays and a JSON ``meta`` record, written atomically
+    (a stage's single-file tables: rollout tables, stroke logs)."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, meta=np.array(json.dumps(head)), **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+    return Path(path)
+
+
+def read_npz_with_meta(path: str | os.PathLike, what: str) -> tuple[dict[str, np.ndarray], Any]:
+    """(arrays, meta) of a file written by ``save_npz_with_meta``, no pickles; ValueError
+    naming the file and the problem (``what``: the table's name in the message)."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such {what}") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise ValueError(f"{path}: not a {what} (.npz): {str(exc).splitlines()[0][:100]}") from None
+    try:
+        meta = json.loads(str(arrays.pop("meta")))
+    except (KeyError, ValueError):
+        raise ValueError(f"{path}: no readable meta record") from None
+    return arrays, meta
 
 
 def atomic_write_with(path: str | os.PathLike, write: Callable[[Path], None]) -> None:

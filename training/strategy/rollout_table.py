@@ -20,14 +20,11 @@ always writes version 2.
 """
 from __future__ import annotations
 
-import io
-import json
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from data_schemas.base import atomic_write_bytes
+from data_schemas.base import read_npz_with_meta, save_npz_with_meta
 from data_schemas.skills import SKILL_REGISTRY, SkillRegistry
 from training.strategy import stroke_model
 
@@ -61,25 +58,12 @@ def save(path, table: dict, meta: dict) -> Path:
     table = with_v2_columns(table)
     arrays = {k: np.asarray(table[k]) for k in COLUMNS}
     head = {"kind": KIND, "version": VERSION, "strokes": int(len(arrays["skill"])), **meta}
-    buf = io.BytesIO()
-    np.savez_compressed(buf, meta=np.array(json.dumps(head)), **arrays)
-    atomic_write_bytes(path, buf.getvalue())
-    return Path(path)
+    return save_npz_with_meta(path, arrays, head)
 
 
 def load(path, registry: SkillRegistry = SKILL_REGISTRY) -> tuple[dict, dict]:
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such rollout table") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise ValueError(f"{path}: not a rollout table (.npz): {str(exc).splitlines()[0][:100]}") from None
-    try:
-        meta = json.loads(str(arrays.pop("meta")))
-    except (KeyError, ValueError):
-        raise ValueError(f"{path}: no readable meta record") from None
+    arrays, meta = read_npz_with_meta(path, "rollout table")
     if not isinstance(meta, dict) or meta.get("kind") != KIND or meta.get("version") not in READABLE:
         raise ValueError(f"{path}: not a {KIND} table of version {' or '.join(map(str, READABLE))}")
     version = meta["version"]

@@ -23,14 +23,11 @@ record (kind, version, the run and cell it came from).
 """
 from __future__ import annotations
 
-import io
-import json
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from data_schemas.base import atomic_write_bytes
+from data_schemas.base import read_npz_with_meta, save_npz_with_meta
 from data_schemas.skills import SKILL_REGISTRY, SkillRegistry
 from training.strategy import match, stroke_model
 
@@ -108,26 +105,13 @@ def summary(log: dict, registry: SkillRegistry = SKILL_REGISTRY) -> dict:
 def save(path, log: dict, meta: dict) -> Path:
     arrays = {k: np.asarray(log[k]) for k in COLUMNS}
     head = {"kind": KIND, "version": VERSION, "strokes": int(len(arrays["point"])), **meta}
-    buf = io.BytesIO()
-    np.savez_compressed(buf, meta=np.array(json.dumps(head)), **arrays)
-    atomic_write_bytes(path, buf.getvalue())
-    return Path(path)
+    return save_npz_with_meta(path, arrays, head)
 
 
 def load(path) -> tuple[dict, dict]:
     """(log, meta) of a saved stroke log; ValueError naming the file and the problem."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such stroke log") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise ValueError(f"{path}: not a stroke log (.npz): {str(exc).splitlines()[0][:100]}") from None
-    try:
-        meta = json.loads(str(arrays.pop("meta")))
-    except (KeyError, ValueError):
-        raise ValueError(f"{path}: no readable meta record") from None
+    arrays, meta = read_npz_with_meta(path, "stroke log")
     if not isinstance(meta, dict) or meta.get("kind") != KIND or meta.get("version") != VERSION:
         raise ValueError(f"{path}: not a {KIND} of version {VERSION}")
     n = len(arrays.get("point", ()))
