@@ -199,8 +199,8 @@ def fit_whole(camera, times, uv, conf, i, params: BallParams, fit_spin: bool, ga
     tau = times[i[0]:i[-1] + 1] - times[i[0]]
     obs = i - i[0]
     frame = float(np.median(np.diff(times[i])))
-    starts = best_starts(camera, tau, obs, uv[i], grid_starts(camera, times[i] - times[i[0]], rays(camera, uv[i]),
-                                                              frame, params), params)
+    t_obs, xn = times[i] - times[i[0]], rays(camera, uv[i])    # both start families solve from them
+    starts = best_starts(camera, tau, obs, uv[i], grid_starts(camera, t_obs, xn, frame, params), params)
     starts += [s for s in extra if plausible(camera, s)]
     if not starts:
         return None
@@ -222,8 +222,7 @@ def fit_whole(camera, times, uv, conf, i, params: BallParams, fit_spin: bool, ga
         # from starts whose bounce depth is set across the table (far views);
         # one found wins only if it explains the track at least as well (a
         # ball hit long does fly past the table's end)
-        deep = best_starts(camera, tau, obs, uv[i], depth_starts(camera, times[i] - times[i[0]],
-                                                                    rays(camera, uv[i]), frame, params), params)
+        deep = best_starts(camera, tau, obs, uv[i], depth_starts(camera, t_obs, xn, frame, params), params)
         if deep:
             X, cost = batch_scout(pr, np.stack(deep), gate_px, SCOUT_ITERS)
             low = pr.evaluate(X)[2][..., 2].min(-1) < 0.0
