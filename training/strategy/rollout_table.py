@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data_schemas.base import read_npz_with_meta, save_npz_with_meta
+from data_schemas.base import read_npz_with_meta, save_npz_with_meta, sha256_file
 from data_schemas.skills import SKILL_REGISTRY, SkillRegistry
 from training.strategy import stroke_model
 
@@ -102,8 +102,6 @@ def load(path, registry: SkillRegistry = SKILL_REGISTRY) -> tuple[dict, dict]:
 def merge_files(paths, out) -> dict:
     """Write ``out``: the rows of the tables at ``paths``, in order, all of the same players; its
     meta records each input's path, sha256, stroke count, producer and seed. Returns that meta."""
-    from data_schemas.base import sha256_file
-
     loaded = [load(p) for p in paths]
     players = {m.get("players") for _, m in loaded}
     if len(players) != 1:
