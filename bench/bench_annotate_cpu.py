@@ -14,7 +14,9 @@ time less the stages it calls, so the decode inside a pass is the decode's):
 decode (the reader's frame generator; also how many decodes of the clip
 annotate started), shots, table, ball 2D, 3D fit, events, players, other
 (the rest of ``annotate.run``: writing, strokes, the loops); with a ball scan
-worker (--jobs 2) also its CPU (the worker is waited for: its rusage) and the
+worker (--jobs 2) also its CPU (the worker is waited for: its rusage), the
+CPU of the 3D fit's forked child (``ball3d.parallel``: its rusage, apart
+from the worker's; it runs beside annotate's own share of the fit) and the
 wall time annotate's tracker spent waiting on its records. Of each tree's
 runs the least per stage and the least total are reported (the others only
 add), in ms of CPU per frame, beside the decode alone; the critical path, the
@@ -146,6 +148,20 @@ def child(video: Path, out: Path, jobs: int) -> dict:
         scan_worker.ScanFeed.get = timed_get
     except (ImportError, AttributeError):
         pass
+    fit_child = [0.0]
+    try:     # the 3D fit's forked child (--jobs 2): its CPU, apart from the worker's
+        reconstruct = importlib.import_module("pipeline.video_annotation.ball3d.reconstruct")
+        parallel = importlib.import_module("pipeline.video_annotation.ball3d.parallel")
+        solve_stretches = reconstruct.solve_stretches
+
+        def timed_solve(*args, **kwargs):
+            try:
+                return solve_stretches(*args, **kwargs)
+            finally:
+                fit_child[0] += parallel.LAST.child_cpu_s
+        reconstruct.solve_stretches = timed_solve
+    except (ImportError, AttributeError):
+        pass
     children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     import inspect
@@ -154,7 +170,8 @@ def child(video: Path, out: Path, jobs: int) -> dict:
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     return {"frames": n, "decode_alone_s": decode_alone, "cpu_s": cpu, "wall_s": wall,
-            "worker_cpu_s": (children1.ru_utime + children1.ru_stime) - (children0.ru_utime + children0.ru_stime),
+            "worker_cpu_s": (children1.ru_utime + children1.ru_stime) - (children0.ru_utime + children0.ru_stime)
+            - fit_child[0], "fit_child_cpu_s": fit_child[0],
             "waited_s": waited[0], "stages": clock.cpu, "decodes": clock.decodes,
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
@@ -276,11 +293,15 @@ def main(argv=None) -> int:
         row(stage, lambda f, stage=stage: f["stages"][stage])
     total = row("annotate process", lambda f: f["cpu_s"])
     row("ball scan worker", lambda f: f["worker_cpu_s"])
+    row("3D fit's forked child", lambda f: f.get("fit_child_cpu_s", 0.0))
+    row("all processes", lambda f: f["cpu_s"] + f["worker_cpu_s"] + f.get("fit_child_cpu_s", 0.0))
     path = row("critical path", lambda f: max(f["cpu_s"], f["worker_cpu_s"]))
     for name in trees:
         figs = [f for f, _ in runs[name] if f is not None]
         print(f"  {name}: decodes of the clip in annotate {figs[0]['decodes']}; CPU per run, annotate + worker "
-              + ", ".join(f"{f['cpu_s']:.2f} + {f['worker_cpu_s']:.2f}" for f in figs) + " s; wall (context only) "
+              "+ 3D fit child " + ", ".join(f"{f['cpu_s']:.2f} + {f['worker_cpu_s']:.2f} + "
+                                            f"{f.get('fit_child_cpu_s', 0.0):.2f}" for f in figs)
+              + " s; wall (context only) "
               + ", ".join(f"{f['wall_s']:.1f}" for f in figs) + " s, of which waiting on the worker "
               + ", ".join(f"{f['waited_s']:.1f}" for f in figs) + " s; peak resident memory "
               + ", ".join(f"{f['peak_rss_mib']:.0f}" for f in figs) + " MiB")

@@ -225,13 +225,13 @@ def annotate_video(path, out: Path, corrections: list[dict] | None = None, folde
         except OSError as exc:          # no second process here (limits): the same work in this one
             log.warning("%s: no ball scan worker (%s); scanning in this process", path, exc)
     try:
-        return _annotate_video(video, path, out, corrections, folder, manual, feed)
+        return _annotate_video(video, path, out, corrections, folder, manual, feed, jobs)
     finally:
         if feed is not None:
             feed.close()
 
 
-def _annotate_video(video, path, out, corrections, folder, manual, feed) -> VideoResult:
+def _annotate_video(video, path, out, corrections, folder, manual, feed, jobs=1) -> VideoResult:
     try:
         fps = float(video.fps)
         shots, early = split_and_calibrate(video, fps, skip=set(manual), feed=feed)
@@ -259,7 +259,7 @@ def _annotate_video(video, path, out, corrections, folder, manual, feed) -> Vide
         return res
     sub = inside(out, folder)
     try:
-        _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed, early)
+        _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed, early, jobs)
     finally:
         if feed is not None:
             res.scan_records = feed.adopted
@@ -339,9 +339,10 @@ def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozense
     return splitter.shots, early
 
 
-def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed, early=None) -> None:
+def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed, early=None, jobs=1) -> None:
     """Passes 2 and 3 of annotate_video over its usable shots; ``early``: the
-    cameras pass 1 found (split_and_calibrate), by shot index."""
+    cameras pass 1 found (split_and_calibrate), by shot index; ``jobs``: the
+    3D fit's processes (``reconstruct_ball_3d``)."""
     early = early or {}
     # pass 2: the cameras of the shots pass 1 did not calibrate, one decode for all of them
     it = iter(video)
@@ -403,7 +404,7 @@ def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed,
         for k in tracker.finish():          # points no 3D flight explains (ball2d.flights)
             sr.detections.pop(k, None)
         sr.info.update(ball_detections=len(sr.detections), ball_gated_frames=tracker.gated_frames)
-        _ball_3d(sr, fps, sub)
+        _ball_3d(sr, fps, sub, jobs)
     # pass 3: players and the frames at the hits
     todo = [sr for sr in work if sr.status == "ok"]
     if todo:
@@ -421,8 +422,9 @@ def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed,
             f"shot {s.index}: {s.message}" for s in res.shots if s.kind == "main") + ")"
 
 
-def _ball_3d(sr: ShotResult, fps: float, sub: Path) -> None:
-    """2D track in the reference camera -> 3D trajectory -> events; writes the CSVs."""
+def _ball_3d(sr: ShotResult, fps: float, sub: Path, jobs: int = 1) -> None:
+    """2D track in the reference camera -> 3D trajectory -> events; writes the CSVs.
+    ``jobs`` 2: the fit's stretches between sure cuts in two processes (the same result)."""
     frames = np.arange(sr.start, sr.end + 1)
     times = np.array([sr.info["times"].get(int(f), f / fps) for f in frames])
     cal_frames = sorted(sr.cameras)
@@ -448,7 +450,7 @@ def _ball_3d(sr: ShotResult, fps: float, sub: Path) -> None:
     sr.info["hits_2d"] = len(cuts)
     sr.hits_2d = list(cuts)
     try:
-        traj = reconstruct_ball_3d(ref, times, uv, conf, events=cuts)
+        traj = reconstruct_ball_3d(ref, times, uv, conf, events=cuts, jobs=min(jobs, 2))
     except TrackError as exc:
         sr.status, sr.message = "error", f"no usable ball track ({exc})"
         return

@@ -32,6 +32,7 @@ import numpy as np
 from pipeline.video_annotation.ball3d.flight_fit import FD_EPS, fit_flights
 from pipeline.video_annotation.ball3d.join import anchor, short_after_hit
 from pipeline.video_annotation.ball3d.multistart import fit_whole
+from pipeline.video_annotation.ball3d.parallel import solve_stretches
 from pipeline.video_annotation.ball3d.track import MIN_OBS, SURE_SIDE, check_track, cut_points, noise_px, outliers
 from pipeline.video_annotation.camera import Camera
 from world.ball import BallParams
@@ -82,7 +83,7 @@ class Trajectory:
 
 def reconstruct_ball_3d(camera: Camera, times, uv, conf=None, params: BallParams | None = None,
                         events=None, fit_spin: bool = True, gate_px: float = 4.0,
-                        kink_px: float = 8.0) -> Trajectory:
+                        kink_px: float = 8.0, jobs: int = 1) -> Trajectory:
     """The 3D ball trajectory (table frame) of a timestamped 2D track.
 
     camera: intrinsics and extrinsics (``camera.Camera``, e.g. ``load_camera``).
@@ -95,6 +96,8 @@ def reconstruct_ball_3d(camera: Camera, times, uv, conf=None, params: BallParams
     the Huber threshold of the fit). kink_px: 2D velocity jump (px per frame)
     that may be an event; about 3x the noise of the local velocity (1 px of
     detection noise gives ~2.4 px/frame; a bounce or a hit gives 15-60).
+    jobs: 2 fits the stretches between sure cuts in two processes
+    (``parallel.solve_stretches``: a forked child; the same result).
 
     Returns a Trajectory: position, velocity and one-sigma uncertainty (m) at
     every track time (extrapolated over misses inside a segment), the segment
@@ -166,9 +169,11 @@ def reconstruct_ball_3d(camera: Camera, times, uv, conf=None, params: BallParams
                     "does not help", obs_idx[a], obs_idx[b - 1], 100 * f.ok_fraction, gate_px)
         return [[a, b, f]]
 
-    segs = []
-    for a, b in zip(starts, starts[1:] + [len(obs_idx)]):
-        segs += solve(a, b)
+    # the stretches between sure cuts are independent: with jobs 2 shared out between two processes
+    stretches = list(zip(starts, starts[1:] + [len(obs_idx)]))
+    segs = [s for found in solve_stretches(stretches, lambda ab: solve(*ab),
+                                           lambda ab: ab[1] - ab[0] if ab[1] - ab[0] >= MIN_OBS else 0, jobs)
+            for s in found]
     anchor(camera, times, uv, conf, obs_idx, segs, params, fit_spin, gate_px)
     short_after_hit(camera, times, uv, conf, obs_idx, segs, sorted(events or []), params, fit_spin, gate_px)
     return _assemble(camera, times, uv, obs_idx, segs, params)
