@@ -60,8 +60,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import mujoco
 import numpy as np
+
+from world import lazy_import
+
+mujoco = lazy_import("mujoco")      # loaded on first use (world/__init__.py)
 
 
 # --------------------------------------------------------------------------
@@ -280,11 +283,7 @@ def _segments():
     return segs
 
 
-_GEOM_TYPES = {
-    "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
-    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
-    "box": mujoco.mjtGeom.mjGEOM_BOX,
-}
+_GEOM_TYPES = {"capsule": "mjGEOM_CAPSULE", "sphere": "mjGEOM_SPHERE", "box": "mjGEOM_BOX"}   # mujoco.mjtGeom's
 _SKIN_RGBA = (0.8, 0.6, 0.4, 1.0)
 
 
@@ -335,7 +334,7 @@ def _build(spec: mujoco.MjSpec, parent: mujoco.MjsBody, prefix: str,
         mass = BODY_MASS * MASS_FRACTION[mkey]
         for i, (kind, kw, share) in enumerate(geoms):
             gname = f"{prefix}{name}_geom" + (f"{i}" if i else "")
-            g = body.add_geom(name=gname, type=_GEOM_TYPES[kind], mass=mass * share,
+            g = body.add_geom(name=gname, type=getattr(mujoco.mjtGeom, _GEOM_TYPES[kind]), mass=mass * share,
                               rgba=_SKIN_RGBA, **kw)
             set_collision(g, COL_BODY)
     for i, (jname, bname, axis, _) in enumerate(_JOINTS):

@@ -35,12 +35,12 @@ from __future__ import annotations
 
 import math
 
-import mujoco
-
 from core.cli import run_main
-from world import humanoid
+from world import humanoid, lazy_import
 from world.humanoid import (COL_BALL, COL_BODY, COL_FLOOR, COL_NET,  # noqa: F401
                                COL_PADDLE, COL_TABLE, COLLIDES_WITH, set_collision)
+
+mujoco = lazy_import("mujoco")      # loaded on first use (world/__init__.py)
 
 # ITTF geometry (m, kg).
 TABLE_LENGTH = 2.74
