@@ -60,14 +60,27 @@ def _same_outputs(a, b, stem, review=True):
     assert shots[0] == shots[1]
 
 
-def test_one_and_two_jobs_give_the_same_outputs(run, clip, tmp_path):
-    # --jobs 2: the ball candidates scanned in a second process (ball2d.scan_worker) fed by pass 1, through the cut;
-    # the default where two cores are free (the run fixture's)
+def test_one_and_two_jobs_give_the_same_outputs(run, clip, tmp_path, monkeypatch):
+    # --jobs 2: the ball candidates scanned in a second process (ball2d.scan_worker) fed by pass 1, through the cut,
+    # and the 3D fit's stretches shared with a forked child (ball3d.parallel); the default where two cores are
+    # free (the run fixture's)
+    from pipeline.video_annotation.ball3d import parallel, reconstruct
     _, out, _ = run
     cores = len(os.sched_getaffinity(0))
     assert annotate.default_jobs() == (2 if cores >= 2 else 1)
+    calls = []
+    solve = reconstruct.solve_stretches
+
+    def spy(tasks, fn, size, jobs=1):
+        got = solve(tasks, fn, size, jobs)
+        calls.append((jobs, sum(size(t) > 0 for t in tasks), parallel.LAST.child_stretches))
+        return got
+    monkeypatch.setattr(reconstruct, "solve_stretches", spy)
     one, _ = annotate.run([clip.video], tmp_path / "one", jobs=1)
+    assert calls and all(jobs == 1 and child == 0 for jobs, _, child in calls)
+    calls.clear()
     two, _ = annotate.run([clip.video], tmp_path / "two", jobs=2)
+    assert calls and all(jobs == 2 for jobs, _, _ in calls)
     assert one[0].scan_records == 0
     # every tracked frame's record but each shot's first (no scan there) came from the worker
     tracked = [s for s in two[0].shots if s.status == "ok"]
