@@ -379,9 +379,8 @@ def test_one_decode_splits_the_shots_and_calibrates_them(clip, monkeypatch):
             other = again.cameras[j]
             assert np.array_equal(cam.K, other.K) and np.array_equal(cam.R, other.R) and np.array_equal(cam.t, other.t)
         assert cal.reprojection_rms_px == again.reprojection_rms_px and cal.failures == again.failures
-    # skip (a manual table) and calibrate=False leave every shot to the second pass
+    # skip (a manual table) leaves every shot to the second pass
     assert annotate.split_and_calibrate(video, video.fps, skip=long_main)[1] == {}
-    assert annotate.split_and_calibrate(video, video.fps, calibrate=False)[1] == {}
 
 
 def test_one_decode_less_and_the_same_outputs(run, clip, tmp_path, monkeypatch):
@@ -395,9 +394,9 @@ def test_one_decode_less_and_the_same_outputs(run, clip, tmp_path, monkeypatch):
     assert passes.count(clip.video.name) == 3
     passes.clear()
     split = annotate.split_and_calibrate
+    # pass 1's cameras dropped: every shot calibrated by the second pass, in a decode of its own
     monkeypatch.setattr(annotate, "split_and_calibrate",
-                        lambda video, fps, calibrate=True, skip=(), feed=None: split(video, fps, calibrate=False,
-                                                                                      skip=skip, feed=feed))
+                        lambda video, fps, skip=(), feed=None: (split(video, fps, skip=skip, feed=feed)[0], {}))
     annotate.run([clip.video], tmp_path / "two")
     assert passes.count(clip.video.name) == 4
     names = sorted(p.name for p in (out / clip.video.stem).glob("shot*.csv"))

@@ -76,10 +76,21 @@ def _track(path, feed=None, shot=0, first=0):
     return points, counts
 
 
+def _planned(feed, shots):
+    """The feed told the whole plan at once: [(shot, first, last frame), ...]."""
+    shots = sorted(shots, key=lambda s: s[1])
+    for n, (k, first, last) in enumerate(shots):
+        feed.start_shot(k, first)
+        if n + 1 == len(shots) or shots[n + 1][1] > last + 1:
+            feed.stop_shot(k, last + 1)      # the frames after it, up to the next shot: not scanned
+    feed.end(max((s[2] for s in shots), default=-1))
+    return feed
+
+
 def test_adopted_scans_track_as_scanning_here(clip, here):
     here, counts_here = here
     assert len(here) >= 8 and max(counts_here) >= 1          # the ball is tracked at all
-    with scan_worker.ScanFeed(clip, W, H, shots=[(0, 0, N - 1)]) as feed:
+    with _planned(scan_worker.ScanFeed(clip, W, H), [(0, 0, N - 1)]) as feed:
         adopted, counts = _track(clip, feed)
         assert feed.active and feed.adopted == N - 1          # every frame but the first (the cut: a record too)
     assert adopted == here and counts == counts_here
@@ -116,7 +127,7 @@ def test_records_round_trip(clip):
 
 def test_a_failed_worker_leaves_the_tracker_scanning(clip, here, tmp_path, caplog):
     here, _ = here
-    with scan_worker.ScanFeed(tmp_path / "missing.mp4", W, H, shots=[(0, 0, N - 1)]) as feed:
+    with _planned(scan_worker.ScanFeed(tmp_path / "missing.mp4", W, H), [(0, 0, N - 1)]) as feed:
         again, _ = _track(clip, feed)
         assert not feed.active and feed.adopted == 0
     assert again == here
@@ -125,7 +136,7 @@ def test_a_failed_worker_leaves_the_tracker_scanning(clip, here, tmp_path, caplo
 
 def test_records_of_shots_not_tracked_are_passed_over(clip):
     """A shot annotate does not track (no table) is scanned by the worker too: its records are skipped."""
-    with scan_worker.ScanFeed(clip, W, H, shots=[(0, 0, 5), (1, 6, N - 1)]) as feed:
+    with _planned(scan_worker.ScanFeed(clip, W, H), [(0, 0, 5), (1, 6, N - 1)]) as feed:
         points, _ = _track(clip, feed, shot=1, first=6)
         assert feed.active and feed.adopted == N - 6 - 1
     # the same as a tracker over frames 6 on that scans itself
@@ -177,7 +188,7 @@ def test_a_worker_that_dies_half_way_leaves_one_line_and_the_same_track(clip, he
 def test_the_records_queue_is_bounded(clip, here):
     """A tracker that does not read: the worker blocks once ``ahead`` records wait."""
     here, _ = here
-    with scan_worker.ScanFeed(clip, W, H, shots=[(0, 0, N - 1)], ahead=3) as feed:
+    with _planned(scan_worker.ScanFeed(clip, W, H, ahead=3), [(0, 0, N - 1)]) as feed:
         deadline = time.monotonic() + 60
         while feed._queue.qsize() < 3 and time.monotonic() < deadline:
             time.sleep(0.05)

@@ -266,7 +266,7 @@ def _annotate_video(video, path, out, corrections, folder, manual, feed, jobs=1)
     return res
 
 
-def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozenset(), feed=None):
+def split_and_calibrate(video, fps: float, skip=frozenset(), feed=None):
     """Pass 1: the shots (``shots.ShotSplitter``, = ``detect_shots``) and, in the
     same decode, the cameras of each shot that looks like the main view as it
     goes (``table_detect.ShotCalibrator``, = ``calibrate_shot``: the same
@@ -308,7 +308,7 @@ def split_and_calibrate(video, fps: float, calibrate: bool = True, skip=frozense
             acc = splitter.current
             k = len(splitter.shots)
             if index == acc.start:
-                shot.update(cal=None, times=None, held=[] if calibrate and k not in skip else None)
+                shot.update(cal=None, times=None, held=[] if k not in skip else None)
                 if feed is not None:
                     feed.start_shot(k, index)
             main = bool(acc.samples) and float(np.median([score for score, _ in acc.samples])) >= MAIN_SCORE

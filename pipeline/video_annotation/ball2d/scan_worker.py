@@ -230,12 +230,11 @@ def main(argv=None) -> int:
 # --------------------------------------------------------------------------
 # annotate's side.
 class ScanFeed:
-    """The worker's records, frame by frame (see the module doc). ``shots``:
-    [(shot, first, last frame), ...] when they are known before (the whole
-    plan sent at once); else annotate tells the feed as it goes."""
+    """The worker's records, frame by frame (see the module doc); annotate
+    tells the feed the plan as it goes (``start_shot``, ``stop_shot``,
+    ``settle``, ``end``)."""
 
-    def __init__(self, path, width: int, height: int, shots: list[tuple[int, int, int]] | None = None,
-                 ahead: int = AHEAD):
+    def __init__(self, path, width: int, height: int, ahead: int = AHEAD):
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(_ROOT)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
         self._proc = subprocess.Popen(
@@ -252,13 +251,6 @@ class ScanFeed:
         self.adopted = 0
         self._reader = threading.Thread(target=self._read, daemon=True, name="ball-scan-reader")
         self._reader.start()
-        if shots is not None:
-            shots = sorted(shots, key=lambda s: s[1])
-            for n, (k, first, last) in enumerate(shots):
-                self.start_shot(k, first)
-                if n + 1 == len(shots) or shots[n + 1][1] > last + 1:
-                    self.stop_shot(k, last + 1)      # the frames after it, up to the next shot: not scanned
-            self.end(max((s[2] for s in shots), default=-1))
 
     # the plan, as annotate's first pass settles the frames: written straight to
     # the pipe (a few bytes a frame; the worker reads its control as it comes, so
