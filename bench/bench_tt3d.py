@@ -2,7 +2,7 @@
 
     python bench/bench_tt3d.py --root DIR [--views side oblique back] [--first N]
                                [--noise clean noisy] [--json OUT]
-                               [--table-e E] [--table-friction MU] [--n-starts N]
+                               [--table-e E] [--table-friction MU] [--n-starts N] [--jobs 1|2]
 
 DIR is the benchmark's ``data/evaluation`` folder (cogsys-tuebingen/tt3d; kept
 outside this repository: it comes without a licence). For every view and noise
@@ -15,7 +15,9 @@ per view and noise level, over all tracks and over the first 30 (the
 benchmark's own figure): the median of the per-track mean errors, the 90th
 percentile, failures, the median per-point sigma (the fit's own one-sigma
 estimate; in2s: the share of points within twice it), and the CPU seconds
-per track (process time: the machine may be shared).
+per track (process time: the machine may be shared; with --jobs 2, the fit's
+stretches shared with a forked child, ``ball3d.parallel``, whose CPU is not
+in that figure: the same errors, for checking that path).
 """
 from __future__ import annotations
 
@@ -44,10 +46,10 @@ FAIL_M = 1.0
 FIRST = 30          # the benchmark's figures are over its first 30 trajectories
 
 
-def score_track(camera, track, params: BallParams) -> dict:
+def score_track(camera, track, params: BallParams, jobs: int = 1) -> dict:
     start = time.process_time()
     try:
-        traj = reconstruct_ball_3d(camera, track.times, track.uv, params=params)
+        traj = reconstruct_ball_3d(camera, track.times, track.uv, params=params, jobs=jobs)
     except TrackError as exc:
         return {"name": track.name, "error_m": math.inf, "failed": True, "why": str(exc),
                 "seconds": time.process_time() - start}
@@ -85,6 +87,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n-starts", type=int, default=multistart.N_STARTS,
                     help="grid starts scouted per family (multistart.N_STARTS; default the module's)")
     ap.add_argument("--json", type=Path, help="write every track's score here")
+    ap.add_argument("--jobs", type=int, default=1, choices=(1, 2), help="the fit's processes (reconstruct_ball_3d)")
     ap.add_argument("--verbose", action="store_true", help="the fit's warnings too")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.verbose else logging.ERROR, format="%(name)s: %(message)s")
@@ -104,7 +107,7 @@ def main(argv=None) -> int:
     print(f"{'view':8s} {'noise':6s} {'set':5s} {'tracks':>6s} {'median':>8s} {'p90':>8s} {'fail':>5s} "
           f"{'sigma':>7s} {'in2s':>5s} {'s/track':>8s} {'s max':>6s}")
     for (view, noise), (camera, tracks) in cases.items():
-        rows = [score_track(camera, tr, params) for tr in tracks]
+        rows = [score_track(camera, tr, params, args.jobs) for tr in tracks]
         out[f"{view}/{noise}"] = rows
         for label, subset in (("all", rows), (f"{FIRST}", rows[:FIRST])):
             s = summary(subset)

@@ -31,7 +31,9 @@ the downscaled frames at the hits for the review sheet.
           decodes and scans each frame as pass 1 settles it, while this one
           finds the shots and calibrates their tables (the same records, so
           the same track; memory bounded by its queue of AHEAD frames);
-          then ``ball3d.reconstruct_ball_3d`` on the detected points (the
+          then ``ball3d.reconstruct_ball_3d`` (with --jobs 2 its stretches
+          between sure cuts shared with a forked child, ``ball3d.parallel``:
+          the worker is done by then) on the detected points (the
           tracker's bridged points are its predictions, not measurements),
           all in one reference camera, the shot's first calibrated one (the
           broadcast camera pans, tilts and zooms about a fixed centre, so
@@ -779,7 +781,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the built-in sample clip")
     ap.add_argument("--jobs", type=int, default=None, choices=(1, 2),
                     help="processes per video: 2 scans the ball candidates in a second process beside the "
-                         "shots' and tables' pass (the same result); 1: one; default: 2 where two cores or "
+                         "shots' and tables' pass and shares the 3D fit with a forked child (the same result); "
+                         "1: one; default: 2 where two cores or "
                          "more are available, else 1")
     ap.add_argument("-v", "--verbose", action="count", default=0)
     ap.add_argument("-q", "--quiet", action="store_true")

@@ -24,6 +24,7 @@ Modules (import each name from the module that owns it)::
                  bounce times (short 25 fps tracks: no cut at a false kink),
                  per-point outliers dropped
     join         anchoring a poorly fixed flight at a hit
+    parallel     the stretches between sure cuts shared with a forked child (jobs 2)
     cli          read_track, trajectory_csv, the command line (``__main__``)
 
 The flights are ``world.ballistics.fly_through``: RK4 steps of at most
