@@ -195,6 +195,8 @@ def solve_stretches(tasks: list, solve: Callable, size: Callable, jobs: int = 1)
     os.write(queue_w, b"".join(_TASK.pack(i) for i in work))
     os.close(queue_w)
     try:
+        # (the child runs the fit alone: it needs no lock another thread of this process may
+        # hold at the fork, and logging re-creates its own locks in a forked child)
         pid = os.fork()
     except OSError as exc:
         log.warning("3D fit: no second process (%s); every stretch fitted here", exc)
