@@ -60,14 +60,27 @@ def _same_outputs(a, b, stem, review=True):
     assert shots[0] == shots[1]
 
 
-def test_one_and_two_jobs_give_the_same_outputs(run, clip, tmp_path):
-    # --jobs 2: the ball candidates scanned in a second process (ball2d.scan_worker) fed by pass 1, through the cut;
-    # the default where two cores are free (the run fixture's)
+def test_one_and_two_jobs_give_the_same_outputs(run, clip, tmp_path, monkeypatch):
+    # --jobs 2: the ball candidates scanned in a second process (ball2d.scan_worker) fed by pass 1, through the cut,
+    # and the 3D fit's stretches shared with a forked child (ball3d.parallel); the default where two cores are
+    # free (the run fixture's)
+    from pipeline.video_annotation.ball3d import parallel, reconstruct
     _, out, _ = run
     cores = len(os.sched_getaffinity(0))
     assert annotate.default_jobs() == (2 if cores >= 2 else 1)
+    calls = []
+    solve = reconstruct.solve_stretches
+
+    def spy(tasks, fn, size, jobs=1):
+        got = solve(tasks, fn, size, jobs)
+        calls.append((jobs, sum(size(t) > 0 for t in tasks), parallel.LAST.child_stretches))
+        return got
+    monkeypatch.setattr(reconstruct, "solve_stretches", spy)
     one, _ = annotate.run([clip.video], tmp_path / "one", jobs=1)
+    assert calls and all(jobs == 1 and child == 0 for jobs, _, child in calls)
+    calls.clear()
     two, _ = annotate.run([clip.video], tmp_path / "two", jobs=2)
+    assert calls and all(jobs == 2 for jobs, _, _ in calls)
     assert one[0].scan_records == 0
     # every tracked frame's record but each shot's first (no scan there) came from the worker
     tracked = [s for s in two[0].shots if s.status == "ok"]
@@ -366,9 +379,8 @@ def test_one_decode_splits_the_shots_and_calibrates_them(clip, monkeypatch):
             other = again.cameras[j]
             assert np.array_equal(cam.K, other.K) and np.array_equal(cam.R, other.R) and np.array_equal(cam.t, other.t)
         assert cal.reprojection_rms_px == again.reprojection_rms_px and cal.failures == again.failures
-    # skip (a manual table) and calibrate=False leave every shot to the second pass
+    # skip (a manual table) leaves every shot to the second pass
     assert annotate.split_and_calibrate(video, video.fps, skip=long_main)[1] == {}
-    assert annotate.split_and_calibrate(video, video.fps, calibrate=False)[1] == {}
 
 
 def test_one_decode_less_and_the_same_outputs(run, clip, tmp_path, monkeypatch):
@@ -382,9 +394,9 @@ def test_one_decode_less_and_the_same_outputs(run, clip, tmp_path, monkeypatch):
     assert passes.count(clip.video.name) == 3
     passes.clear()
     split = annotate.split_and_calibrate
+    # pass 1's cameras dropped: every shot calibrated by the second pass, in a decode of its own
     monkeypatch.setattr(annotate, "split_and_calibrate",
-                        lambda video, fps, calibrate=True, skip=(), feed=None: split(video, fps, calibrate=False,
-                                                                                      skip=skip, feed=feed))
+                        lambda video, fps, skip=(), feed=None: (split(video, fps, skip=skip, feed=feed)[0], {}))
     annotate.run([clip.video], tmp_path / "two")
     assert passes.count(clip.video.name) == 4
     names = sorted(p.name for p in (out / clip.video.stem).glob("shot*.csv"))
