@@ -22,6 +22,14 @@ NORMAL_WEIGHT = 0.25      # m per rad: a 0.1 rad face error costs as much as 2.5
 CHAIN_COST = np.array([3.0, 3.0, 1.5, 1.0, 1.0, 1.0, 1.0, 0.7, 0.7, 0.7])
 
 
+def cross3(a, b) -> np.ndarray:
+    """np.cross of two 3-vectors, the same products and differences (so the same
+    floats) without its per-call overhead (the solvers call it per iteration)."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 class PaddleIK:
     """Solve the chain's angles that put the paddle site at a point with a face normal."""
 
@@ -70,17 +78,18 @@ class PaddleIK:
             raise ValueError(f"PaddleIK.solve: a finite point and a non-zero normal are needed, got {point}, {normal}")
         normal = normal / length
         scale = 1.0 / CHAIN_COST
+        regular, identity = damping ** 2 * np.eye(6), np.eye(len(CHAIN))   # the same every iteration
         for _ in range(iters):
             pos, rot = self._forward(q)
             mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.site)
             err_pos = point - pos
-            err_rot = np.cross(rot[:, 2], normal)      # rotates the face normal onto the target
-            jac = np.vstack([self._jacp[:, self.dofs], NORMAL_WEIGHT * self._jacr[:, self.dofs]]) * scale
+            err_rot = cross3(rot[:, 2], normal)      # rotates the face normal onto the target
+            jac = np.concatenate([self._jacp[:, self.dofs], NORMAL_WEIGHT * self._jacr[:, self.dofs]]) * scale
             err = np.concatenate([err_pos, NORMAL_WEIGHT * err_rot])
-            jjt = jac @ jac.T + damping ** 2 * np.eye(6)
+            jjt = jac @ jac.T + regular
             step = jac.T @ np.linalg.solve(jjt, err)
             # null space: lean towards the nominal posture without moving the paddle
-            null = np.eye(len(CHAIN)) - jac.T @ np.linalg.solve(jjt, jac)
+            null = identity - jac.T @ np.linalg.solve(jjt, jac)
             step = step + null @ (pull * (nominal[CHAIN_INDEX] - q[CHAIN_INDEX]) / scale)
             q[CHAIN_INDEX] = np.clip(q[CHAIN_INDEX] + scale * step, self.lo, self.hi)
         pos, rot = self._forward(q)

@@ -18,7 +18,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from training.skills.interception.paddle_ik import CHAIN_INDEX, NORMAL_WEIGHT
+from training.skills.interception.paddle_ik import CHAIN_INDEX, NORMAL_WEIGHT, cross3
 from world import humanoid, scene
 
 VELOCITY_WEIGHT = 0.01   # s: a 1 m/s blade speed error costs as much as 1 cm of position
@@ -69,12 +69,11 @@ class PaddleTracker:
         d.qvel[self.index.dof_adr] = joint_vel
         d.ctrl[self.index.actuator_ids] = np.clip(targets, humanoid.JOINT_RANGES[:, 0], humanoid.JOINT_RANGES[:, 1])
         d.time = 0.0
-        mujoco.mj_step(m, d, nstep=(horizon or self.horizon_steps) - 1)
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
+        mujoco.mj_step(m, d, nstep=horizon or self.horizon_steps)
+        # the last step's forward pass computed the positions of the state it started
+        # from (one step before the end): what kinematics there would give, bit for bit
         paddle0 = d.site_xpos[self.site].copy()
         com0 = d.subtree_com[self.index.root_body_id].copy()
-        mujoco.mj_step(m, d)
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         paddle = d.site_xpos[self.site].copy()
@@ -128,7 +127,7 @@ class PaddleTracker:
             moved = self._predict(*state, probe, horizon)
             column = -(residual(moved) - err) / self.probe
             if face_rows:   # the face rows turn z towards the normal: cross(z, dz) for a small rotation
-                column[3:6] = NORMAL_WEIGHT * np.cross(base.face, moved.face - base.face) / self.probe
+                column[3:6] = NORMAL_WEIGHT * cross3(base.face, moved.face - base.face) / self.probe
             jac[:, k] = column
         step = np.linalg.solve(jac.T @ jac + damping ** 2 * np.eye(len(variables)), jac.T @ err)
         step = np.clip(step, -self.max_step, self.max_step)
