@@ -351,11 +351,15 @@ class StepEvents:
 
     @classmethod
     def empty(cls, n: int) -> "StepEvents":
-        z3 = lambda: np.zeros((n, 3))  # noqa: E731
-        nan = lambda: np.full(n, np.nan)  # noqa: E731
-        return cls(np.zeros(n, int), z3(), nan(), np.zeros(n, int), z3(), z3(), np.zeros(n, bool), nan(),
-                   np.zeros(n, int), z3(), nan(), np.full(n, -1), z3(), nan(),
-                   np.zeros(n, bool), nan(), np.zeros(n, bool), nan())
+        # one allocation per kind, rows of it as the fields (each a contiguous array):
+        # a step's 18 separate allocations were most of the cost of a one-ball step
+        z3, nan = np.zeros((5, n, 3)), np.empty((6, n))
+        nan.fill(np.nan)
+        ints, flags = np.zeros((4, n), int), np.zeros((3, n), bool)
+        ints[3].fill(-1)
+        return cls(ints[0], z3[0], nan[0], ints[1], z3[1], z3[2], flags[0], nan[1],
+                   ints[2], z3[3], nan[2], ints[3], z3[4], nan[3],
+                   flags[1], nan[4], flags[2], nan[5])
 
 
 class BallSim:
@@ -383,12 +387,16 @@ class BallSim:
         rotation (N, 3, 3; column 2 = forehand normal) at the start and end of
         the step. Returns the step's events."""
         p = self.params
-        ev = StepEvents.empty(self.n)
         K = p.substeps
         h = dt / K
         pads = [_PaddleMotion(*pd, dt) for pd in paddles]
         # the swept blade test only for steps where some ball is near the blade
         pads = [(k, pm) for k, pm in enumerate(pads) if pm.reach(self.pos, self.vel).any()]
+        if not pads and 0 < self.n <= SCALAR_MAX_BALLS and (not p.aero or p.spin_decay == 0.0):
+            if getattr(self, "_scalar_of", None) is not p:
+                self._scalar, self._scalar_of = _Scalar(p), p
+            return _step_scalar(self, dt)
+        ev = StepEvents.empty(self.n)
         for j in range(K):
             p0, v0, w = self.pos, self.vel, self.spin
             p1, v1 = rk4_step(p0, v0, w, h, p)
@@ -595,6 +603,220 @@ class _PaddleMotion:
         hit = enter & inside & closing
         contact = c + q + face * (band + 1e-6)    # on the face, out of the band
         return np.where(hit, t, np.inf), {"pos": contact, "normal": face, "vel": vp}
+
+
+# --------------------------------------------------------------------------
+# The same step on Python floats, one ball at a time, for a few balls and no
+# blade in reach (the planners' and aimers' flights of 1-20 balls, where numpy's
+# per-call overhead on (N, 3) arrays is most of the cost). Every expression
+# repeats the array code's operations in the array code's order, so the floats
+# are the same bit for bit (tests/test_ball_scalar.py compares the two paths):
+# numpy's einsum over a contiguous last axis of 3 sums (x0 y0 + x2 y2) + x1 y1;
+# np.minimum / np.maximum / np.clip keep their first operand on ties.
+SCALAR_MAX_BALLS = 32
+
+
+def _fmin(a, b):
+    return a if (a <= b or a != a) else b
+
+
+def _fmax(a, b):
+    return a if (a >= b or a != a) else b
+
+
+def _fclip(x, lo, hi):
+    x = x if (x > lo or x != x) else lo
+    return x if (x < hi or x != x) else hi
+
+
+def _fsign(x):
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+class _Scalar:
+    """A BallParams' constants as floats, for the scalar step."""
+
+    def __init__(self, p: BallParams):
+        self.aero = p.aero
+        k = p.air_density * AREA / (2.0 * MASS)
+        self.k, self.kd = k, k * p.drag_coefficient
+        self.lift_max, self.lift_half = p.lift_max, p.lift_half
+
+
+def _accel1(vx, vy, vz, wx, wy, wz, c: _Scalar):
+    """``acceleration`` of one ball (no spin decay), as floats."""
+    if not c.aero:
+        return 0.0, 0.0, -GRAVITY
+    speed = math.sqrt((vx * vx + vz * vz) + vy * vy)
+    f = c.kd * speed
+    ax, ay, az = 0.0 - f * vx, 0.0 - f * vy, -GRAVITY - f * vz
+    cx, cy, cz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
+    wv_norm = math.sqrt((cx * cx + cz * cz) + cy * cy)
+    speed2 = _fmax(speed * speed, 1e-18)
+    s = RADIUS * wv_norm / speed2
+    cl = c.lift_max * s / (s + c.lift_half)
+    g = c.k * cl * speed2
+    m = _fmax(wv_norm, 1e-12)
+    return ax + g * cx / m, ay + g * cy / m, az + g * cz / m
+
+
+def _rk4_1(px, py, pz, vx, vy, vz, wx, wy, wz, h, c: _Scalar):
+    """``rk4_step`` of one ball (no spin decay), as floats."""
+    k1 = _accel1(vx, vy, vz, wx, wy, wz, c)
+    hh = 0.5 * h
+    v2 = (vx + hh * k1[0], vy + hh * k1[1], vz + hh * k1[2])
+    k2 = _accel1(*v2, wx, wy, wz, c)
+    v3 = (vx + hh * k2[0], vy + hh * k2[1], vz + hh * k2[2])
+    k3 = _accel1(*v3, wx, wy, wz, c)
+    v4 = (vx + h * k3[0], vy + h * k3[1], vz + h * k3[2])
+    k4 = _accel1(*v4, wx, wy, wz, c)
+    h6 = h / 6.0
+    return ((px + h6 * (((vx + 2 * v2[0]) + 2 * v3[0]) + v4[0]),
+             py + h6 * (((vy + 2 * v2[1]) + 2 * v3[1]) + v4[1]),
+             pz + h6 * (((vz + 2 * v2[2]) + 2 * v3[2]) + v4[2])),
+            (vx + h6 * (((k1[0] + 2 * k2[0]) + 2 * k3[0]) + k4[0]),
+             vy + h6 * (((k1[1] + 2 * k2[1]) + 2 * k3[1]) + k4[1]),
+             vz + h6 * (((k1[2] + 2 * k2[2]) + 2 * k3[2]) + k4[2])))
+
+
+def _impact1(v, w, n, e0, mu, slope, speed_max):
+    """``impact`` of one ball on a surface at rest (no grip), as floats."""
+    vx, vy, vz = v
+    wx, wy, wz = w
+    n0, n1, n2 = n
+    vn = (vx * n0 + vz * n2) + vy * n1
+    m0, m1, m2 = -RADIUS * n0, -RADIUS * n1, -RADIUS * n2
+    sx, sy, sz = vx + (wy * m2 - wz * m1), vy + (wz * m0 - wx * m2), vz + (wx * m1 - wy * m0)
+    sn = (sx * n0 + sz * n2) + sy * n1
+    tx, ty, tz = sx - sn * n0, sy - sn * n1, sz - sn * n2
+    slip_speed = math.sqrt((tx * tx + tz * tz) + ty * ty)
+    e = e0 if slope == 0 else _fclip(e0 - slope * _fmin(abs(vn), speed_max), E_MIN, 1.0)
+    jn = -(1.0 + e) * _fmin(vn, 0.0)
+    jt = _fmin(mu * jn, (1.0 + 0.0) * slip_speed / (1.0 + SPIN_STIFF))
+    d = _fmax(slip_speed, 1e-12)
+    jx, jy, jz = jn * n0 - jt * tx / d, jn * n1 - jt * ty / d, jn * n2 - jt * tz / d
+    q0, q1, q2 = -n0, -n1, -n2
+    k = SPIN_STIFF / RADIUS
+    return ((vx + jx, vy + jy, vz + jz),
+            (wx + k * (q1 * jz - q2 * jy), wy + k * (q2 * jx - q0 * jz), wz + k * (q0 * jy - q1 * jx)))
+
+
+def _cross_down1(z0, z1, level):
+    if z0 >= level and z1 < level:
+        return _fclip((z0 - level) / (z0 - z1), 0.0, 1.0)
+    return math.inf
+
+
+def _step_scalar(sim: "BallSim", dt: float) -> StepEvents:
+    """``BallSim.step`` without blades in reach, one ball at a time on floats
+    (spin_factor must be 1: no spin decay). Same events, same new arrays."""
+    p = sim.params
+    c = sim._scalar
+    n, K = sim.n, p.substeps
+    h = dt / K
+    r = RADIUS
+    ev = StepEvents.empty(n)
+    P, V, W, T = sim.pos.tolist(), sim.vel.tolist(), sim.spin.tolist(), sim.time.tolist()
+    floor_level = FLOOR_Z + r
+    net_top = NET_HEIGHT + r
+    table_e, table_mu, table_slope = p.table_e, p.table_friction, p.table_restitution_slope
+    smax = p.restitution_speed_max
+    for i in range(n):
+        (px, py, pz), (vx, vy, vz), w, t0 = P[i], V[i], W[i], T[i]
+        wx, wy, wz = w
+        table_count, touched, crossed, floored, fell = 0, False, False, False, False
+        for j in range(K):
+            (qx, qy, qz), v1 = _rk4_1(px, py, pz, vx, vy, vz, wx, wy, wz, h, c)
+            best, kind = math.inf, -1
+            t_table = _cross_down1(pz, qz, r)
+            out = False
+            if t_table != math.inf:
+                x = px + t_table * (qx - px)
+                y = py + t_table * (qy - py)
+                if abs(x) <= HALF_L and abs(y) <= HALF_W:
+                    best, kind = t_table, 0
+                else:
+                    out = True
+            # the net plane
+            sx0, sx1 = _fsign(px), _fsign(qx)
+            net_z = math.inf
+            if sx0 != sx1 and px != 0:
+                t_net = px / (px - qx)
+                net_z = pz + t_net * (qz - pz)
+                net_y = py + t_net * (qy - py)
+                t_net = _fclip(t_net, 0.0, math.inf)
+                if abs(net_y) <= NET_HALF_WIDTH and net_z > 0 and net_z < net_top and t_net < best:
+                    best, kind = t_net, 1
+            t_floor = _cross_down1(pz, qz, floor_level)
+            if t_floor < best:
+                best, kind = t_floor, 2
+            if kind < 0:
+                nx, ny, nz = qx, qy, qz
+                ux, uy, uz = v1
+            else:
+                t = best
+                cx, cy, cz = px + t * (qx - px), py + t * (qy - py), pz + t * (qz - pz)
+                ux, uy, uz = vx + t * (v1[0] - vx), vy + t * (v1[1] - vy), vz + t * (v1[2] - vz)
+                tsec = t0 + t * h
+                bounce, quiet = True, False
+                if kind == 0:
+                    cz = r
+                    if -uz >= V_REST:
+                        if table_count == 0:
+                            ev.table_pos[i] = (cx, cy, cz)
+                            ev.table_time[i] = tsec
+                            ev.table_side[i] = -1 if cx < 0 else 1
+                        table_count += 1
+                        first = table_count == 1
+                    else:
+                        first, quiet = False, True
+                    normal, e0, mu, slope = (0.0, 0.0, 1.0), table_e, table_mu, table_slope
+                elif kind == 1:
+                    first = False
+                    if not touched:
+                        ev.net_touch_time[i] = tsec
+                    touched = True
+                    if net_z < NET_HEIGHT:        # below the top: back off the net
+                        side = _fsign(px)
+                        normal, e0, mu, slope = (side, 0 * side, 0 * side), p.net_restitution, 0.1, 0.0
+                        cx = side * r
+                    else:                         # clips the tape: slowed, no bounce
+                        bounce = False
+                        k = p.net_clip_keep
+                        ux, uy, uz = ux * k, uy * k, uz * k
+                else:
+                    first = False
+                    cz = floor_level
+                    if not floored:
+                        ev.floor_time[i] = tsec
+                    floored = True
+                    normal, e0, mu, slope = (0.0, 0.0, 1.0), p.floor_restitution, p.floor_friction, 0.0
+                if bounce:
+                    (bx, by, bz), (wx, wy, wz) = _impact1((ux, uy, uz), (wx, wy, wz), normal, e0, mu, slope, smax)
+                    if quiet:
+                        bz = 0.0
+                    ux, uy, uz = bx, by, bz
+                if first:
+                    ev.table_vel[i] = (ux, uy, uz)
+                    ev.table_spin[i] = (wx, wy, wz)
+                (nx, ny, nz), (ux, uy, uz) = _rk4_1(cx, cy, cz, ux, uy, uz, wx, wy, wz, (1.0 - t) * h, c)
+                if quiet:
+                    nz, uz = r, 0.0
+            # net crossing: the centre passes x = 0
+            if _fsign(nx) != _fsign(px) and px != 0 and not crossed:
+                tc = px / (px - nx)
+                ev.net_cross[i] = int(_fsign(nx - px))
+                ev.net_cross_pos[i] = (px + tc * (nx - px), py + tc * (ny - py), pz + tc * (nz - pz))
+                ev.net_cross_time[i] = t0 + tc * h
+                crossed = True
+            if out and not fell:
+                ev.out_time[i] = t0 + t_table * h
+                fell = True
+            px, py, pz, vx, vy, vz, t0 = nx, ny, nz, ux, uy, uz, t0 + h
+        P[i], V[i], W[i], T[i] = (px, py, pz), (vx, vy, vz), (wx, wy, wz), t0
+        ev.table[i], ev.net_touch[i], ev.floor[i], ev.out[i] = table_count, touched, floored, fell
+    sim.pos, sim.vel, sim.spin, sim.time = np.array(P), np.array(V), np.array(W), np.array(T)
+    return ev
 
 
 # --------------------------------------------------------------------------
