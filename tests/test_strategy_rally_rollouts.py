@@ -43,6 +43,22 @@ def test_feeder_drives_on_the_contact_side_and_explores_its_share():
         rally_rollouts.Feeder(explore=1.5)
 
 
+def test_feeder_explores_only_the_named_skills():
+    o = np.zeros((4000, 18))
+    o[:, O_LAYOUT["ball_pos"].start + 1] = np.where(np.arange(4000) % 2, 0.3, -0.3)
+    few = ["forehand_push", "forehand_smash", "backhand_push"]
+    c = rally_rollouts.Feeder(explore=0.5, explore_skills=few).act(o, np.random.default_rng(1))
+    assert np.allclose(c[:, :K].sum(1), 1.0)
+    names = np.array(SKILL_REGISTRY.names)[np.argmax(c[:, :K], 1)]
+    drive = np.isin(names, ["forehand_drive", "backhand_drive"])
+    assert abs(drive.mean() - 0.5) < 0.03            # the drives are only the feeder's own half
+    for s in few:                                      # the explored half, a third each
+        assert abs((names == s).mean() - 0.5 / 3) < 0.03
+    assert np.all(np.abs(c[~drive, K + 1]) <= 0.7625)  # random op's targets, on the table
+    with pytest.raises(ValueError, match="not skills"):
+        rally_rollouts.Feeder(explore=0.5, explore_skills=["lob"])
+
+
 def _records():
     """Two points: point 0 strokes success, success, miss; point 1 a net ball."""
     c = np.zeros((4, K + 2))

@@ -1,7 +1,7 @@
 """Physics rollouts of rally balls: strokes whose incoming ball is the other player's return (issue #21).
 
     python -m training.strategy.rally_rollouts --out R.npz [--points 64] [--seed 0] [--explore 0.5]
-        [--max-time 8] [--num-envs 16] [--merge EARLIER.npz ...]
+        [--explore-skills SKILL ...] [--max-time 8] [--num-envs 16] [--merge EARLIER.npz ...]
 
 Why: a stroke model fitted on launched balls only (training.strategy.physics.stroke_rollouts)
 has never seen the slower, flatter balls the players send each other, so it cannot tell
@@ -13,7 +13,9 @@ referee); each point starts with a launched ball and goes on as long as the play
 return. Every stroke is commanded by ``Feeder``: in ``explore`` of the strokes a random
 (skill, target) (random op), otherwise a drive on the contact's side to the far half's
 middle, as two players practising together would (those rally, so that the random
-commands meet many rally balls). Every stroke is a row of a rollout table
+commands meet many rally balls). ``--explore-skills``: the random strokes draw their skill
+from those only (targets as random op's), to measure the skills a trained strategy moves
+to where the table has few of their rally balls. Every stroke is a row of a rollout table
 (training.strategy.rollout_table, version 2): the incoming ball at the contact, the
 commanded skill and target, the outcome, landing, speed, topspin (as stroke_rollouts
 records them), ``source`` (launched: a point's first stroke; rally: a return) and
@@ -45,14 +47,21 @@ TARGET_Y_SD = 0.2           # and its side spread about the middle (m)
 
 
 class Feeder:
-    """The collection's player: a random (skill, target) in ``explore`` of the strokes,
-    else a forehand drive for a contact on the forehand side (y < 0, own frame), a
-    backhand drive otherwise, to x ~ U(TARGET_X), y ~ N(0, TARGET_Y_SD^2)."""
+    """The collection's player: a random (skill, target) in ``explore`` of the strokes
+    (the skill uniform over ``explore_skills``, default all), else a forehand drive for
+    a contact on the forehand side (y < 0, own frame), a backhand drive otherwise, to
+    x ~ U(TARGET_X), y ~ N(0, TARGET_Y_SD^2)."""
 
-    def __init__(self, explore: float = 0.5, registry: SkillRegistry = SKILL_REGISTRY):
+    def __init__(self, explore: float = 0.5, registry: SkillRegistry = SKILL_REGISTRY, explore_skills=None):
         if not 0.0 <= explore <= 1.0:
             raise ValueError(f"explore {explore}: not in [0, 1]")
         self.explore, self.registry = explore, registry
+        self.explore_skills = None
+        if explore_skills:
+            unknown = [s for s in explore_skills if s not in registry.names]
+            if unknown:
+                raise ValueError(f"explore skills {unknown}: not skills (known: {', '.join(registry.names)})")
+            self.explore_skills = np.array([registry.index_of(s) for s in explore_skills])
         self.drives = [registry.index_of(registry.skill_for(side, "drive")) for side in ("forehand", "backhand")]
 
     def act(self, o, rng):
@@ -64,6 +73,9 @@ class Feeder:
         c[:, k + 1] = TARGET_Y_SD * rng.normal(size=n)
         rand = rng.random(n) < self.explore
         c[rand] = opponents.RandomOpponent(self.registry).act(o[rand], rng)
+        if self.explore_skills is not None and rand.any():   # their skill from the few named
+            c[rand, :k] = 0.0
+            c[np.flatnonzero(rand), self.explore_skills[rng.integers(0, len(self.explore_skills), rand.sum())]] = 1.0
         c[:, k:] = match.clip_target(c[:, k:])
         return c
 
@@ -105,11 +117,11 @@ def table_from_records(records: dict, registry: SkillRegistry = SKILL_REGISTRY, 
 
 
 def collect(controllers, points: int, rng: np.random.Generator, env_cfg: EnvConfig, explore: float = 0.5,
-            max_time: float = 8.0, registry: SkillRegistry = SKILL_REGISTRY) -> dict:
+            max_time: float = 8.0, registry: SkillRegistry = SKILL_REGISTRY, explore_skills=None) -> dict:
     """The rollout table of ``points`` cooperative points between two Feeders on
     ``controllers`` (agent, opponent); servers alternate."""
     game = physics.PhysicsMatch(controllers, env_cfg, max_time=max_time, registry=registry, track_balls=True)
-    feeder = Feeder(explore, registry)
+    feeder = Feeder(explore, registry, explore_skills)
     res = game.play((feeder, feeder), points, rng)
     table = table_from_records(res.records, registry)
     rally = table["source"] == rollout_table.RALLY
@@ -126,6 +138,8 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=64, help="cooperative points (each one launched ball and its rally)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--explore", type=float, default=0.5, help="share of strokes commanded at random (random op)")
+    ap.add_argument("--explore-skills", nargs="+", default=None, choices=list(SKILL_REGISTRY.names),
+                    help="the random strokes' skills are drawn from these only (default: all five)")
     ap.add_argument("--max-time", type=float, default=8.0, help="s per point at most")
     ap.add_argument("--num-envs", type=int, default=16, help="worlds played at once")
     ap.add_argument("--merge", type=Path, nargs="+", default=[],
@@ -151,11 +165,14 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(args.seed)
     env_seed = int(rng.integers(1 << 30))
     env = EnvConfig(num_envs=args.num_envs, nthread=1, seed=env_seed)
-    table = collect(physics.make_players("interception"), args.points, rng, env, args.explore, args.max_time)
+    table = collect(physics.make_players("interception"), args.points, rng, env, args.explore, args.max_time,
+                    explore_skills=args.explore_skills)
     meta = {"players": "interception", "skills_folder": None, "seed": args.seed, "env_seed": env_seed,
             "skills": list(SKILL_REGISTRY.names), "produced_by": "training.strategy.rally_rollouts",
             "points": args.points, "explore": args.explore, "max_time": args.max_time, "num_envs": args.num_envs,
             "player_code": physics.players_label("interception")}
+    if args.explore_skills:
+        meta["explore_skills"] = list(args.explore_skills)
     if merged:
         table = rollout_table.concatenate([t for t, _ in merged] + [table])
         meta["merged_from"] = [{"path": str(path), "sha256": base.sha256_file(path), "strokes": int(m["strokes"]),
