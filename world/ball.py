@@ -652,11 +652,12 @@ def _accel1(vx, vy, vz, wx, wy, wz, c: _Scalar):
     ax, ay, az = 0.0 - f * vx, 0.0 - f * vy, -GRAVITY - f * vz
     cx, cy, cz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
     wv_norm = math.sqrt((cx * cx + cz * cz) + cy * cy)
-    speed2 = _fmax(speed * speed, 1e-18)
+    speed2 = speed * speed     # _fmax written out: this runs four times per ball and step
+    speed2 = speed2 if (speed2 >= 1e-18 or speed2 != speed2) else 1e-18
     s = RADIUS * wv_norm / speed2
     cl = c.lift_max * s / (s + c.lift_half)
     g = c.k * cl * speed2
-    m = _fmax(wv_norm, 1e-12)
+    m = wv_norm if (wv_norm >= 1e-12 or wv_norm != wv_norm) else 1e-12
     return ax + g * cx / m, ay + g * cy / m, az + g * cz / m
 
 

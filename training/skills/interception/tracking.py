@@ -30,6 +30,9 @@ BALANCE_GROUPS = tuple(np.array([humanoid.JOINT_NAMES.index(name) for name in gr
     ("right_hip_y", "left_hip_y"), ("right_hip_x", "left_hip_x")))
 
 
+_FLOOR_SHIFT = np.array([0.0, 0.0, scene.FLOOR_Z])   # this model's floor is at z = 0
+
+
 @dataclasses.dataclass
 class Prediction:
     paddle: np.ndarray        # (3,) table frame
@@ -79,8 +82,10 @@ class PaddleTracker:
         paddle = d.site_xpos[self.site].copy()
         com = d.subtree_com[self.index.root_body_id].copy()
         h = m.opt.timestep
-        shift = np.array([0.0, 0.0, scene.FLOOR_Z])
-        support = d.geom_xpos[self.index.foot_geom_ids, :2].mean(0)
+        shift = _FLOOR_SHIFT
+        feet = d.geom_xpos[self.index.foot_geom_ids, :2]
+        # two feet: np.mean's own sum and division, without its per-call overhead
+        support = (feet[0] + feet[1]) / 2 if len(feet) == 2 else feet.mean(0)
         return Prediction(paddle + shift, d.site_xmat[self.site].reshape(3, 3)[:, 2].copy(), (paddle - paddle0) / h,
                           com + shift, (com - com0) / h, support)
 
