@@ -14,6 +14,9 @@ reports from the process's CPU clock (time.process_time):
   world      inside ``env.step`` (MuJoCo stepping both humanoids, the ball, the referee)
   mujoco     of which the MuJoCo stepping alone (the world's batch ``rollout``, both
              humanoids' physics steps): the raw limit, what a player that cost nothing would leave
+  predict    of the players' time, the tracker's own MuJoCo steps (``mujoco.mj_step``: the
+             interception tracker simulates its body ahead, training.skills.interception
+             .tracking): what the players cost at least while they predict the same steps
 
 divided by the strokes played (the decisions, both players) and by the control steps (of
 the whole batch of worlds). Each run's match records (winners, rounds, every stroke's
@@ -50,7 +53,9 @@ def measure(points: int, seed: int, max_time: float) -> dict:
     from world.env import EnvConfig
 
     torch.set_num_threads(1)
-    clock = {"players": 0.0, "world": 0.0, "mujoco": 0.0}
+    import mujoco
+
+    clock = {"players": 0.0, "world": 0.0, "mujoco": 0.0, "predict": 0.0}
     calls = {"act": 0, "step": 0}
 
     def timed(fn, key, count=None):
@@ -64,6 +69,8 @@ def measure(points: int, seed: int, max_time: float) -> dict:
                     calls[count] += 1
         return wrapper
 
+    # the tracker calls mujoco.mj_step (the world steps through its batch rollout)
+    mujoco.mj_step = timed(mujoco.mj_step, "predict")
     players = physics.make_players("interception")
     game = physics.PhysicsMatch(players, EnvConfig(num_envs=points), max_time=max_time)
 
@@ -95,9 +102,10 @@ def measure(points: int, seed: int, max_time: float) -> dict:
     steps = calls["step"]
     out = {"points": points, "seed": seed, "strokes": strokes, "control_steps": steps,
            "cpu_s": {"total": round(total, 2), "players": round(clock["players"], 2),
-                     "world": round(clock["world"], 2), "mujoco": round(clock["mujoco"], 3)},
+                     "world": round(clock["world"], 2), "mujoco": round(clock["mujoco"], 3),
+                     "predict": round(clock["predict"], 2)},
            "wall_s": round(wall, 1), "digest": h.hexdigest()}
-    for key in ("total", "players", "mujoco"):
+    for key in ("total", "players", "mujoco", "predict"):
         out[f"{key}_per_stroke_s"] = round(clock.get(key, total) / max(strokes, 1), 4) if key != "total" \
             else round(total / max(strokes, 1), 4)
         out[f"{key}_per_step_ms"] = round(1e3 * (clock.get(key, total) if key != "total" else total)
@@ -154,7 +162,7 @@ def main(argv=None) -> int:
         mine = [f for f in runs if f["code"] == name]
         if mine:
             summary[name] = {k: round(sum(f["cpu_s"][k] for f in mine) / len(mine), 2)
-                             for k in ("total", "players", "world", "mujoco")}
+                             for k in ("total", "players", "world", "mujoco", "predict")}
     if args.against is not None:
         pairs = [(a, b) for a, b in zip(runs[0::2], runs[1::2])]
         summary["total_ratio_against_over_this"] = [round(b["cpu_s"]["total"] / a["cpu_s"]["total"], 2)
@@ -164,7 +172,7 @@ def main(argv=None) -> int:
         summary["same_match"] = all(a["digest"] == b["digest"] for a, b in pairs)
     summary["how"] = ("process CPU (time.process_time) of one match of --points points in a fresh process per "
                       "measurement, torch 1 thread; players = the controllers' act, world = env.step, mujoco = "
-                      "the batch rollout inside it; per stroke = over the strokes (decisions) of both players")
+                      "the batch rollout inside it; predict = mujoco.mj_step (the tracker's predictions); per stroke = over the strokes (decisions) of both players")
     print(json.dumps(summary))
     if args.out:
         from data_schemas.base import atomic_write_bytes

@@ -22,6 +22,7 @@ def test_paired_runs_of_one_tree_play_the_same_match(tmp_path, capsys):
         assert run["control_steps"] >= 40 and run["strokes"] >= 2      # 1.5 s at 30 Hz, both points served
         assert 0 < cpu["mujoco"] <= cpu["world"] <= cpu["total"] and 0 < cpu["players"] <= cpu["total"]
         assert cpu["players"] + cpu["world"] <= cpu["total"] * 1.05
+        assert 0 < cpu["predict"] < cpu["players"]
         assert run["mujoco_timed"]
 
 
