@@ -90,3 +90,17 @@ def test_cross3_is_numpys_cross():
     for _ in range(2000):
         a, b = rng.normal(size=3) * 10.0 ** rng.integers(-4, 4), rng.normal(size=3)
         assert np.array_equal(cross3(a, b), np.cross(a, b))
+
+
+def test_other_layouts_take_the_array_step(monkeypatch):
+    """A sim whose arrays were rebound to a strided or float32 layout is stepped by the array code."""
+    calls = []
+    monkeypatch.setattr(ball, "_step_scalar", lambda *a: calls.append(a))
+    sim = ball.BallSim(2)
+    sim.set(np.array([[-1.0, 0.0, 0.3]] * 2), np.array([[4.0, 0.0, 1.0]] * 2))
+    sim.vel = np.asfortranarray(sim.vel)        # last axis strided
+    sim.step(1 / 120)
+    assert not calls
+    sim = ball.BallSim(1)
+    sim.step(1 / 120)
+    assert len(calls) == 1

@@ -392,7 +392,8 @@ class BallSim:
         pads = [_PaddleMotion(*pd, dt) for pd in paddles]
         # the swept blade test only for steps where some ball is near the blade
         pads = [(k, pm) for k, pm in enumerate(pads) if pm.reach(self.pos, self.vel).any()]
-        if not pads and 0 < self.n <= SCALAR_MAX_BALLS and (not p.aero or p.spin_decay == 0.0):
+        if (not pads and 0 < self.n <= SCALAR_MAX_BALLS and (not p.aero or p.spin_decay == 0.0)
+                and _plain(self.pos) and _plain(self.vel) and _plain(self.spin)):
             if getattr(self, "_scalar_of", None) is not p:
                 self._scalar, self._scalar_of = _Scalar(p), p
             return _step_scalar(self, dt)
@@ -614,6 +615,12 @@ class _PaddleMotion:
 # numpy's einsum over a contiguous last axis of 3 sums (x0 y0 + x2 y2) + x1 y1;
 # np.minimum / np.maximum / np.clip keep their first operand on ties.
 SCALAR_MAX_BALLS = 32
+
+
+def _plain(a) -> bool:
+    """float64 with a contiguous last axis: the arrays whose einsum order the scalar step
+    repeats (the sim's own arrays are; one rebound to another layout takes the array step)."""
+    return a.dtype == np.float64 and a.strides[-1] == 8
 
 
 def _fmin(a, b):
