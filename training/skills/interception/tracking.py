@@ -18,7 +18,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from training.skills.interception.paddle_ik import CHAIN_INDEX, NORMAL_WEIGHT
+from training.skills.interception.paddle_ik import CHAIN_INDEX, NORMAL_WEIGHT, cross3
 from world import humanoid, scene
 
 VELOCITY_WEIGHT = 0.01   # s: a 1 m/s blade speed error costs as much as 1 cm of position
@@ -28,6 +28,9 @@ COM_VELOCITY_WEIGHT = 0.15   # s
 BALANCE_GROUPS = tuple(np.array([humanoid.JOINT_NAMES.index(name) for name in group]) for group in (
     ("right_ankle_y", "left_ankle_y"), ("right_ankle_x", "left_ankle_x"),
     ("right_hip_y", "left_hip_y"), ("right_hip_x", "left_hip_x")))
+
+
+_FLOOR_SHIFT = np.array([0.0, 0.0, scene.FLOOR_Z])   # this model's floor is at z = 0
 
 
 @dataclasses.dataclass
@@ -69,19 +72,20 @@ class PaddleTracker:
         d.qvel[self.index.dof_adr] = joint_vel
         d.ctrl[self.index.actuator_ids] = np.clip(targets, humanoid.JOINT_RANGES[:, 0], humanoid.JOINT_RANGES[:, 1])
         d.time = 0.0
-        mujoco.mj_step(m, d, nstep=(horizon or self.horizon_steps) - 1)
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
+        mujoco.mj_step(m, d, nstep=horizon or self.horizon_steps)
+        # the last step's forward pass computed the positions of the state it started
+        # from (one step before the end): what kinematics there would give, bit for bit
         paddle0 = d.site_xpos[self.site].copy()
         com0 = d.subtree_com[self.index.root_body_id].copy()
-        mujoco.mj_step(m, d)
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         paddle = d.site_xpos[self.site].copy()
         com = d.subtree_com[self.index.root_body_id].copy()
         h = m.opt.timestep
-        shift = np.array([0.0, 0.0, scene.FLOOR_Z])
-        support = d.geom_xpos[self.index.foot_geom_ids, :2].mean(0)
+        shift = _FLOOR_SHIFT
+        feet = d.geom_xpos[self.index.foot_geom_ids, :2]
+        # two feet: np.mean's own sum and division, without its per-call overhead
+        support = (feet[0] + feet[1]) / 2 if len(feet) == 2 else feet.mean(0)
         return Prediction(paddle + shift, d.site_xmat[self.site].reshape(3, 3)[:, 2].copy(), (paddle - paddle0) / h,
                           com + shift, (com - com0) / h, support)
 
@@ -128,7 +132,7 @@ class PaddleTracker:
             moved = self._predict(*state, probe, horizon)
             column = -(residual(moved) - err) / self.probe
             if face_rows:   # the face rows turn z towards the normal: cross(z, dz) for a small rotation
-                column[3:6] = NORMAL_WEIGHT * np.cross(base.face, moved.face - base.face) / self.probe
+                column[3:6] = NORMAL_WEIGHT * cross3(base.face, moved.face - base.face) / self.probe
             jac[:, k] = column
         step = np.linalg.solve(jac.T @ jac + damping ** 2 * np.eye(len(variables)), jac.T @ err)
         step = np.clip(step, -self.max_step, self.max_step)
