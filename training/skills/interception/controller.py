@@ -59,6 +59,12 @@ class StrokeTiming:
     turn_rate: float = 1.5        # rad/s into the turn
     turn_back_rate: float = 0.4   # rad/s back after the stroke, under the arm's recovery (0.75 fell more)
     turn_drop: float = 0.02       # m the pelvis sinks at the full turn (a turned straight leg is too short)
+    # between strokes (and through the strokes of the styles that do not turn) the pelvis
+    # turns over the feet back towards the table, as far as turn_limit, once the feet have
+    # slid round by more than this (rad; inf: never). In the cases' rallies the backhand
+    # drive's feet slid about 0.1 rad a stroke, up to 1.2 rad; 0.1 here cost forehand drives
+    # (docs/results, "Tenth session"); at a reset the feet stand square
+    face_table: float = 0.3
     # the backhand styles that turn too: pushes (far-left balls met, docs/results, "Eighth
     # session"); drives turned hit more but sent more balls out, and in the fourth session
     # fell in bench_rally's backhand exchange
@@ -269,7 +275,7 @@ class InterceptionController:
             self.style_clock[first] = 0.0
             for i in ok:
                 self.contact_joints[i] = self.contact_posture(i, root_pos[i], root_mat[i])
-            self._plan_turn(ok, state, root_pos, skill)
+            self._plan_turn(ok, state, root_pos, skill, self._rest_turn(state))
             if np.isfinite(self.timing.step_reach):
                 self._plan_step(ok, state, root_pos, body_state=body)
             if first.size:   # the swing starts from where the paddle is now
@@ -288,7 +294,7 @@ class InterceptionController:
         # footwork: towards the planned turn while a stroke is planned; held while the arm
         # recovers (both at once tipped the player over), then back
         holding = self.have_plan | (self.since_contact < self.timing.recover)
-        goal_turn = np.where(holding, self.turn_target, 0.0)
+        goal_turn = np.where(holding, self.turn_target, self._rest_turn(state))
         rate = np.where(self.have_plan, self.timing.turn_rate, self.timing.turn_back_rate) * dt
         self.turn += np.clip(goal_turn - self.turn, -rate, rate)
         out = np.empty((n, humanoid.NUM_JOINTS))
@@ -353,10 +359,21 @@ class InterceptionController:
         return (ref.phase == BOUNCED) & (ref.striker != self.player)
 
     # ------------------------------------------------------------------
-    def _plan_turn(self, ids, state, root_pos, skill) -> None:
+    def _rest_turn(self, state) -> np.ndarray:
+        """(N,) the turn over the feet that faces the pelvis to the table (the opponent's
+        end) again, at most turn_limit either way; 0 while the feet stand within
+        ``face_table`` of square to it."""
+        heading = _feet_heading(state, np.arange(self.n))
+        square = 0.0 if self.side < 0 else np.pi
+        off = np.angle(np.exp(1j * (square - np.arctan2(heading[:, 1], heading[:, 0]))))
+        limit = self.timing.turn_limit
+        return np.where(np.abs(off) > self.timing.face_table, np.clip(off, -limit, limit), 0.0)
+
+    def _plan_turn(self, ids, state, root_pos, skill, rest=None) -> None:
         """The footwork's turn for these worlds' new plans: the contact's bearing from
         the pelvis in the feet's frame (they stay put, so the turn does not chase the
-        turning pelvis) against the skill's preferred bearing."""
+        turning pelvis) against the skill's preferred bearing; a style that does not turn
+        holds ``rest`` ((N,) the turn it has between strokes, 0 if None)."""
         if self.timing.turn_limit == 0 or len(ids) == 0:
             return
         heading = _feet_heading(state, ids)
@@ -365,7 +382,7 @@ class InterceptionController:
                              (heading * towards).sum(1))
         for row, i in enumerate(ids):
             if self.face[i] < 0 and SKILL_REGISTRY.get(SKILLS[skill[i]]).style not in self.timing.turn_backhand:
-                self.turn_target[i] = 0.0
+                self.turn_target[i] = 0.0 if rest is None else rest[i]
                 continue
             preferred = planner.preference(SKILLS[skill[i]]).point
             self.turn_target[i] = footwork.turn_target(bearing[row], np.arctan2(preferred[1], preferred[0]),
