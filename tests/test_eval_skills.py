@@ -149,8 +149,10 @@ def test_eval_cases_are_played_mirrored(cases_path):
     path2 = cases_path.parent / "serves.json"
     eval_cases.save(path2, art.meta, a2)
     assert eval_skills.case_launches(path2, HC).serve.tolist() == [True, False, True, False, False, False]
-    # Episode e's k-th ball is entry (e + k * episodes) % n.
-    assert np.allclose(src.states(np.array([1]), np.array([1]))[0][0], src.pos[(1 + 1 * 4) % 6])
+    # Episode e's k-th ball is entry (e + k * stride) % n: 4 episodes of 4 balls wrap round
+    # the 6 cases, so the stride is 5 (4 shares a factor with 6).
+    assert src.stride == 5
+    assert np.allclose(src.states(np.array([1]), np.array([1]))[0][0], src.pos[(1 + 1 * 5) % 6])
 
 
 class Still:
@@ -176,6 +178,26 @@ def test_serves_are_refereed_as_serves(cases_path):
     served = eval_skills.Launches("served", src.pos, src.vel, src.spin, HC.episodes, serve=np.ones(len(src), bool))
     res = _run(lambda env: Still(), served)
     assert res.reasons == {"opponent fault (no own-side bounce)": 4} and res.hits.sum() == 0
+
+
+def test_a_rally_goes_through_the_cases_when_the_episodes_wrap_round_them():
+    """8 cases, 16 episodes of up to 11 balls: the old stride (16, a multiple of 8) gave
+    every ball of an episode the same case; now each episode meets all 8 in its first 8
+    balls. A source holding every (episode, ball) keeps one entry each."""
+    n, E, balls = 8, 16, 11
+    pos, vel, spin = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+    cases = eval_skills.Launches("cases", pos, vel, spin, E, balls=balls)
+    k = np.arange(balls)
+    for e in range(E):
+        seen = cases.index(np.full(balls, e), k)
+        assert len(set(seen[:n].tolist())) == n
+        assert seen[0] == e % n                      # episodes start where they did
+    m = E * balls
+    plenty = eval_skills.Launches("random", np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((m, 3)), E, balls=balls)
+    ek = [(e, j) for e in range(E) for j in range(balls)]
+    idx = plenty.index(np.array([e for e, _ in ek]), np.array([j for _, j in ek]))
+    assert sorted(idx.tolist()) == list(range(m))  # every (episode, ball) its own launch, as before
+    assert plenty.stride == E
 
 
 def test_motion_metrics_tell_the_commanded_skill(library, skills_dir):

@@ -15,7 +15,8 @@ reported missing rather than as the ET fallback).
 
 The harness (one agent, no opponent humanoid, TableTennisEnv at 30 Hz): an episode
 is a rally of incoming balls. Episode e's k-th ball is launch (e + k * episodes)
-of the source, with a commanded skill and a landing target (uniform on the far
+of the source (a stride co-prime with the source's size where the balls wrap round it,
+so that a rally goes through every case rather than meeting one again), with a commanded skill and a landing target (uniform on the far
 half, ``target_x`` x ``target_y``) drawn once per (e, k), so every row meets the
 same balls, commands and targets. After each successful return (the agent's hit
 lands on the far half, world.referee) the next ball is launched at once,
@@ -127,20 +128,29 @@ def checkpoint_files(skills_dir: Path) -> list[str]:
 
 
 class Launches:
-    """Incoming balls of one source, indexed (episode, ball): entry (e + k * E) % n.
+    """Incoming balls of one source, indexed (episode, ball): entry (e + k * stride) % n.
+    The stride is E (every (episode, ball) its own entry) while the ``balls`` of each of
+    the E episodes fit in the source; when they wrap round it (8 cases for 16 episodes),
+    the least stride >= E co-prime with n, since with a stride that shares a factor with n
+    an episode meets the same few cases again (E a multiple of n: one case, every ball).
     ``serve`` marks balls that first bounce on the striker's own half (a serve)."""
 
-    def __init__(self, name: str, pos, vel, spin, episodes: int, serve=None):
+    def __init__(self, name: str, pos, vel, spin, episodes: int, serve=None, balls: int | None = None):
         self.name, self.pos, self.vel, self.spin, self.E = name, pos, vel, spin, episodes
         if len(pos) == 0:
             raise EvalError(f"{name}: no incoming balls")
         self.serve = np.zeros(len(pos), bool) if serve is None else np.asarray(serve, bool)
+        n = len(pos)
+        self.stride = episodes
+        if balls is not None and episodes * balls > n:
+            while math.gcd(self.stride, n) != 1:
+                self.stride += 1
 
     def __len__(self):
         return len(self.pos)
 
     def index(self, e: np.ndarray, k: np.ndarray) -> np.ndarray:
-        return (np.asarray(e) + np.asarray(k) * self.E) % len(self.pos)
+        return (np.asarray(e) + np.asarray(k) * self.stride) % len(self.pos)
 
     def states(self, e: np.ndarray, k: np.ndarray):
         i = self.index(e, k)
@@ -150,7 +160,7 @@ class Launches:
 def random_launches(hc: HarnessConfig, seed: int) -> Launches:
     n = min(hc.episodes * (hc.max_hits + 1), 1024)   # every (episode, ball) its own launch, up to 1024
     pos, vel, spin = launch.LaunchDistribution().sample(np.random.default_rng(seed), n, ball.BallParams(aero=hc.aero))
-    return Launches("random launches", pos, vel, spin, hc.episodes)
+    return Launches("random launches", pos, vel, spin, hc.episodes, balls=hc.max_hits + 1)
 
 
 def case_launches(path: Path, hc: HarnessConfig) -> Launches:
@@ -165,7 +175,7 @@ def case_launches(path: Path, hc: HarnessConfig) -> Launches:
     cases = launch.EvalCaseLauncher(a["ball_pos"], a["ball_vel"], a["ball_spin"], a["side"])
     # The first shot of a rally is a serve: it bounces on the server's half first.
     return Launches(f"eval cases {path}", cases.pos, cases.vel, cases.spin, hc.episodes,
-                    serve=a["shot_index"] == 0)
+                    serve=a["shot_index"] == 0, balls=hc.max_hits + 1)
 
 
 # ----------------------------------------------------------------------------- rallies
