@@ -119,16 +119,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.folds < 2:
         raise InputError(f"--folds {args.folds}: needs at least 2")
-    try:
-        table, meta = rollout_table.load(args.rollouts)
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
+    # a bad table raises ValueError naming the file: run_main prints it as one line
+    table, meta = rollout_table.load(args.rollouts)
     other = None
     if args.against is not None:
-        try:
-            other, other_meta = rollout_table.load(args.against)
-        except ValueError as exc:
-            raise InputError(str(exc)) from None
+        other, other_meta = rollout_table.load(args.against)
     pred = held_out_predictions(table, args.folds, args.seed)
     y = (table["outcome"] == stroke_model.SUCCESS).astype(float)
     print(f"# {args.rollouts}: {len(y)} strokes of players {meta.get('players')} (seed {meta.get('seed')}); "

@@ -43,10 +43,7 @@ def pooled(paths) -> dict:
     logs = []
     offset = 0
     for p in paths:
-        try:
-            log, _ = stroke_log.load(p)
-        except ValueError as exc:
-            raise InputError(str(exc)) from None
+        log, _ = stroke_log.load(p)       # a bad file's ValueError: run_main's one line
         log = dict(log)
         log["point"] = log["point"] + offset    # points of different files stay apart
         offset = int(log["point"].max()) + 1 if len(log["point"]) else offset
@@ -82,12 +79,7 @@ def main(argv=None) -> int:
     if args.model_points < 1:
         raise InputError("--model-points must be positive")
     log = pooled(args.logs)
-    table = None
-    if args.table is not None:
-        try:
-            table, _ = rollout_table.load(args.table)
-        except ValueError as exc:
-            raise InputError(str(exc)) from None
+    table = rollout_table.load(args.table)[0] if args.table is not None else None
     use = ~log["capped"] & np.isfinite(log["predicted"])
     launched = log["stroke"] == 0
     _, first = np.unique(log["point"], return_index=True)
