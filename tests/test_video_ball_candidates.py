@@ -3,7 +3,8 @@ image, the white-change mask and a patch's streak axis, on small hand-made windo
 import cv2
 import numpy as np
 
-from pipeline.video_annotation.ball2d.candidates import DIFF_THRESH, _ballness, _streak_axis, _white_change
+from pipeline.video_annotation.ball2d.candidates import (DIFF_THRESH, _ballness, _dilated_components, _streak_axis,
+                                                        _white_change)
 
 
 def test_ballness_follows_the_ball_colour_line():
@@ -86,3 +87,46 @@ def test_a_pink_streak_over_a_red_floor_is_a_candidate_in_a_textured_scene():
     near = found(textured=True)
     assert len(near) == 1 and near[0].colour >= 0.45 and 4.0 <= near[0].width <= 7.5
     assert found(textured=False) == []
+
+
+def test_dilated_components_are_the_whole_box_labelling():
+    """The faint search labels only round the set pixels of its box: the same
+    components, numbered alike, with the same stats and labels as the whole
+    box's labelling (one and two OpenCV threads; set pixels at the box's
+    edges, odd corners, scattered noise); None for an empty box."""
+    rng = np.random.default_rng(7)
+    threads = cv2.getNumThreads()
+    shrunk = whole = 0
+    try:
+        for trial in range(400):
+            hs, ws = 180, 320
+            white = np.zeros((hs, ws), np.uint8)
+            y0, x0 = int(rng.integers(0, 60)), int(rng.integers(0, 120))
+            y1, x1 = int(rng.integers(y0 + 2, hs + 1)), int(rng.integers(x0 + 2, ws + 1))
+            for _ in range(int(rng.integers(1, 30))):
+                cy, cx = int(rng.integers(y0, y1)), int(rng.integers(x0, x1))
+                white[cy:min(y1, cy + int(rng.integers(1, 10))), cx:min(x1, cx + int(rng.integers(1, 10)))] = 255
+            if trial % 3 == 0:
+                white[y0:y1, x0:x1] |= ((rng.random((y1 - y0, x1 - x0)) < 0.01) * 255).astype(np.uint8)
+            if trial % 5 == 0:
+                white[y0, x0] = white[y1 - 1, x1 - 1] = 255        # on the box's corners
+            cv2.setNumThreads(1 + trial % 2)
+            gy0, gx0, gy1, gx1 = max(0, y0 - 1), max(0, x0 - 1), min(hs, y1 + 1), min(ws, x1 + 1)
+            n, lab, stats, _ = cv2.connectedComponentsWithStats(
+                cv2.dilate(white[gy0:gy1, gx0:gx1], np.ones((3, 3), np.uint8)), connectivity=8)
+            stats[:, 0] += gx0
+            stats[:, 1] += gy0
+            n2, lab2, stats2, top, left = _dilated_components(white, gy0, gx0, gy1, gx1)
+            assert n2 == n and n > 1
+            assert (stats2[1:] == stats[1:]).all()
+            h, w = lab2.shape
+            shrunk += h * w
+            whole += lab.size
+            assert (lab[top - gy0:top - gy0 + h, left - gx0:left - gx0 + w] == lab2).all()
+            outside = np.ones(lab.shape, bool)
+            outside[top - gy0:top - gy0 + h, left - gx0:left - gx0 + w] = False
+            assert not lab[outside].any()                  # nothing labelled outside the shrunk box
+        assert shrunk < 0.9 * whole                        # the point: fewer pixels labelled
+        assert _dilated_components(np.zeros((40, 60), np.uint8), 0, 0, 40, 60) is None
+    finally:
+        cv2.setNumThreads(threads)

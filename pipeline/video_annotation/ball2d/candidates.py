@@ -283,6 +283,29 @@ def _white_change(now: np.ndarray, before: np.ndarray) -> np.ndarray:
     return out
 
 
+def _dilated_components(white: np.ndarray, y0: int, x0: int, y1: int, x1: int):
+    """``cv2.connectedComponentsWithStats`` (8-connected) of ``white``'s box
+    [y0:y1, x0:x1] dilated by a 3 x 3 square, as (n, labels, stats, top, left):
+    the stats in ``white``'s pixels, the labels of the box from (top, left).
+    Labelled only over the pixels that are set, grown by the dilation's pixel
+    (speed: the faint search's box is most of the frame, its set pixels a
+    few hundred): the box shrunk to them, its corner kept on the same parity as
+    the whole box's (the labelling scans 2 x 2 blocks: the same blocks, so the
+    same components in the same order, and the same stats). None where no pixel is set."""
+    sub = white[y0:y1, x0:x1]
+    bx, by, bw, bh = cv2.boundingRect(sub)
+    if bw == 0 or bh == 0:
+        return None
+    ty0, tx0 = max(0, by - 1), max(0, bx - 1)
+    ty0, tx0 = ty0 - ty0 % 2, tx0 - tx0 % 2           # the whole box's block grid
+    ty1, tx1 = min(y1 - y0, by + bh + 1), min(x1 - x0, bx + bw + 1)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(
+        cv2.dilate(sub[ty0:ty1, tx0:tx1], np.ones((3, 3), np.uint8)), connectivity=8)
+    stats[:, 0] += x0 + tx0
+    stats[:, 1] += y0 + ty0
+    return n, lab, stats, y0 + ty0, x0 + tx0
+
+
 def _streak_axis(mask: np.ndarray) -> tuple[np.ndarray, float]:
     """(unit major axis (u, v), elongation: the root of the ratio of the
     second moments along and across it) of a patch."""
@@ -587,10 +610,10 @@ class CandidateDetector:
         white[box] = (_white_change(now, two) & moving[box]) | (_change_colour(now, two) & _change_colour(now, one))
         # labelled in the box grown by the dilation's pixel only (speed): ``white`` is empty outside the box
         gy0, gx0, gy1, gx1 = max(0, y0 - 1), max(0, x0 - 1), min(hs, y1 + 1), min(ws, x1 + 1)
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(white[gy0:gy1, gx0:gx1],
-                                                                       np.ones((3, 3), np.uint8)), connectivity=8)
-        stats[:, 0] += gx0
-        stats[:, 1] += gy0
+        found = _dilated_components(white, gy0, gx0, gy1, gx1)
+        if found is None:
+            return []
+        n, lab, stats, gy0, gx0 = found
         out = []
         for k in range(1, n):
             x, y, w, h, a = stats[k] * ds
