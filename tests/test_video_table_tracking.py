@@ -80,10 +80,11 @@ def test_a_pan_too_fast_for_the_last_quad_is_followed_cheaply_and_within_a_px_of
 
 def test_a_jump_the_cheap_update_cannot_follow_falls_back_to_the_full_search(monkeypatch):
     """The view jumps between two key frames (the table 150 px off where the
-    pan so far puts it): the cheap update finds no table there, the full
-    search does, and the camera is right. Each box of a frame is clustered
-    once: the first calibration's frame, then the jump's box near the last
-    table and its whole frame."""
+    pan so far puts it): the cheap update finds no table edges there, the full
+    search of the whole frame does, and the camera is right. Clustered: the
+    first calibration's frame, then the jump's whole frame; not the jump's box
+    near the last table, whose search would start from the same quad (its
+    edges fail there too: checked)."""
     cams = _pan(9, 0.01)
     cams[8] = Camera.look_at(EYE, (0.9, 0.3, 0.0), F, *SIZE)
     assert np.abs(cams[8].project(X[:4]) - cams[7].project(X[:4])).max() > 150
@@ -92,11 +93,29 @@ def test_a_jump_the_cheap_update_cannot_follow_falls_back_to_the_full_search(mon
     full_search = table_detect._contrast_search
     monkeypatch.setattr(table_detect, "_contrast_search",
                         lambda bgr, area: searches.append(bgr.shape[:2]) or full_search(bgr, area))
+    cheap_calls = []
+    detect = table_detect._detect
+
+    def recorded(image, box, camera, view, prev_quad=None, colour=None):
+        try:
+            return detect(image, box, camera, view, prev_quad, colour)
+        except table_detect._EdgesNotFound:
+            if colour is not None:
+                cheap_calls.append(((image, box, camera, view, prev_quad), "edges"))
+            raise
+
+    monkeypatch.setattr(table_detect, "_detect", recorded)
     shot = calibrate_shot(imgs, fps=25, every=4)
-    assert len(searches) == 3 and searches[0] == searches[2] == imgs[0].shape[:2], searches
+    assert searches == [imgs[0].shape[:2]] * 2, searches
     assert not shot.failures
     assert shot.detections[4].tracked and not shot.detections[8].tracked
     assert _px_apart(shot.cameras[8], cams[8]) < 2.0
+    # the box search skipped: from the quad the jump's key frame was searched from, it finds no edges either
+    (image, box, cam, view, quad), outcome = cheap_calls[-1]
+    assert image is imgs[8] and outcome == "edges"
+    monkeypatch.setattr(table_detect, "_contrast_search", full_search)
+    with pytest.raises(table_detect.TableNotFound):
+        detect(image, box, cam, view, quad)
 
 
 def test_cheap_false_is_the_full_search():
@@ -143,3 +162,42 @@ def test_project_points_is_opencvs_projection(dist):
     ref = cv2.projectPoints(pts[:-1], cam.rvec, cam.t, cam.K, np.r_[dist, np.zeros(5)][:max(5, len(dist))] if dist else None)[0][:, 0]
     assert np.abs(got[:-1] - ref).max() < 1e-6
     assert np.array_equal(cam.project(pts), got, equal_nan=True)
+
+
+def test_the_whole_frame_search_is_made_once_per_image_the_net_per_camera(monkeypatch):
+    """A key frame tracking does not fit detects the whole frame again with
+    other cameras (the last key frame's, none, a first calibration's): the
+    top, edges and corners once per image and box, the net's points with each
+    camera; every detection the same as a fresh search's. A frame without a
+    table fails alike each time, searched once; the next image is searched
+    anew (the memo holds the last image only)."""
+    cams = _pan(2, 0.03)
+    img, other = _grey_on_red(cams[0], 0), _grey_on_red(cams[1], 1)
+    calls = []
+    surface = table_detect._surface
+    monkeypatch.setattr(table_detect, "_surface", lambda *a: calls.append(a[0]) or surface(*a))
+
+    def fresh(image, **kw):
+        table_detect._SURFACE_MEMO[:] = [None, {}]
+        table_detect._REGION_MEMO[:] = [None, {}]
+        return detect_table(image, **kw)
+
+    first, cal = _calibrate_first(img)
+    tilted = Camera.look_at(EYE, (0.0, 0.0, 0.3), F, *SIZE)       # a camera whose vertical differs
+    expected = [fresh(img), fresh(img, camera=cal.camera, view=first.view), fresh(img, camera=tilted, view="side")]
+    calls.clear()
+    table_detect._SURFACE_MEMO[:] = [None, {}]
+    got = [detect_table(img), detect_table(img, camera=cal.camera, view=first.view),
+           detect_table(img, camera=tilted, view="side")]
+    assert len(calls) == 1
+    for g, e in zip(got, expected):
+        assert g.points == e.points and g.reason == e.reason and g.view == e.view and g.score == e.score
+        assert np.array_equal(g.lines, e.lines)
+    assert got[0].points != got[2].points        # the net's points follow the camera
+    detect_table(other)
+    assert len(calls) == 2 and table_detect._SURFACE_MEMO[0] is other
+    blank = np.full((SIZE[1], SIZE[0], 3), 90, np.uint8)
+    for _ in range(2):
+        with pytest.raises(table_detect.TableNotFound):
+            detect_table(blank)
+    assert len(calls) == 3

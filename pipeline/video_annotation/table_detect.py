@@ -142,6 +142,12 @@ class TableNotFound(ValueError):
     """No table found in a frame; the message says why."""
 
 
+class _EdgesNotFound(TableNotFound):
+    """The table's region was found but not its edge lines from the quad given
+    (the last key frame's, tracked): a search of the same box from the same
+    quad fails the same way (``detect_table`` skips it)."""
+
+
 @dataclasses.dataclass
 class TableDetection:
     points: dict[str, tuple[float, float]]     # keypoint label -> (u, v) px
@@ -725,15 +731,23 @@ def detect_table(image_bgr, prev: TableDetection | None = None, camera: Camera |
         corners = [prev.points.get(k) for k in _CYCLE]
         quad = np.array(corners, float) if all(c is not None for c in corners) else None
         if x1 - x0 >= 32 and y1 - y0 >= 32:
+            same_quad_failed = False
             if cheap and quad is not None and prev.colour is not None:
                 try:
                     return _detect(image, (x0, y0, x1, y1), camera, view, quad, colour=prev.colour)
+                except _EdgesNotFound:
+                    # the box's full search would profile the same quad's edges on the top's
+                    # mask by fresh clusters (or the same blue mask, where the top is blue
+                    # now): they failed alike at every such key frame of both real clips
+                    # (16 of 16), each a k-means of the box spent; the whole frame is next
+                    same_quad_failed = True
                 except TableNotFound:
                     pass
-            try:
-                return _detect(image, (x0, y0, x1, y1), camera, view, quad)
-            except TableNotFound:
-                pass
+            if not same_quad_failed:
+                try:
+                    return _detect(image, (x0, y0, x1, y1), camera, view, quad)
+                except TableNotFound:
+                    pass
     return _detect(image, (0, 0, w, h), camera, view)
 
 
@@ -763,9 +777,51 @@ def _contrast_region_of(image, box):
     return top.copy(), med, floor, model
 
 
+_SURFACE_MEMO: list = [None, {}]    # [image, {box: _surface's result or TableNotFound}]: the last image's
+
+
 def _detect(image, box, camera, view, prev_quad=None, colour=None) -> TableDetection:
     """One detection in ``box``; ``colour`` (with ``prev_quad``): a table of any
-    colour by the cheap update (``tracked_region``) instead of the full search."""
+    colour by the cheap update (``tracked_region``) instead of the full search.
+    The top, its edges and corners do not depend on ``camera`` (only the net's
+    points do, and the corners' labels on ``view``): a search from the top's
+    own mask (no ``prev_quad``) is made once per image and box
+    (``_SURFACE_MEMO``; a key frame that tracking does not fit searches the
+    whole frame up to four times, with as many cameras: the tracked one, the
+    last key frame's, none and a first calibration's; a first calibration
+    twice), the last image's only, so memory stays flat."""
+    x0, y0, x1, y1 = box
+    if prev_quad is None and colour is None:
+        if _SURFACE_MEMO[0] is not image:
+            _SURFACE_MEMO[:] = [image, {}]
+        found = _SURFACE_MEMO[1].get(box)
+        if found is None:
+            try:
+                found = _surface(image, box, prev_quad, colour)
+            except TableNotFound as exc:
+                found = exc
+            _SURFACE_MEMO[1][box] = found
+        if isinstance(found, TableNotFound):
+            raise type(found)(str(found))
+    else:
+        found = _surface(image, box, prev_quad, colour)
+    crop, top, lightness, lines, score, corners, model = found
+    lines = lines.copy()                                # (the memo's stay as they are)
+    ch, cw = crop.shape[:2]
+    points, view = _label_corners(corners, view)
+    src = np.array([TABLE_KEYPOINTS[k][:2] for k in points], np.float32)
+    Hm = cv2.getPerspectiveTransform(src, np.array(list(points.values()), np.float32))
+    net, note = _net_points(crop, top.astype(np.float32), Hm, view, camera, (ch, cw), lightness)
+    points.update(net)
+    lines[:, 2] -= lines[:, :2] @ np.array([x0, y0], float)    # back to full-image pixels
+    return TableDetection({k: (float(p[0] + x0), float(p[1] + y0)) for k, p in points.items()},
+                          score, note, view, lines, model, colour is not None and model is not None)
+
+
+def _surface(image, box, prev_quad=None, colour=None):
+    """``_detect``'s part that needs no camera nor view: (crop, top mask, the
+    crop's Lab lightness (None for a blue top), edge lines and support, the
+    corners (crop pixels), the colour model)."""
     x0, y0, x1, y1 = box
     h, w = image.shape[:2]
     crop = image[y0:y1, x0:x1]
@@ -815,18 +871,16 @@ def _detect(image, box, camera, view, prev_quad=None, colour=None) -> TableDetec
         else:
             white |= band & (lightness > base + LINE_CONTRAST)
     T = (top.astype(bool) | (white & near_top)).astype(np.float32)
-    lines, corners, score = _refine_quad(T, quad, tracked=prev_quad is not None, half=half)
+    try:
+        lines, corners, score = _refine_quad(T, quad, tracked=prev_quad is not None, half=half)
+    except TableNotFound as exc:
+        if prev_quad is None:
+            raise
+        raise _EdgesNotFound(str(exc)) from None
     if not np.isfinite(corners).all() or (corners < -0.5).any() or (corners[:, 0] > cw - 0.5).any() \
             or (corners[:, 1] > ch - 0.5).any():
         raise TableNotFound("the table's corners fall outside the image")
-    points, view = _label_corners(corners, view)
-    src = np.array([TABLE_KEYPOINTS[k][:2] for k in points], np.float32)
-    Hm = cv2.getPerspectiveTransform(src, np.array(list(points.values()), np.float32))
-    net, note = _net_points(crop, top.astype(np.float32), Hm, view, camera, (ch, cw), None if blue else lightness)
-    points.update(net)
-    lines[:, 2] -= lines[:, :2] @ off                  # back to full-image pixels
-    return TableDetection({k: (float(p[0] + x0), float(p[1] + y0)) for k, p in points.items()},
-                          score, note, view, lines, model, colour is not None and model is not None)
+    return crop, top, None if blue else lightness, lines, score, corners, model
 
 
 # --------------------------------------------------------------------------
