@@ -205,3 +205,73 @@ def test_the_worker_refuses_bad_arguments():
     done = subprocess.run([sys.executable, "-m", "pipeline.video_annotation.ball2d.scan_worker", "x"],
                           capture_output=True, text=True, cwd=scan_worker._ROOT)
     assert done.returncode == 2 and done.stdout == "" and len(done.stderr.strip().splitlines()) == 1
+
+
+def _cameras():
+    """Cameras of the clip's frames for the players' blob search (one with distortion)."""
+    from pipeline.video_annotation.camera import Camera
+    cam = Camera.look_at((0.4, -7.0, 3.5), (0.0, 0.0, 0.0), 1800.0, W, H)
+    bent = Camera(W, H, 1650.0, 1650.0, 639.5, 359.5, cam.R, cam.t, np.array([-0.02, 0.001]))
+    return {0: cam, 4: bent, 8: cam, 20: bent}
+
+
+@pytest.fixture(scope="module")
+def players_clip(tmp_path_factory):
+    """A short synthetic broadcast clip (two players at the table) and its truth."""
+    from pipeline.fixtures.video.clip import make_broadcast_clip
+    return make_broadcast_clip(tmp_path_factory.mktemp("scan_worker_players"), view="side", size=(640, 360),
+                               seconds=1.0, fps=25, seed=1, cut=False, show_progress=False)
+
+
+def test_the_worker_finds_the_players_blobs_asked_for(players_clip):
+    """After its scan the worker finds the players' blobs of the frames asked
+    for with the cameras given, in a decode of its own: what a PlayerFinder
+    here finds in those frames, bit for bit (the scan's records not read are
+    passed over); asked once only."""
+    from pipeline.video_annotation.players import PlayerFinder
+    video = open_video(players_clip.video)
+    n = sum(1 for _ in video)
+    cams = {i: players_clip.camera(i) for i in (0, 4, 9, n - 1)}
+    finder = PlayerFinder()
+    here = {f.index: finder.blobs(f.image, cams[f.index]) for f in video if f.index in cams}
+    assert all(len(b) >= 1 for b in here.values())
+    with _planned(scan_worker.ScanFeed(players_clip.video, video.width, video.height), [(0, 0, n - 1)]) as feed:
+        assert feed.want_blobs(cams) and not feed.want_blobs(cams)
+        assert feed.get(0, 0) is None and feed.get(0, 1) is not None      # a few records read, the rest not
+        got = feed.blobs()
+        assert feed.active
+    assert got == here
+
+
+def test_blobs_and_cameras_round_trip():
+    from pipeline.video_annotation.players import Blob
+    for cam in _cameras().values():
+        back = scan_worker.decode_camera(scan_worker.encode_camera(cam))
+        for name in ("width", "height", "fx", "fy", "cx", "cy"):
+            assert getattr(back, name) == getattr(cam, name)
+        assert np.array_equal(back.R, cam.R) and np.array_equal(back.t, cam.t) and np.array_equal(back.dist, cam.dist)
+    blobs = [Blob((1.5, 2.25, 300.125, 400.0), 1234.5, (150.0, 399.5), (151.0, 2.25), True),
+             Blob((0.1, 0.2, 0.3, 0.4), 0.1 + 0.2, (1 / 3, 2 / 3), (np.pi, np.e), False)]
+    for some in (blobs, []):
+        data = scan_worker.encode_blobs(17, some)
+        assert scan_worker.decode_blobs(data) == (17, some)
+    with pytest.raises(ValueError):
+        scan_worker.decode_blobs(scan_worker.encode_blobs(17, blobs)[:-8])
+    with pytest.raises(ValueError):
+        scan_worker.decode_camera(scan_worker.encode_camera(_cameras()[0])[:-8])
+
+
+def test_a_worker_that_dies_before_the_blobs_gives_none_and_one_line(clip, caplog):
+    """The worker killed after its scan, before the blobs asked for: None (the
+    caller finds them itself) and one logged line naming the exit status."""
+    caplog.set_level(logging.WARNING, logger="pipeline.video_annotation.ball2d.scan_worker")
+    with _planned(scan_worker.ScanFeed(clip, W, H), [(0, 0, N - 1)]) as feed:
+        deadline = time.monotonic() + 60
+        while feed._queue.qsize() < N and time.monotonic() < deadline:     # its scan done
+            time.sleep(0.05)
+        os.kill(feed._proc.pid, signal.SIGKILL)
+        feed._proc.wait(timeout=10)
+        feed.want_blobs(_cameras())
+        assert feed.blobs() is None and feed.blobs() is None
+    lines = [r.getMessage() for r in caplog.records if r.name.endswith("scan_worker")]
+    assert len(lines) == 1 and "exit status -9" in lines[0] and "blobs" in lines[0], lines
