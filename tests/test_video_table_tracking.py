@@ -201,3 +201,16 @@ def test_the_whole_frame_search_is_made_once_per_image_the_net_per_camera(monkey
         with pytest.raises(table_detect.TableNotFound):
             detect_table(blank)
     assert len(calls) == 3
+
+
+def test_members_is_isin():
+    """The colour search's component masks: ``np.isin``'s, as uint8 0/1, for one
+    label and several (in any order, repeated), on label images of cv2's kind."""
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        n = int(rng.integers(2, 40))
+        cc = rng.integers(0, n, (int(rng.integers(5, 90)), int(rng.integers(5, 160)))).astype(np.int32)
+        labels = [int(v) for v in rng.integers(1, n, int(rng.integers(1, 6)))]
+        got = table_detect._members(cc, labels, n)
+        assert got.dtype == np.uint8 and got.shape == cc.shape
+        assert np.array_equal(got, np.isin(cc, labels).astype(np.uint8))

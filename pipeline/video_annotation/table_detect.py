@@ -217,9 +217,21 @@ def _table_region(hsv, image_area):
     return top.astype(np.uint8), med
 
 
-def _hull_of(cc, labels):
-    """Convex hull and pixel area of the components ``labels`` of the label image cc."""
-    region = np.isin(cc, labels).astype(np.uint8)
+def _members(cc, labels, n):
+    """uint8 0/1 mask of the components ``labels`` of the label image cc (labels
+    0..n-1): ``np.isin(cc, labels)``'s, by one equality or a lookup table
+    (np.isin sorts and searches: 3-10 times slower, and the colour search
+    runs it for every piece it grows)."""
+    if len(labels) == 1:
+        return (cc == labels[0]).view(np.uint8)
+    lut = np.zeros(n, np.uint8)
+    lut[list(labels)] = 1
+    return lut[cc]
+
+
+def _hull_of(cc, labels, n):
+    """Convex hull and pixel area of the components ``labels`` of the label image cc (labels 0..n-1)."""
+    region = _members(cc, labels, n)
     hull = cv2.convexHull(np.vstack(cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)[0]))
     return hull, float(region.sum())
 
@@ -260,18 +272,18 @@ def _contrast_search(bgr, image_area):
                 continue
             x, y, bw, bh = st[j, :4]
             group = [j]
-            hull, area = _hull_of(cc, group)
+            hull, area = _hull_of(cc, group, n)
             # the pieces near it, biggest first, each kept only while the whole stays filled
             for q in pieces:
                 if q in used or q == j or st[q, 4] < 0.05 * st[j, 4]:
                     continue
                 qx, qy, qw, qh = st[q, :4]
                 if qx < x + bw + bw // 3 and qx + qw > x - bw // 3 and qy < y + bh + bh // 2 and qy + qh > y - bh // 2:
-                    h2, a2 = _hull_of(cc, group + [q])
+                    h2, a2 = _hull_of(cc, group + [q], n)
                     if a2 / max(cv2.contourArea(h2), 1.0) >= MIN_SOLIDITY:
                         group, hull, area = group + [q], h2, a2
             used.update(group)
-            region = np.isin(cc, group).astype(np.uint8)
+            region = _members(cc, group, n)
             if area * scale * scale < MIN_AREA_FRAC * image_area:
                 continue
             hull_area = max(cv2.contourArea(hull), 1.0)
