@@ -144,8 +144,9 @@ class TableNotFound(ValueError):
 
 class _EdgesNotFound(TableNotFound):
     """The table's region was found but not its edge lines from the quad given
-    (the last key frame's, tracked): a search of the same box from the same
-    quad fails the same way (``detect_table`` skips it)."""
+    (the last key frame's, tracked): ``detect_table`` does not search the same
+    box from the same quad again (on both real clips that search failed too
+    every time) but the whole frame."""
 
 
 @dataclasses.dataclass
@@ -720,7 +721,9 @@ def detect_table(image_bgr, prev: TableDetection | None = None, camera: Camera |
     ``cheap`` (with a ``prev`` that has a colour model): the table of any
     colour found by the cheap update near prev's quadrilateral
     (``tracked_region``, no colour clustering; the result's ``tracked`` is
-    True), the full search where that fails; False: the full search only."""
+    True), the full search where that fails (of the whole frame where the
+    update found the top but not its edges from prev's quad, from which the
+    box's full search would start too); False: the full search only."""
     image = check_image(image_bgr)
     if camera is not None:
         if not isinstance(camera, Camera):
