@@ -17,9 +17,7 @@ annotate started), shots, table, ball 2D, 3D fit, events, players, other
 worker (--jobs 2) also its CPU (the worker is waited for: its rusage), the
 CPU of the 3D fit's forked child (``ball3d.parallel``: its rusage, apart
 from the worker's; it runs beside annotate's own share of the fit) and the
-wall time annotate's tracker spent waiting on its records, and annotate on
-the players' blobs it asked the worker for (``ScanFeed.blobs``, where the
-tree has it). Of each tree's
+wall time annotate's tracker spent waiting on its records. Of each tree's
 runs the least per stage and the least total are reported (the others only
 add), in ms of CPU per frame, beside the decode alone; the critical path, the
 longer of the two processes' CPU, bounds the wall time of an idle machine
@@ -150,19 +148,6 @@ def child(video: Path, out: Path, jobs: int) -> dict:
         scan_worker.ScanFeed.get = timed_get
     except (ImportError, AttributeError):
         pass
-    waited_blobs = [0.0]
-    try:
-        blobs = scan_worker.ScanFeed.blobs
-
-        def timed_blobs(self, *args, **kwargs):      # annotate's wait on the worker's players' blobs (wall)
-            w0 = time.perf_counter()
-            try:
-                return blobs(self, *args, **kwargs)
-            finally:
-                waited_blobs[0] += time.perf_counter() - w0
-        scan_worker.ScanFeed.blobs = timed_blobs
-    except (NameError, AttributeError):
-        pass
     fit_child = [0.0]
     try:     # the 3D fit's forked child (--jobs 2): its CPU, apart from the worker's
         reconstruct = importlib.import_module("pipeline.video_annotation.ball3d.reconstruct")
@@ -187,7 +172,7 @@ def child(video: Path, out: Path, jobs: int) -> dict:
     return {"frames": n, "decode_alone_s": decode_alone, "cpu_s": cpu, "wall_s": wall,
             "worker_cpu_s": (children1.ru_utime + children1.ru_stime) - (children0.ru_utime + children0.ru_stime)
             - fit_child[0], "fit_child_cpu_s": fit_child[0],
-            "waited_s": waited[0], "waited_blobs_s": waited_blobs[0], "stages": clock.cpu, "decodes": clock.decodes,
+            "waited_s": waited[0], "stages": clock.cpu, "decodes": clock.decodes,
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
@@ -318,8 +303,7 @@ def main(argv=None) -> int:
                                             f"{f.get('fit_child_cpu_s', 0.0):.2f}" for f in figs)
               + " s; wall (context only) "
               + ", ".join(f"{f['wall_s']:.1f}" for f in figs) + " s, of which waiting on the worker "
-              + ", ".join(f"{f['waited_s']:.1f}" for f in figs) + " s (its records), "
-              + ", ".join(f"{f.get('waited_blobs_s', 0.0):.2f}" for f in figs) + " s (its players' blobs); peak resident memory "
+              + ", ".join(f"{f['waited_s']:.1f}" for f in figs) + " s; peak resident memory "
               + ", ".join(f"{f['peak_rss_mib']:.0f}" for f in figs) + " MiB")
     print(f"  this tree / baseline: annotate process {total['this tree'] / total['baseline']:.3f} of the CPU, "
           f"critical path {path['this tree'] / path['baseline']:.3f}")
