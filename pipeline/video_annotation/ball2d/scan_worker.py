@@ -276,17 +276,10 @@ def _blobs(path, plan: _Plan, send) -> None:
     """After the scan, the players' blobs annotate wants (``ScanFeed.want_blobs``):
     each wanted frame's ``players.PlayerFinder.blobs`` with the camera annotate
     gave, in a decode of its own that stops at the last wanted frame (annotate
-    is tracking the ball meanwhile: this core is idle then). Niced: annotate
-    needs them only for its last pass, so where this would share a core with
-    the 3D fit's two processes, they go first. The players' module (it imports
-    the table's, and so scipy) is imported while annotate has not asked yet."""
-    try:
-        os.nice(10)
-    except OSError:
-        pass
-    from pipeline.video_annotation.players import PlayerFinder
+    is tracking the ball meanwhile: this core is idle then)."""
     first = plan.next_wanted(0)
     if first is not None:
+        from pipeline.video_annotation.players import PlayerFinder
         from pipeline.video_annotation.video_io import open_video
         finder, k, want = PlayerFinder(), 0, first
         for f in open_video(path):
