@@ -48,11 +48,7 @@ the downscaled frames at the hits for the review sheet.
   pass 3  per main shot: ``players.PlayerFinder`` blobs with the frame's
           camera every PLAYER_EVERY frames (players move slowly; a blob
           search costs about what a frame's decode and ball tracking do;
-          found in pass 2b's decode, whose images are converted already, or
-          with --jobs 2 by the ball scan worker once its scan is done, in a
-          decode of its own while this process tracks and fits the ball:
-          ``ScanFeed.want_blobs``; the same blobs, and where the worker
-          does not give them all, this pass finds them over the whole shot)
+          found in pass 2b's decode, whose images are converted already)
           and at the hits, whose frames are kept downscaled for the review
           sheet (this decode stops at a shot's last hit);
           ``players.track_players``, then ``demonstrations``:
@@ -388,13 +384,8 @@ def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed,
     # only the frame and its camera: the images converted here already); pass 3 does the hits'
     finder = PlayerFinder()
     regular: dict[int, tuple[dict, dict]] = {}       # shot -> (frame -> blobs, frame -> time)
-    tracked = [s for s in work if s.status != "error"]
-    # with a worker, its core is idle from the end of its scan: it finds those blobs (in its own
-    # decode, with the cameras known now) while this process tracks the ball and fits it in 3D
-    wanted = {f: sr.cameras[f] for sr in tracked for f in range(sr.start, sr.end + 1, PLAYER_EVERY) if f in sr.cameras}
-    elsewhere = feed is not None and feed.want_blobs(wanted)
     it = iter(video)
-    for sr in progress(tracked, desc=f"{path.name}: ball", unit="shot"):
+    for sr in progress([s for s in work if s.status != "error"], desc=f"{path.name}: ball", unit="shot"):
         tracker = BallTracker(video.width, video.height, fps)
         blobs, times = regular.setdefault(sr.index, ({}, {}))
 
@@ -407,8 +398,7 @@ def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed,
             for d in tracker.recovered + ([det] if det is not None else []):
                 sr.detections[d.index] = d
             if cam is not None and (f.index - sr.start) % PLAYER_EVERY == 0:
-                if not elsewhere:
-                    blobs[f.index] = finder.blobs(f.image, cam)
+                blobs[f.index] = finder.blobs(f.image, cam)
                 times[f.index] = f.time
 
         for _ in _shot_frames(it, sr, on_frame):
@@ -419,14 +409,6 @@ def _annotate_shots(video, path, res, work, sub, corrections, manual, fps, feed,
         _ball_3d(sr, fps, sub, jobs)
     # pass 3: players and the frames at the hits
     todo = [sr for sr in work if sr.status == "ok"]
-    if elsewhere:
-        got = feed.blobs() if todo else None
-        for sr in tracked:
-            blobs, times = regular[sr.index]
-            if got is None or not set(times) <= set(got):
-                del regular[sr.index]             # pass 3 finds them over the whole shot (the same blobs)
-            else:
-                blobs.update((f, got[f]) for f in sorted(times))
     if todo:
         _players_pass(video, todo, sub, regular, finder)
     for sr in todo:

@@ -32,15 +32,6 @@ for, turns the feed off with one logged line: ``get`` returns None from then
 on and the tracker scans for itself (its detector kept the past frames, so it
 goes on as it would have, and the outputs are the same). A shot the worker
 stopped scanning is scanned by its tracker from that frame on.
-
-Once its scan is done the worker's core is idle while annotate tracks the
-ball and fits it in 3D: annotate then asks it (``want_blobs``: the frames
-and their final cameras, float64 bit for bit) for the players' blobs of
-every PLAYER_EVERY-th frame, which it finds in a decode of its own
-(``players.PlayerFinder.blobs``: the same code on the same frames, so the
-same blobs) and sends back as records; ``blobs`` collects them before the
-players' pass (None, with one logged line, where they did not all come:
-annotate finds them itself).
 """
 from __future__ import annotations
 
@@ -65,10 +56,6 @@ _START, _CUT, _SCAN, _SKIP, _DONE, _FAIL = b"strt", b"cut ", b"scan", b"skip", b
 _CAND_FIELDS = 7          # u, v, area, colour, weak, moved, width
 _CTRL = struct.Struct("<4sqq")        # control: kind, shot, frame
 _SHOT, _STOP, _UPTO, _END = b"shot", b"stop", b"upto", b"end "
-_WANT, _NOMORE = b"want", b"nomo"      # control: a frame's players' blobs wanted (its camera follows), no more wanted
-_BLOB, _BDONE = b"blob", b"bdon"       # records: a frame's players' blobs, all the wanted blobs sent
-_BLOB_FIELDS = 10         # box x0 y0 x1 y1, area, feet u v, head u v, feet hidden
-_CAM_FIELDS = 18          # width, height, fx, fy, cx, cy, R (9), t (3); then the distortion's values
 _LEN = struct.Struct("<I")            # a record's length before its bytes
 _ROOT = Path(__file__).resolve().parents[3]    # the project (the worker imports it from here)
 
@@ -119,39 +106,6 @@ def decode(data: bytes) -> tuple[bytes, int, int, ScanRecord | None]:
                                          bool(flags[3]))
 
 
-def encode_camera(cam) -> bytes:
-    """A ``camera.Camera`` as float64 bytes (bit for bit)."""
-    return np.concatenate([[cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy], np.ravel(cam.R), np.ravel(cam.t),
-                           np.ravel(cam.dist)]).astype("<f8").tobytes()
-
-
-def decode_camera(data: bytes):
-    from pipeline.video_annotation.camera import Camera
-    v = np.frombuffer(data, "<f8").astype(float)
-    if len(v) < _CAM_FIELDS:
-        raise ValueError(f"a camera of {len(v)} numbers, at least {_CAM_FIELDS} expected")
-    return Camera(int(v[0]), int(v[1]), float(v[2]), float(v[3]), float(v[4]), float(v[5]), v[6:15].reshape(3, 3),
-                  v[15:18].copy(), v[18:].copy())
-
-
-def encode_blobs(index: int, blobs: list) -> bytes:
-    """A frame's players' blobs (``players.Blob``) as a record's bytes."""
-    rows = np.array([(*b.box, b.area, *b.feet, *b.head, float(b.feet_hidden)) for b in blobs],
-                    np.float64).reshape(-1, _BLOB_FIELDS)
-    return _HEAD.pack(_BLOB, 0, index, len(rows), 0) + struct.pack("<q", 0) + rows.tobytes()
-
-
-def decode_blobs(data: bytes) -> tuple[int, list]:
-    from pipeline.video_annotation.players import Blob
-    kind, _, index, n, _ = _HEAD.unpack_from(data)
-    at = _HEAD.size + 8
-    if kind != _BLOB or len(data) != at + 8 * n * _BLOB_FIELDS:
-        raise ValueError(f"not a blobs record of {n} blobs ({len(data)} bytes)")
-    rows = np.frombuffer(data, np.float64, n * _BLOB_FIELDS, at).reshape(n, _BLOB_FIELDS)
-    return index, [Blob((float(r[0]), float(r[1]), float(r[2]), float(r[3])), float(r[4]), (float(r[5]), float(r[6])),
-                        (float(r[7]), float(r[8])), bool(r[9])) for r in rows]
-
-
 # --------------------------------------------------------------------------
 # The worker's side.
 class _Plan:
@@ -163,8 +117,6 @@ class _Plan:
         self.stops: dict[int, int] = {}            # shot -> the first frame not scanned
         self.settled = -1                          # frames through this one are settled
         self.last: int | None = None               # no frame after this one (the end)
-        self.wanted: list = []                     # (frame, camera bytes): players' blobs wanted, in frame order
-        self.all_wanted = False                    # annotate said no more are wanted (or went away)
 
     def read(self, stream) -> None:
         try:
@@ -173,15 +125,8 @@ class _Plan:
                 if len(data) < _CTRL.size:
                     break
                 kind, shot, index = _CTRL.unpack(data)
-                payload = stream.read(shot) if kind == _WANT else b""     # (its length where the shot is)
-                if kind == _WANT and len(payload) < shot:
-                    break
                 with self.cond:
-                    if kind == _WANT:
-                        self.wanted.append((index, payload))
-                    elif kind == _NOMORE:
-                        self.all_wanted = True
-                    elif kind == _SHOT:
+                    if kind == _SHOT:
                         self.starts.append((index, shot))
                     elif kind == _STOP:
                         self.stops.setdefault(shot, index)
@@ -194,15 +139,7 @@ class _Plan:
             with self.cond:                        # annotate went away: no more frames
                 if self.last is None:
                     self.last = self.settled
-                self.all_wanted = True
                 self.cond.notify_all()
-
-    def next_wanted(self, k: int):
-        """The k-th wanted (frame, camera bytes), None when no more will come."""
-        with self.cond:
-            while len(self.wanted) <= k and not self.all_wanted:
-                self.cond.wait()
-            return self.wanted[k] if k < len(self.wanted) else None
 
     def wait_for(self, index: int) -> bool:
         """Whether frame ``index`` is settled (False: past the end)."""
@@ -262,7 +199,6 @@ def serve(path: str, width: int, height: int, control, out) -> None:
                 detector.remember(scan)
             send(encode(k, f.index, ScanRecord.of(detector, scan)))
         send(_mark(_DONE))
-        _blobs(path, plan, send)
     except (BrokenPipeError, EOFError):
         pass                                         # annotate went away
     except Exception as exc:                         # any failure: the tracker scans for itself
@@ -270,29 +206,6 @@ def serve(path: str, width: int, height: int, control, out) -> None:
             send(_mark(_FAIL, text=f"{type(exc).__name__}: {exc}"))
         except OSError:
             pass
-
-
-def _blobs(path, plan: _Plan, send) -> None:
-    """After the scan, the players' blobs annotate wants (``ScanFeed.want_blobs``):
-    each wanted frame's ``players.PlayerFinder.blobs`` with the camera annotate
-    gave, in a decode of its own that stops at the last wanted frame (annotate
-    is tracking the ball meanwhile: this core is idle then)."""
-    first = plan.next_wanted(0)
-    if first is not None:
-        from pipeline.video_annotation.players import PlayerFinder
-        from pipeline.video_annotation.video_io import open_video
-        finder, k, want = PlayerFinder(), 0, first
-        for f in open_video(path):
-            while want is not None and want[0] < f.index:     # (frames not in the video: none)
-                k += 1
-                want = plan.next_wanted(k)
-            if want is None:
-                break
-            if want[0] == f.index:
-                send(encode_blobs(f.index, finder.blobs(f.image, decode_camera(want[1]))))
-                k += 1
-                want = plan.next_wanted(k)
-    send(_mark(_BDONE))
 
 
 def main(argv=None) -> int:
@@ -336,9 +249,6 @@ class ScanFeed:
         self._own: set[int] = set()             # shots whose tracker scans for itself from a frame on
         self.active = True
         self.adopted = 0
-        self._wanted: list | None = None        # the frames whose players' blobs were asked for
-        self._done_blobs = False
-        self._failed = False                    # a failure record came (the worker sends nothing more)
         self._reader = threading.Thread(target=self._read, daemon=True, name="ball-scan-reader")
         self._reader.start()
 
@@ -396,7 +306,7 @@ class ScanFeed:
                 if len(data) < n:
                     break
                 self._put(data)
-                if data[:4] in (_BDONE, _FAIL):
+                if data[:4] in (_DONE, _FAIL):
                     return
         except (OSError, ValueError) as exc:
             why = f"the scan worker's pipe failed ({exc})"
@@ -430,7 +340,6 @@ class ScanFeed:
             data = self._queue.get()
             kind = data[:4]
             if kind == _FAIL:
-                self._failed = True
                 self._off(data[_HEAD.size + 8:].decode(errors="replace") or "failed")
                 break
             if kind == _DONE:
@@ -448,57 +357,6 @@ class ScanFeed:
             self.adopted += record is not None
             return record
         return None
-
-    def want_blobs(self, frames: dict) -> bool:
-        """Ask the worker, once its scan is done, for the players' blobs of these
-        frames ({frame: camera}; then ``blobs``). False (nothing asked) where
-        the worker is gone or failed, or blobs were asked for already."""
-        if self._control is None or self._failed or self._wanted is not None:
-            return False
-        self._wanted = sorted(frames)
-        for index in self._wanted:
-            cam = encode_camera(frames[index])
-            self._pending += _CTRL.pack(_WANT, len(cam), index) + cam
-        self._send(_CTRL.pack(_NOMORE, 0, 0), wait=True)
-        return self._control is not None
-
-    def blobs(self) -> dict | None:
-        """The blobs asked for (``want_blobs``), {frame: [players.Blob]}, or None
-        where the worker did not give them all (one logged line, none more
-        where its failure was logged during the scan): the caller finds them
-        itself. The scan's records not read are passed over."""
-        if self._wanted is None or self._failed:
-            return None
-        out, why = {}, None
-        while why is None and not self._done_blobs:
-            try:
-                data = self._queue.get(timeout=60)
-            except queue.Empty:
-                why = "no players' blobs within 60 s"
-                break
-            kind = data[:4]
-            if kind == _FAIL:
-                self._failed = True
-                why = data[_HEAD.size + 8:].decode(errors="replace") or "failed"
-                break
-            if kind == _BDONE:
-                self._done_blobs = True
-                break
-            if kind == _BLOB:
-                try:
-                    index, found = decode_blobs(data)
-                except ValueError as exc:
-                    why = str(exc)
-                    break
-                out[index] = found
-        if why is None and sorted(out) != self._wanted:
-            why = f"blobs for {len(out)} of the {len(self._wanted)} frames asked for"
-        if why is not None:
-            if self.active:
-                log.warning("ball scan worker: %s; the players' blobs found in this process", why)
-            self.active = False
-            return None
-        return out
 
     def for_tracker(self, tracker, shot: int, index: int) -> ScanRecord | None:
         """``get``, checked against the tracker that will adopt it: the worker
