@@ -142,6 +142,13 @@ class TableNotFound(ValueError):
     """No table found in a frame; the message says why."""
 
 
+class _EdgesNotFound(TableNotFound):
+    """The table's region was found but not its edge lines from the quad given
+    (the last key frame's, tracked): ``detect_table`` does not search the same
+    box from the same quad again (on both real clips that search failed too
+    every time) but the whole frame."""
+
+
 @dataclasses.dataclass
 class TableDetection:
     points: dict[str, tuple[float, float]]     # keypoint label -> (u, v) px
@@ -211,9 +218,21 @@ def _table_region(hsv, image_area):
     return top.astype(np.uint8), med
 
 
-def _hull_of(cc, labels):
-    """Convex hull and pixel area of the components ``labels`` of the label image cc."""
-    region = np.isin(cc, labels).astype(np.uint8)
+def _members(cc, labels, n):
+    """uint8 0/1 mask of the components ``labels`` of the label image cc (labels
+    0..n-1): ``np.isin(cc, labels)``'s, by one equality or a lookup table
+    (np.isin sorts and searches: 3-10 times slower, and the colour search
+    runs it for every piece it grows)."""
+    if len(labels) == 1:
+        return (cc == labels[0]).view(np.uint8)
+    lut = np.zeros(n, np.uint8)
+    lut[list(labels)] = 1
+    return lut[cc]
+
+
+def _hull_of(cc, labels, n):
+    """Convex hull and pixel area of the components ``labels`` of the label image cc (labels 0..n-1)."""
+    region = _members(cc, labels, n)
     hull = cv2.convexHull(np.vstack(cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)[0]))
     return hull, float(region.sum())
 
@@ -254,18 +273,18 @@ def _contrast_search(bgr, image_area):
                 continue
             x, y, bw, bh = st[j, :4]
             group = [j]
-            hull, area = _hull_of(cc, group)
+            hull, area = _hull_of(cc, group, n)
             # the pieces near it, biggest first, each kept only while the whole stays filled
             for q in pieces:
                 if q in used or q == j or st[q, 4] < 0.05 * st[j, 4]:
                     continue
                 qx, qy, qw, qh = st[q, :4]
                 if qx < x + bw + bw // 3 and qx + qw > x - bw // 3 and qy < y + bh + bh // 2 and qy + qh > y - bh // 2:
-                    h2, a2 = _hull_of(cc, group + [q])
+                    h2, a2 = _hull_of(cc, group + [q], n)
                     if a2 / max(cv2.contourArea(h2), 1.0) >= MIN_SOLIDITY:
                         group, hull, area = group + [q], h2, a2
             used.update(group)
-            region = np.isin(cc, group).astype(np.uint8)
+            region = _members(cc, group, n)
             if area * scale * scale < MIN_AREA_FRAC * image_area:
                 continue
             hull_area = max(cv2.contourArea(hull), 1.0)
@@ -702,7 +721,9 @@ def detect_table(image_bgr, prev: TableDetection | None = None, camera: Camera |
     ``cheap`` (with a ``prev`` that has a colour model): the table of any
     colour found by the cheap update near prev's quadrilateral
     (``tracked_region``, no colour clustering; the result's ``tracked`` is
-    True), the full search where that fails; False: the full search only."""
+    True), the full search where that fails (of the whole frame where the
+    update found the top but not its edges from prev's quad, from which the
+    box's full search would start too); False: the full search only."""
     image = check_image(image_bgr)
     if camera is not None:
         if not isinstance(camera, Camera):
@@ -725,15 +746,23 @@ def detect_table(image_bgr, prev: TableDetection | None = None, camera: Camera |
         corners = [prev.points.get(k) for k in _CYCLE]
         quad = np.array(corners, float) if all(c is not None for c in corners) else None
         if x1 - x0 >= 32 and y1 - y0 >= 32:
+            same_quad_failed = False
             if cheap and quad is not None and prev.colour is not None:
                 try:
                     return _detect(image, (x0, y0, x1, y1), camera, view, quad, colour=prev.colour)
+                except _EdgesNotFound:
+                    # the box's full search would profile the same quad's edges on the top's
+                    # mask by fresh clusters (or the same blue mask, where the top is blue
+                    # now): they failed alike at every such key frame of both real clips
+                    # (16 of 16), each a k-means of the box spent; the whole frame is next
+                    same_quad_failed = True
                 except TableNotFound:
                     pass
-            try:
-                return _detect(image, (x0, y0, x1, y1), camera, view, quad)
-            except TableNotFound:
-                pass
+            if not same_quad_failed:
+                try:
+                    return _detect(image, (x0, y0, x1, y1), camera, view, quad)
+                except TableNotFound:
+                    pass
     return _detect(image, (0, 0, w, h), camera, view)
 
 
@@ -763,9 +792,51 @@ def _contrast_region_of(image, box):
     return top.copy(), med, floor, model
 
 
+_SURFACE_MEMO: list = [None, {}]    # [image, {box: _surface's result or TableNotFound}]: the last image's
+
+
 def _detect(image, box, camera, view, prev_quad=None, colour=None) -> TableDetection:
     """One detection in ``box``; ``colour`` (with ``prev_quad``): a table of any
-    colour by the cheap update (``tracked_region``) instead of the full search."""
+    colour by the cheap update (``tracked_region``) instead of the full search.
+    The top, its edges and corners do not depend on ``camera`` (only the net's
+    points do, and the corners' labels on ``view``): a search from the top's
+    own mask (no ``prev_quad``) is made once per image and box
+    (``_SURFACE_MEMO``; a key frame that tracking does not fit searches the
+    whole frame up to four times, with as many cameras: the tracked one, the
+    last key frame's, none and a first calibration's; a first calibration
+    twice), the last image's only, so memory stays flat."""
+    x0, y0, x1, y1 = box
+    if prev_quad is None and colour is None:
+        if _SURFACE_MEMO[0] is not image:
+            _SURFACE_MEMO[:] = [image, {}]
+        found = _SURFACE_MEMO[1].get(box)
+        if found is None:
+            try:
+                found = _surface(image, box, prev_quad, colour)
+            except TableNotFound as exc:
+                found = exc
+            _SURFACE_MEMO[1][box] = found
+        if isinstance(found, TableNotFound):
+            raise type(found)(str(found))
+    else:
+        found = _surface(image, box, prev_quad, colour)
+    crop, top, lightness, lines, score, corners, model = found
+    lines = lines.copy()                                # (the memo's stay as they are)
+    ch, cw = crop.shape[:2]
+    points, view = _label_corners(corners, view)
+    src = np.array([TABLE_KEYPOINTS[k][:2] for k in points], np.float32)
+    Hm = cv2.getPerspectiveTransform(src, np.array(list(points.values()), np.float32))
+    net, note = _net_points(crop, top.astype(np.float32), Hm, view, camera, (ch, cw), lightness)
+    points.update(net)
+    lines[:, 2] -= lines[:, :2] @ np.array([x0, y0], float)    # back to full-image pixels
+    return TableDetection({k: (float(p[0] + x0), float(p[1] + y0)) for k, p in points.items()},
+                          score, note, view, lines, model, colour is not None and model is not None)
+
+
+def _surface(image, box, prev_quad=None, colour=None):
+    """``_detect``'s part that needs no camera nor view: (crop, top mask, the
+    crop's Lab lightness (None for a blue top), edge lines and support, the
+    corners (crop pixels), the colour model)."""
     x0, y0, x1, y1 = box
     h, w = image.shape[:2]
     crop = image[y0:y1, x0:x1]
@@ -815,18 +886,16 @@ def _detect(image, box, camera, view, prev_quad=None, colour=None) -> TableDetec
         else:
             white |= band & (lightness > base + LINE_CONTRAST)
     T = (top.astype(bool) | (white & near_top)).astype(np.float32)
-    lines, corners, score = _refine_quad(T, quad, tracked=prev_quad is not None, half=half)
+    try:
+        lines, corners, score = _refine_quad(T, quad, tracked=prev_quad is not None, half=half)
+    except TableNotFound as exc:
+        if prev_quad is None:
+            raise
+        raise _EdgesNotFound(str(exc)) from None
     if not np.isfinite(corners).all() or (corners < -0.5).any() or (corners[:, 0] > cw - 0.5).any() \
             or (corners[:, 1] > ch - 0.5).any():
         raise TableNotFound("the table's corners fall outside the image")
-    points, view = _label_corners(corners, view)
-    src = np.array([TABLE_KEYPOINTS[k][:2] for k in points], np.float32)
-    Hm = cv2.getPerspectiveTransform(src, np.array(list(points.values()), np.float32))
-    net, note = _net_points(crop, top.astype(np.float32), Hm, view, camera, (ch, cw), None if blue else lightness)
-    points.update(net)
-    lines[:, 2] -= lines[:, :2] @ off                  # back to full-image pixels
-    return TableDetection({k: (float(p[0] + x0), float(p[1] + y0)) for k, p in points.items()},
-                          score, note, view, lines, model, colour is not None and model is not None)
+    return crop, top, None if blue else lightness, lines, score, corners, model
 
 
 # --------------------------------------------------------------------------
