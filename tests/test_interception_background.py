@@ -11,8 +11,9 @@ from world import ball, launch, scene
 
 
 def test_batched_speed_factors_pick_the_fastest_that_lands():
-    """_solve_stroke tries the speed factors in two batches; each ball must get the
-    first factor that, tried alone, lands and clears the net (else the slowest)."""
+    """_solve_stroke tries the speed factors in two batches, then the aim deeper; each ball
+    must get the first factor that, tried alone, lands and clears the net, else the smallest
+    shift deeper (planner.DEEPER) with its first such factor, else the slowest factor."""
     params = ball.BallParams()
     rng = np.random.default_rng(3)
     n = 24
@@ -20,20 +21,38 @@ def test_batched_speed_factors_pick_the_fastest_that_lands():
     bp = np.c_[rng.uniform(-2.2, -1.4, n), rng.uniform(-0.6, 0.6, n), rng.uniform(0.02, 0.35, n)]
     bv = np.c_[rng.uniform(-6, -2, n), rng.normal(0, 0.5, n), rng.uniform(-2, 1, n)]
     bw = rng.normal(0, 60, (n, 3))
-    target = np.c_[rng.uniform(0.3, 1.2, n), rng.uniform(-0.6, 0.6, n), np.full(n, ball.RADIUS)]
+    target = np.c_[rng.uniform(0.05, 1.2, n), rng.uniform(-0.6, 0.6, n), np.full(n, ball.RADIUS)]
     skills = [SKILLS[i % len(SKILLS)] for i in range(n)]
     normal, paddle_vel, v_out, landing = planner._solve_stroke(bp, bv, bw, target, skills, params)
     priors = [SKILL_REGISTRY.get(s).prior for s in skills]
     nominal, topspin = np.array([p.speed for p in priors]), np.array([p.topspin for p in priors])
-    chosen = []
-    for factor in planner.SPEED_FACTORS:
-        nrm, pv, v_model, flight = planner._aimed_strokes(bp, bv, bw, target, topspin, nominal * factor, params)
-        clears = flight.cross.happened & (flight.cross.pos[:, 2] > scene.NET_HEIGHT + planner.net_margin(skills))
-        chosen.append(((flight.kind == "landing") & clears, v_model))
-    first = np.array([next((k for k, (good, _) in enumerate(chosen) if good[i]), len(chosen) - 1) for i in range(n)])
-    assert len(set(first)) >= 3          # the draw exercises fast, slowed and slowest shots
-    expected = np.stack([chosen[k][1][i] for i, k in enumerate(first)])
-    np.testing.assert_allclose(v_out, expected, atol=1e-12)
+
+    def tries(aim):
+        out = []
+        for factor in planner.SPEED_FACTORS:
+            nrm, pv, v_model, flight = planner._aimed_strokes(bp, bv, bw, aim, topspin, nominal * factor, params)
+            clears = flight.cross.happened & (flight.cross.pos[:, 2] > scene.NET_HEIGHT + planner.net_margin(skills))
+            out.append(((flight.kind == "landing") & clears, v_model))
+        return out
+
+    at_target = tries(target)
+    deeper = []
+    for shift in planner.DEEPER:
+        aim = target.copy()
+        aim[:, 0] = np.minimum(aim[:, 0] + shift, np.maximum(planner.DEEPEST_X, aim[:, 0]))
+        deeper += tries(aim)
+    kinds, expected = [], []
+    for i in range(n):
+        k = next((k for k, (good, _) in enumerate(at_target) if good[i]), None)
+        if k is not None:
+            kinds.append("target" if k == 0 else "slowed")
+            expected.append(at_target[k][1][i])
+            continue
+        k = next((k for k, (good, _) in enumerate(deeper) if good[i]), None)
+        kinds.append("deeper" if k is not None else "slowest")
+        expected.append(deeper[k][1][i] if k is not None else at_target[-1][1][i])
+    assert {"target", "slowed", "deeper"} <= set(kinds)    # the draw exercises every stage
+    np.testing.assert_allclose(v_out, np.stack(expected), atol=1e-12)
 
 
 @pytest.fixture(scope="module")

@@ -215,16 +215,40 @@ def net_margin(skills) -> np.ndarray:
 AIM_DT = 3 * scene.TIMESTEP   # aiming flies at 40 Hz: landing within a few cm of 120 Hz, a third of the cost
 
 
+# A commanded point just past the net that no speed of the skill reaches over the net with its
+# margin (the drives' topspin pulls a slow ball into the net; the aim corrects only the
+# horizontal speed, so a flight that ends in the net is never lifted) is aimed deeper, the
+# nearest of these shifts (m along x) that lands and clears; a ball none of them lands takes
+# the slowest factor at the commanded point, as before (the figures: docs/results/
+# 2026-12-24-strategy.md, "Eleventh session")
+DEEPER = (0.15, 0.3, 0.45)
+DEEPEST_X = ball.HALF_L - 0.15     # m past the net: a shifted aim stays this far inside the end line
+
+
+def _first_good(bp, bv, bw, target, topspin, speed, margin, params, options: int):
+    """Strokes for rows of ``options`` consecutive tries each (targets and speeds per try):
+    per row the stroke and flight of every try, and the index of its first try that lands and
+    clears the net by ``margin`` (-1: none)."""
+    nrm, pv, v_model, flight = _aimed_strokes(bp, bv, bw, target, topspin, speed, params)
+    clears = flight.cross.happened & (flight.cross.pos[:, 2] > scene.NET_HEIGHT + margin)
+    good = ((flight.kind == "landing") & clears).reshape(-1, options)
+    first = np.where(good.any(1), good.argmax(1), -1)
+    return nrm, pv, v_model, flight, first
+
+
 def _solve_stroke(bp, bv, bw, target, skills, params: BallParams):
     """The outgoing ball (aimed with the skill's speed and spin, the spin the
     rubber really gives fed back once) and the paddle that makes it. A shot
     too fast to clear the net from this contact height is slowed down (the
     skill's speed is a nominal one, as a player would loop a low ball): the
-    fastest of SPEED_FACTORS that lands and clears the net (by net_margin) is kept, the slowest
-    whatever it gives. The first factor is tried alone (most balls take it); the
+    fastest of SPEED_FACTORS that lands and clears the net (by net_margin) is kept.
+    The first factor is tried alone (most balls take it); the
     rest in one batch, as one factor at a time costs a flight's per-step overhead
     per factor (a plan for one ball is mostly that overhead). Each row is flown on
-    its own, so the batch gives what trying them in turn gives."""
+    its own, so the batch gives what trying them in turn gives. A ball no factor
+    lands at the commanded point tries it DEEPER (every shift with every factor in one
+    batch: the smallest shift that lands, its fastest factor); failing that too, the
+    slowest factor at the commanded point, whatever it gives."""
     priors = [SKILL_REGISTRY.get(s).prior for s in skills]
     nominal = np.array([p.speed for p in priors])
     topspin = np.array([p.topspin for p in priors])
@@ -232,25 +256,40 @@ def _solve_stroke(bp, bv, bw, target, skills, params: BallParams):
     n = len(bp)
     normal, paddle_vel, v_out = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     landing = np.full((n, 3), np.nan)
-    todo = np.arange(n)
-    groups = (SPEED_FACTORS[:1], SPEED_FACTORS[1:])
-    for last, factors in zip((False, True), groups):
-        if todo.size == 0:
-            break
-        rows = np.repeat(todo, len(factors))      # every row with every factor of the group
-        speed = nominal[rows] * np.tile(factors, len(todo))
-        nrm, pv, v_model, flight = _aimed_strokes(bp[rows], bv[rows], bw[rows], target[rows], topspin[rows],
-                                                  speed, params)
-        clears = flight.cross.happened & (flight.cross.pos[:, 2] > scene.NET_HEIGHT + margin[rows])
-        good = ((flight.kind == "landing") & clears).reshape(len(todo), len(factors))
-        # the first good factor; in the last group, the slowest try whatever it gives
-        take = good.any(1) | last
-        choice = np.where(good.any(1), good.argmax(1), len(factors) - 1)
-        pick = np.flatnonzero(take) * len(factors) + choice[take]
-        done = todo[take]
+
+    def keep(done, pick, nrm, pv, v_model, flight):
         normal[done], paddle_vel[done], v_out[done] = nrm[pick], pv[pick], v_model[pick]
         landing[done] = np.where((flight.kind[pick] == "landing")[:, None], flight.pos[pick], np.nan)
+
+    todo = np.arange(n)
+    for factors in (SPEED_FACTORS[:1], SPEED_FACTORS[1:]):
+        if todo.size == 0:
+            return normal, paddle_vel, v_out, landing
+        f = len(factors)
+        rows = np.repeat(todo, f)      # every row with every factor of the group
+        found = _first_good(bp[rows], bv[rows], bw[rows], target[rows], topspin[rows],
+                            nominal[rows] * np.tile(factors, len(todo)), margin[rows], params, f)
+        first = found[-1]
+        take = first >= 0
+        keep(todo[take], np.flatnonzero(take) * f + first[take], *found[:4])
+        # the slowest factor, kept for the balls nothing below lands either
+        keep(todo[~take], np.flatnonzero(~take) * f + f - 1, *found[:4])
         todo = todo[~take]
+    if todo.size == 0:
+        return normal, paddle_vel, v_out, landing
+    tries = [(d, factor) for d in DEEPER for factor in SPEED_FACTORS]   # shift-major: the smallest shift first
+    t = len(tries)
+    rows = np.repeat(todo, t)
+    shift = np.tile([d for d, _ in tries], len(todo))
+    deeper = target[rows].copy()
+    far = np.where(deeper[:, 0] < 0, -1.0, 1.0)    # the far half's side: the opponent player aims at x < 0
+    depth = np.abs(deeper[:, 0])
+    deeper[:, 0] = far * np.minimum(depth + shift, np.maximum(DEEPEST_X, depth))
+    found = _first_good(bp[rows], bv[rows], bw[rows], deeper, topspin[rows],
+                        nominal[rows] * np.tile([factor for _, factor in tries], len(todo)), margin[rows], params, t)
+    first = found[-1]
+    take = first >= 0
+    keep(todo[take], np.flatnonzero(take) * t + first[take], *found[:4])
     return normal, paddle_vel, v_out, landing
 
 
