@@ -1,4 +1,4 @@
-"""The planner's aim on random op's commands: points just past the net."""
+"""The planner's aim on random op's commands: points just past the net, points at the edges."""
 import numpy as np
 
 from data_schemas.skills import SKILL_REGISTRY
@@ -61,3 +61,18 @@ def test_deeper_aim_is_towards_the_far_half_of_either_player():
     *_, landing = planner._solve_stroke(bp, bv, bw, target, skills, params)
     *_, mirrored = planner._solve_stroke(bp * mirror, bv * mirror, bw * mirror, target * mirror, skills, params)
     np.testing.assert_allclose(mirrored, landing * mirror, atol=1e-6)
+
+
+def test_edge_points_are_aimed_inside():
+    """A commanded point at a side line or the end line (either half) is aimed EDGE_AIM inside
+    it; a point inside that band is aimed where it is."""
+    e, L, W = planner.EDGE_AIM, ball.HALF_L, ball.HALF_W
+    t = np.array([[1.35, 0.75], [0.6, -0.75], [-1.35, -0.74], [-0.2, 0.7], [0.7, 0.1], [-0.9, -0.3]])
+    got = planner.inside_edges(t)
+    np.testing.assert_allclose(got, [[L - e, W - e], [0.6, -(W - e)], [-(L - e), -(W - e)], [-0.2, W - e],
+                                     [0.7, 0.1], [-0.9, -0.3]])
+    params = ball.BallParams()
+    # a forehand drive from a ball over the end line, commanded to the far corner
+    bp, bv, bw = np.array([[-1.3, -0.3, 0.25]]), np.array([[-4.0, 0.2, 0.5]]), np.array([[0.0, -60.0, 0.0]])
+    *_, landing = planner._solve_stroke(bp, bv, bw, np.array([[1.35, 0.74, ball.RADIUS]]), ["forehand_drive"], params)
+    np.testing.assert_allclose(landing[0, :2], [L - e, W - e], atol=0.06)

@@ -222,7 +222,20 @@ AIM_DT = 3 * scene.TIMESTEP   # aiming flies at 40 Hz: landing within a few cm o
 # the slowest factor at the commanded point, as before (the figures: docs/results/
 # 2026-12-24-strategy.md, "Eleventh session")
 DEEPER = (0.15, 0.3, 0.45)
+# The player's own aim point: a commanded point nearer a side line or the end line than this
+# (m) is aimed this far inside them, as a player asked for the edge aims inside it: the
+# strokes' landing spread (SD 0.1-0.25 m per axis) sends many balls aimed at an edge off the table
+EDGE_AIM = 0.15
 DEEPEST_X = ball.HALF_L - 0.15     # m past the net: a shifted aim stays this far inside the end line
+
+
+def inside_edges(target: np.ndarray) -> np.ndarray:
+    """The aim point of commanded landing points (N, 2 or 3; table frame, either half): at least
+    EDGE_AIM inside the side lines and the end line of the half it is on."""
+    out = np.array(target, float, copy=True)
+    out[:, 0] = np.clip(out[:, 0], -(ball.HALF_L - EDGE_AIM), ball.HALF_L - EDGE_AIM)
+    out[:, 1] = np.clip(out[:, 1], -(ball.HALF_W - EDGE_AIM), ball.HALF_W - EDGE_AIM)
+    return out
 
 
 def _first_good(bp, bv, bw, target, topspin, speed, margin, params, options: int):
@@ -253,6 +266,7 @@ def _solve_stroke(bp, bv, bw, target, skills, params: BallParams):
     nominal = np.array([p.speed for p in priors])
     topspin = np.array([p.topspin for p in priors])
     margin = net_margin(skills)
+    target = inside_edges(target)
     n = len(bp)
     normal, paddle_vel, v_out = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     landing = np.full((n, 3), np.nan)
