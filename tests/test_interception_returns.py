@@ -70,8 +70,10 @@ def test_bench_players_sorts_the_interception_player_s_misses():
     aims = np.stack([targets_rng.uniform(*hc.target_x, 48), targets_rng.uniform(*hc.target_y, 48)], -1)
     pick = [0, 1, 2, 3, 24]
     src = skills_eval.Launches("five", pos[pick], vel[pick], spin[pick], 5)
-    # at the world's start (the ready place moves these balls' contacts)
-    counts = bench_players.single_balls(InterceptionController(ready_place=(0.0, 0.0)), "forehand_drive", src, hc, env,
+    # at the world's start (the ready place moves these balls' contacts), upright (leaning in,
+    # the eleventh session's player meets launch 24 too)
+    upright = InterceptionController(ready_place=(0.0, 0.0), timing=StrokeTiming(reach_in_from=float("inf")))
+    counts = bench_players.single_balls(upright, "forehand_drive", src, hc, env,
                                         np.random.default_rng(0), targets=aims[pick])
     assert counts["per_ball"]["hit"] == [False, True, True, False, False]
     assert counts["per_ball"]["miss"] == ["out of reach, left of the pelvis", "", "", "bounces twice on the table",
@@ -84,6 +86,8 @@ def test_bench_players_sorts_the_interception_player_s_misses():
         counts["miss_contacts_m"]["out of reach, right of the pelvis"]
     assert left[0][1] > 0.2 and right[0][1] < -0.6       # the frozen contacts, pelvis frame
     residual = counts["per_ball"]["reach_residual_m"]
-    assert residual[3] > 0.5            # the short ball: planned before its second bounce, far out of reach
+    # the short ball: planned before its second bounce, far out of reach (with the planner's
+    # floor over the table, higher and nearer: 0.35 m short, was over 0.5)
+    assert residual[3] > 0.3
     assert residual[1] < bench_players.REACHED and residual[2] < bench_players.REACHED   # the met ones in reach
     assert residual[0] > bench_players.REACHED and residual[4] > 0.1

@@ -146,7 +146,9 @@ def test_controller_plays_the_style_off_the_chain(library):
                      if not any(k in humanoid.JOINT_NAMES[j] for k in ("hip", "ankle"))])
     outputs = {}
     for name, chosen in (("plain", None), ("styled", built)):
-        ctrl = interception.InterceptionController(style=chosen).bind(env)
+        # upright: leaning in moves the knees too, as the footwork's turn does (not the style's)
+        ctrl = interception.InterceptionController(
+            style=chosen, timing=interception.StrokeTiming(reach_in_from=float("inf"))).bind(env)
         env.reset(None, ball_state=launches.states(np.zeros(1, int), np.zeros(1, int)))
         ctrl.reset([0])
         obs = env.observe()[0]

@@ -86,8 +86,11 @@ def _blade_at_contact(timing: StrokeTiming):
 
 
 def test_a_late_ball_across_the_body_is_met_at_the_planned_blade_speed():
-    now = _blade_at_contact(StrokeTiming())
+    # found with the upright player (the leaning in of the eleventh session meets this ball
+    # further out, on another swing)
+    upright = StrokeTiming(reach_in_from=float("inf"))
+    now = _blade_at_contact(upright)
     assert now is not None
     assert now[0] == pytest.approx(now[1], rel=0.3)
-    old = _blade_at_contact(dataclasses.replace(StrokeTiming(), takeback_speed=float("inf")))
+    old = _blade_at_contact(dataclasses.replace(upright, takeback_speed=float("inf")))
     assert old is not None and old[0] > 2.0 * old[1]

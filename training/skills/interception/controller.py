@@ -10,7 +10,9 @@ into the chain's joint targets, the rest of the body holds the ready posture (or
 with a style, plays the commanded skill's reference posture: ``style``). For a
 forehand or a backhand push the legs turn the pelvis on its feet towards a contact
 off the skill's side (``footwork``); with ``StrokeTiming.step_reach`` set (off by default), a forehand
-contact far across the body first gets a side step (``stepping``). The player waits at
+contact far across the body first gets a side step (``stepping``). A contact far in front
+(a short ball met over the table) gets the pelvis carried forward over the planted feet
+and the weight leaned in (``StrokeTiming.reach_in_*``). The player waits at
 its ``ready_place`` (READY_PLACE: nearer the table than the world's start, so that short
 balls are met over the table), which ``bind`` sets in the world for its next resets.
 
@@ -80,6 +82,23 @@ class StrokeTiming:
     step_arm_waits: bool = False     # the arm holds the ready pose until the stepping foot is down
     step_hold_lean: bool = True      # the tracker holds the weight where the step put it (else the feet's middle)
     step_blend: float = 0.4          # s from the stepper's legs back to the ready legs after the step back
+    # leaning in (short balls met over the table): a contact planned further than reach_in_from
+    # m in front of the feet's middle gets the pelvis carried forward over the planted feet by
+    # the legs, reach_in_carry per m beyond it, at most reach_in_max_carry m, lowered by
+    # reach_in_drop per m carried, and the centre of mass moved forward of the feet's middle
+    # by reach_in_gain per m beyond, at most reach_in_max m (the soles reach 0.13 m in front of
+    # it); blended in over reach_in_ramp s from the ball's first plan, out over the recovery.
+    # The planner prices the arm's reach from the carried pelvis (reach_in_priced). The lean
+    # without the carry, and with the hips bowing the trunk forward, did not help
+    # (docs/results/2026-12-24-players.md, "Eleventh session")
+    reach_in_from: float = 0.6     # m (inf: the upright player of the tenth session)
+    reach_in_carry: float = 1.0
+    reach_in_max_carry: float = 0.12
+    reach_in_drop: float = 0.3
+    reach_in_gain: float = 0.3
+    reach_in_max: float = 0.06
+    reach_in_ramp: float = 0.3
+    reach_in_priced: bool = True
 
 
 BACKSWING_RANGE = (0.1, 0.45)   # m behind the contact
@@ -200,6 +219,9 @@ class InterceptionController:
         self.last_ball_vx = np.zeros(n)
         self.style_skill = np.full(n, -1)           # the skill whose style the current stroke plays
         self.style_clock = np.zeros(n)              # s since this ball's first plan: the style blends in
+        self.reach_in = np.zeros(n)                 # m the contact lies beyond reach_in_from (leaning in)
+        self.reach_heading = np.tile([1.0, 0.0], (n, 1))   # the feet's heading the lean goes along
+        self.reach_weight = np.zeros(n)             # 0..1: how far the leaning in has come now
         self.turn = np.zeros(n)                     # rad the pelvis is turned over the feet now (footwork)
         self.turn_target = np.zeros(n)              # rad it turns towards while a stroke is planned
         # side steps: 0 none, 1 stepping out (or holding the wide stance), 2 stepping back
@@ -219,6 +241,8 @@ class InterceptionController:
         self.style_skill[ids] = -1
         self.turn[ids] = 0.0
         self.turn_target[ids] = 0.0
+        self.reach_in[ids] = 0.0
+        self.reach_weight[ids] = 0.0
         self.step_state[ids] = 0
         self.step_since[ids] = np.inf
 
@@ -276,6 +300,7 @@ class InterceptionController:
             for i in ok:
                 self.contact_joints[i] = self.contact_posture(i, root_pos[i], root_mat[i])
             self._plan_turn(ok, state, root_pos, skill, self._rest_turn(state))
+            self._plan_reach_in(ok, state)
             if np.isfinite(self.timing.step_reach):
                 self._plan_step(ok, state, root_pos, body_state=body)
             if first.size:   # the swing starts from where the paddle is now
@@ -297,13 +322,21 @@ class InterceptionController:
         goal_turn = np.where(holding, self.turn_target, self._rest_turn(state))
         rate = np.where(self.have_plan, self.timing.turn_rate, self.timing.turn_back_rate) * dt
         self.turn += np.clip(goal_turn - self.turn, -rate, rate)
+        # leaning in: in while a stroke is planned, out over the recovery (a next ball's plan
+        # takes it on from where it is)
+        leaning = self.have_plan & (self.reach_in > 0)
+        self.reach_weight = np.clip(self.reach_weight + np.where(leaning, dt / max(self.timing.reach_in_ramp, 1e-9),
+                                                                 -dt / max(self.timing.recover, 1e-9)), 0.0, 1.0)
+        self.reach_in[~self.have_plan & (self.reach_weight == 0)] = 0.0
         out = np.empty((n, humanoid.NUM_JOINTS))
         self._step_back(body)
         for i in range(n):
             out[i] = self._targets(i, root_pos[i], root_mat[i])
-            if self.turn[i] != 0.0:
+            lean_in, carry = self._reach_in_now(i)
+            if self.turn[i] != 0.0 or carry:
                 drop = self.timing.turn_drop * abs(self.turn[i]) / max(self.timing.turn_limit, 1e-9)
-                out[i, footwork.LEG_INDEX] += footwork.leg_offsets(self.turn[i], drop)
+                out[i, footwork.LEG_INDEX] += footwork.leg_offsets(self.turn[i], drop + self.timing.reach_in_drop * carry,
+                                                                   carry)
             # the legs are the stepper's while a step is under way (its balance, not the
             # tracker's); once it has landed and the weight is over, the tracker balances
             # the wide stance the stepper's legs hold
@@ -335,11 +368,12 @@ class InterceptionController:
                                               - self._goal(i, root_pos[i], root_mat[i], ahead - h)[0]) / (2 * h)
                 out[i], _ = self.tracker.correct(body[0][i], body[1][i], body[2][i], body[3][i], out[i],
                                                  root_pos[i] + root_mat[i] @ goal, root_mat[i] @ face, velocity,
-                                                 self._lean(i, root_pos[i], root_mat[i]) if lean is None else lean,
+                                                 (self._lean(i, root_pos[i], root_mat[i]) + lean_in) if lean is None
+                                                 else lean,
                                                  balance=False if stepping_now else None)
             elif not stepping_now:   # between strokes: balance only
                 out[i], _ = self.tracker.correct(body[0][i], body[1][i], body[2][i], body[3][i], out[i],
-                                                 lean=(0.0, 0.0) if lean is None else lean)
+                                                 lean=lean_in if lean is None else lean)
         return torch.as_tensor(out, dtype=torch.float32)
 
     def _plans(self, ids, ball_pos, ball_vel, ball_spin, root_pos, root_mat, skill, target):
@@ -350,7 +384,16 @@ class InterceptionController:
             return ids, None
         names = [SKILLS[k] for k in skill[ids]]
         return ids, planner.plan(ball_pos[ids], ball_vel[ids], ball_spin[ids], root_pos[ids], root_mat[ids], names,
-                                 target[ids], self.env.ball.params, side=self.side, bounced=self._bounced()[ids])
+                                 target[ids], self.env.ball.params, side=self.side, bounced=self._bounced()[ids],
+                                 reach_in=self._reach_in_plan())
+
+    def _reach_in_plan(self):
+        """The leaning in the planner prices the arm's reach with: (from, carry per m, most),
+        or None where it is off or not priced (reach_in_priced)."""
+        timing = self.timing
+        if not (np.isfinite(timing.reach_in_from) and timing.reach_in_priced and timing.reach_in_max_carry > 0):
+            return None
+        return timing.reach_in_from, timing.reach_in_carry, timing.reach_in_max_carry
 
     def _bounced(self) -> np.ndarray:
         """(N,) the ball coming at this player has already bounced on its half (as the
@@ -437,6 +480,30 @@ class InterceptionController:
             elif self.step_state[i] == 2 and self.step_clock[i] > stepper.timing.duration:
                 self.step_state[i] = 0
                 self.step_since[i] = 0.0
+
+    def _plan_reach_in(self, ids, state) -> None:
+        """How far these worlds' new contacts lie beyond reach_in_from in front of the
+        feet's middle, along the feet's heading (the feet stay put: the lean does not
+        chase the pelvis it moves)."""
+        if not np.isfinite(self.timing.reach_in_from) or len(ids) == 0:
+            return
+        heading = _feet_heading(state, ids)
+        heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-9)
+        feet = state["pos"][ids][:, FOOT_BODIES, :2].mean(1)
+        ahead = ((self.point[ids, :2] - feet) * heading).sum(1)
+        self.reach_in[ids] = np.maximum(ahead - self.timing.reach_in_from, 0.0)
+        self.reach_heading[ids] = heading
+
+    def _reach_in_now(self, i: int):
+        """((2,) the centre of mass's offset forward, m; the pelvis carried forward over
+        the feet, m) for world i now, at its weight (reach_weight, smoothed)."""
+        if self.reach_in[i] == 0.0 or self.reach_weight[i] == 0.0:
+            return np.zeros(2), 0.0
+        timing = self.timing
+        w = self.reach_weight[i] * self.reach_weight[i] * (3 - 2 * self.reach_weight[i])
+        lean = w * min(timing.reach_in_gain * self.reach_in[i], timing.reach_in_max)
+        carry = w * min(timing.reach_in_carry * self.reach_in[i], timing.reach_in_max_carry)
+        return lean * self.reach_heading[i], carry
 
     @staticmethod
     def _to_pelvis(points, root_pos, root_mat):

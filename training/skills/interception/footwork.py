@@ -12,7 +12,8 @@ comes in front of a pelvis turned the other way.
 own frame (the feet do not move, so the choice does not chase the turning pelvis);
 ``leg_offsets`` gives the leg joint targets that turn the pelvis by an angle over
 the feet where the ready stance put them (an analytic leg inverse kinematics, foot
-flat), as offsets from the ready legs, zero at no turn.
+flat), as offsets from the ready legs, zero at no turn; they also carry the pelvis
+forward over the feet (leaning in towards a short ball over the table).
 """
 from __future__ import annotations
 
@@ -111,20 +112,21 @@ def _rest() -> np.ndarray:
     return np.concatenate([leg_angles(side, geometry[side]["ankle"]) for side in SIDES])
 
 
-def leg_offsets(turn: float, drop: float = 0.0) -> np.ndarray:
+def leg_offsets(turn: float, drop: float = 0.0, forward: float = 0.0) -> np.ndarray:
     """(14,) offsets of the LEG_JOINTS targets from the ready legs that turn the
     pelvis by ``turn`` rad (positive: to the left, about +z) over feet that stay
     where the ready stance put them, and lower it by ``drop`` m: the difference
-    between the turned and the unturned leg a little short of straight (STRAIGHT).
+    between the turned and the unturned leg a little short of straight (STRAIGHT),
+    and carry it ``forward`` m along its own heading (the feet stay behind: leaning in).
     On the ready pose's straight legs the feet turn to within 0.01 rad and land
-    within 3 cm of the turned stance. Zero at (0, 0)."""
-    if turn == 0.0 and drop == 0.0:
+    within 3 cm of the turned stance. Zero at (0, 0, 0)."""
+    if turn == 0.0 and drop == 0.0 and forward == 0.0:
         return np.zeros(len(LEG_JOINTS))
     geometry = _geometry()
     undo = _rot("z", -turn)
     legs = []
     for side in SIDES:
-        ankle = undo @ (geometry[side]["ankle"] + np.array([0.0, 0.0, drop]))
+        ankle = undo @ (geometry[side]["ankle"] + np.array([0.0, 0.0, drop])) - np.array([forward, 0.0, 0.0])
         legs.append(leg_angles(side, ankle, yaw=-turn))
     return np.concatenate(legs) - _rest()
 

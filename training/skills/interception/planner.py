@@ -46,6 +46,10 @@ PREFERENCES = {
 }
 OUT_OF_REACH_COST = 500.0    # per (0.1 m the paddle falls short)^2: a reachable point always wins
 REACH_TOLERANCE = 0.02       # m of IK residual that still counts as reached
+# a contact over the table (or within OVER_TABLE_MARGIN m of its edges) needs the ball this
+# high over the top (m; the table top is z = 0): the blade's radius and a little below its centre
+OVER_TABLE_MIN_Z = 0.08
+OVER_TABLE_MARGIN = 0.05
 
 
 def preference(skill: str) -> ContactPreference:
@@ -104,13 +108,17 @@ def invert_impact(v_in, w_in, v_out, params: BallParams, iters: int = 8):
 
 
 def plan(ball_pos, ball_vel, ball_spin, root_pos, root_mat, skills, targets, params: BallParams,
-         horizon: float = 1.4, dt: float = PREDICT_DT, side: int = -1, bounced=None) -> Interception:
+         horizon: float = 1.4, dt: float = PREDICT_DT, side: int = -1, bounced=None,
+         reach_in: tuple | None = None) -> Interception:
     """Plan the contact for N balls. ``skills``: N skill names; ``targets``:
     (N, 2) landing points on the far half (table frame); ``side``: the half the
     player defends (-1: x < 0, the agent; +1 the opponent); ``bounced``: (N,) bool,
     the ball has already bounced on that half (its next bounce ends the window:
     without it, a plan made between the bounces of a short ball took the second
-    bounce for the first and met the ball after it, a lost point)."""
+    bounce for the first and met the ball after it, a lost point); ``reach_in``:
+    (from, gain, most) m, the player carries its pelvis forward by gain per m a contact
+    lies beyond ``from`` in front of it, at most ``most`` (the controller's leaning in), so
+    the arm's reach there is priced from the pelvis where it will be."""
     ball_pos, ball_vel, ball_spin = (np.atleast_2d(np.asarray(a, float)) for a in (ball_pos, ball_vel, ball_spin))
     n = len(ball_pos)
     steps = int(np.ceil(horizon / dt))
@@ -124,7 +132,12 @@ def plan(ball_pos, ball_vel, ball_spin, root_pos, root_mat, skills, targets, par
     local = np.einsum("nji,tnj->tni", frame, positions - origin[None])
     cost = (((local - point[None]) / spread[None]) ** 2).sum(-1)
     # what the arm cannot reach costs more than any reachable point (reach: the IK's residual)
-    short = np.maximum(reach.residual(local, face[None]) - REACH_TOLERANCE, 0.0)
+    reach_local = local
+    if reach_in is not None:
+        start, gain, most = reach_in
+        reach_local = local.copy()
+        reach_local[..., 0] -= np.clip(gain * (local[..., 0] - start), 0.0, most)
+    short = np.maximum(reach.residual(reach_local, face[None]) - REACH_TOLERANCE, 0.0)
     cost = cost + OUT_OF_REACH_COST * (short / 0.1) ** 2
     allowed = np.zeros_like(cost, bool)
     bounced = np.zeros(n, bool) if bounced is None else np.asarray(bounced, bool).reshape(n)
@@ -139,8 +152,14 @@ def plan(ball_pos, ball_vel, ball_spin, root_pos, root_mat, skills, targets, par
         first = int(np.ceil(opens / dt)) + 1
         ends = [t for (t, kind, _, _) in found if kind in ("floor", "out") or (kind == "bounce" and t > opens)]
         last = int(np.floor(min(ends) / dt)) if ends else steps
-        # above the table plane and in front of the body (a ball behind it is lost)
-        allowed[first:last + 1, i] = (positions[first:last + 1, i, 2] > RADIUS) & (local[first:last + 1, i, 0] > 0.05)
+        # above the table plane and in front of the body (a ball behind it is lost); over
+        # the table high enough that the blade's lower edge clears the top (a short ball met
+        # near its second bounce had the blade under the end line: docs/results, "Eleventh session")
+        window = positions[first:last + 1, i]
+        over = (-side * window[:, 0] < scene.TABLE_LENGTH / 2 + OVER_TABLE_MARGIN) \
+            & (np.abs(window[:, 1]) < scene.TABLE_WIDTH / 2 + OVER_TABLE_MARGIN)
+        floor = np.where(over, OVER_TABLE_MIN_Z, RADIUS)
+        allowed[first:last + 1, i] = (window[:, 2] > floor) & (local[first:last + 1, i, 0] > 0.05)
     cost = np.where(allowed, cost, np.inf)
     target = np.concatenate([np.asarray(targets, float), np.full((n, 1), RADIUS)], 1)
     k = np.argmin(cost, axis=0)
