@@ -1,7 +1,7 @@
-"""Short balls met over the table by leaning in: the planner's contact over the table keeps
-the blade above the top, the legs carry the pelvis forward over planted feet, the planner
-prices the reach from the carried pelvis, and short balls of bench_players' seed-0 draw are
-returned that the upright player missed."""
+"""Short balls met over the table: the planner's contact over the table keeps the blade above
+the top; leaning in (StrokeTiming.reach_in_from, off by default) the legs carry the pelvis
+forward over planted feet, the planner prices the reach from the carried pelvis, and short
+balls of bench_players' seed-0 draw are returned that the upright player missed."""
 import mujoco
 import numpy as np
 import pytest
@@ -15,7 +15,8 @@ from world import humanoid, launch, scene
 from world.ball import RADIUS
 from world.referee import AGENT, OPP
 
-UPRIGHT = StrokeTiming(reach_in_from=float("inf"))
+UPRIGHT = StrokeTiming()       # the default: no leaning in
+LEAN = StrokeTiming(reach_in_from=0.6)
 
 
 def _draw():
@@ -67,7 +68,7 @@ def test_a_contact_over_the_table_keeps_the_ball_above_the_blade_edge(monkeypatc
 def test_the_reach_is_priced_from_the_carried_pelvis():
     params, (pos, vel, spin) = _draw()
     root = np.array([[-scene.PLAYER_DISTANCE + READY_PLACE[0], READY_PLACE[1], 0.17]])
-    timing = StrokeTiming()
+    timing = LEAN
     # launch 5 comes wide on the left: upright, the arm meets it best late and close in
     args = (pos[5:6], vel[5:6], spin[5:6], root, np.eye(3)[None], ["forehand_drive"], np.array([[0.8, 0.0]]), params)
     upright = planner.plan(*args, side=-1)
@@ -77,8 +78,8 @@ def test_the_reach_is_priced_from_the_carried_pelvis():
     ahead = lambda p: p.point[0, 0] - root[0, 0]
     # leaning in, the contact may lie further out, earlier, the carried pelvis's arm reaching it
     assert ahead(upright) < timing.reach_in_from < ahead(leaning) and leaning.time[0] < upright.time[0]
-    assert InterceptionController()._reach_in_plan() == (timing.reach_in_from, timing.reach_in_carry,
-                                                         timing.reach_in_max_carry)
+    assert InterceptionController(timing=LEAN)._reach_in_plan() == (timing.reach_in_from, timing.reach_in_carry,
+                                                                    timing.reach_in_max_carry)
     assert InterceptionController(timing=UPRIGHT)._reach_in_plan() is None
 
 
@@ -104,7 +105,7 @@ def _play(launch_index, **kwargs):
 
 
 def test_a_short_ball_is_returned_leaning_in_and_missed_upright():
-    returned, forward, height = _play(3)
+    returned, forward, height = _play(3, timing=LEAN)
     assert returned and forward > 0.1 and height > 0.8        # stepped in and still standing
     returned, forward, _ = _play(3, timing=UPRIGHT)
     assert not returned and forward < 0.05

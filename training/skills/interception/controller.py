@@ -11,8 +11,8 @@ with a style, plays the commanded skill's reference posture: ``style``). For a
 forehand or a backhand push the legs turn the pelvis on its feet towards a contact
 off the skill's side (``footwork``); with ``StrokeTiming.step_reach`` set (off by default), a forehand
 contact far across the body first gets a side step (``stepping``). A contact far in front
-(a short ball met over the table) gets the pelvis carried forward over the planted feet
-and the weight leaned in (``StrokeTiming.reach_in_*``). The player waits at
+(a short ball met over the table) can get the pelvis carried forward over the planted feet
+and the weight leaned in (``StrokeTiming.reach_in_from``, off by default). The player waits at
 its ``ready_place`` (READY_PLACE: nearer the table than the world's start, so that short
 balls are met over the table), which ``bind`` sets in the world for its next resets.
 
@@ -88,10 +88,11 @@ class StrokeTiming:
     # reach_in_drop per m carried, and the centre of mass moved forward of the feet's middle
     # by reach_in_gain per m beyond, at most reach_in_max m (the soles reach 0.13 m in front of
     # it); blended in over reach_in_ramp s from the ball's first plan, out over the recovery.
-    # The planner prices the arm's reach from the carried pelvis (reach_in_priced). The lean
-    # without the carry, and with the hips bowing the trunk forward, did not help
-    # (docs/results/2026-12-24-players.md, "Eleventh session")
-    reach_in_from: float = 0.6     # m (inf: the upright player of the tenth session)
+    # The planner prices the arm's reach from the carried pelvis (reach_in_priced). Off by
+    # default: it returned more short balls but fewer rally balls on the development cases, and
+    # no more on whole random draws; the lean without the carry, and with the hips bowing the
+    # trunk forward, did not help (docs/results/2026-12-24-players.md, "Eleventh session")
+    reach_in_from: float = float("inf")   # m (inf: upright; 0.6 with the values below: leaning in)
     reach_in_carry: float = 1.0
     reach_in_max_carry: float = 0.12
     reach_in_drop: float = 0.3
