@@ -172,8 +172,9 @@ def test_plan_tries_another_contact_when_the_first_has_no_landing(params, monkey
     monkeypatch.setattr(planner, "RETRIES", 0)
     first_only = planner.plan(pos, vel, spin, root, mat, skills, targets, params)
     lands, lands_first = (~np.isnan(p.predicted_landing[:, 0]) for p in (with_retries, first_only))
-    # every ball that landed on its first choice keeps that choice; some more land now
-    assert (lands >= lands_first).all() and lands.sum() >= lands_first.sum() + 3
+    # every ball that landed on its first choice keeps that choice; some more land now (with the
+    # deeper aim past the net 45 of these 48 first choices land, and the retries add 2)
+    assert (lands >= lands_first).all() and lands.sum() >= lands_first.sum() + 2
     same = lands_first
     np.testing.assert_array_equal(with_retries.time[same], first_only.time[same])
     changed = lands & ~lands_first
