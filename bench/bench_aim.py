@@ -40,7 +40,7 @@ from data_schemas import base  # noqa: E402
 from data_schemas.skills import SKILLS  # noqa: E402
 from training.skills import eval as skills_eval  # noqa: E402
 from training.skills.interception.controller import InterceptionController  # noqa: E402
-from training.strategy import match  # noqa: E402
+from training.strategy import match, opponents  # noqa: E402
 from training.strategy.eval import wilson  # noqa: E402
 from world import ball, launch  # noqa: E402
 
@@ -52,8 +52,7 @@ REGIONS = ("near net", "edge", "inside")
 
 def random_op_targets(rng: np.random.Generator, n: int) -> np.ndarray:
     """(n, 2) landing points as random op draws them (own frame = the agent's table frame here)."""
-    xy = np.stack([rng.uniform(0.0, ball.HALF_L, n), rng.uniform(-ball.HALF_W, ball.HALF_W, n)], 1)
-    return match.clip_target(xy)
+    return match.clip_target(opponents.random_landing(rng, n))
 
 
 def region(targets: np.ndarray) -> np.ndarray:

@@ -20,6 +20,13 @@ from training.strategy import cvae, match
 from training.strategy import stroke_model
 
 
+def random_landing(rng, n: int) -> np.ndarray:
+    """(n, 2) landing points uniform on the opponent's half (own frame), as random op draws them."""
+    x = rng.uniform(0, ball.HALF_L, n)
+    y = rng.uniform(-ball.HALF_W, ball.HALF_W, n)
+    return np.stack([x, y], 1)
+
+
 class RandomOpponent:
     def __init__(self, registry: SkillRegistry = SKILL_REGISTRY):
         self.registry = registry
@@ -28,8 +35,7 @@ class RandomOpponent:
         n, k = len(o), len(self.registry)
         c = np.zeros((n, k + 2))
         c[np.arange(n), rng.integers(0, k, n)] = 1.0
-        c[:, k] = rng.uniform(0, ball.HALF_L, n)
-        c[:, k + 1] = rng.uniform(-ball.HALF_W, ball.HALF_W, n)
+        c[:, k:] = random_landing(rng, n)
         return c
 
 

@@ -245,7 +245,7 @@ DEEPER = (0.15, 0.3, 0.45)
 # (m) is aimed this far inside them, as a player asked for the edge aims inside it: the
 # strokes' landing spread (SD 0.1-0.25 m per axis) sends many balls aimed at an edge off the table
 EDGE_AIM = 0.15
-DEEPEST_X = ball.HALF_L - 0.15     # m past the net: a shifted aim stays this far inside the end line
+DEEPEST_X = ball.HALF_L - EDGE_AIM   # m past the net: a shifted aim stays as far inside the end line as any aim
 
 
 def inside_edges(target: np.ndarray) -> np.ndarray:
