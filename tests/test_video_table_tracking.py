@@ -178,15 +178,15 @@ def test_the_whole_frame_search_is_made_once_per_image_the_net_per_camera(monkey
     monkeypatch.setattr(table_detect, "_surface", lambda *a: calls.append(a[0]) or surface(*a))
 
     def fresh(image, **kw):
-        table_detect._SURFACE_MEMO[:] = [None, {}]
-        table_detect._REGION_MEMO[:] = [None, {}]
+        table_detect._SURFACE_MEMO.clear()
+        table_detect._REGION_MEMO.clear()
         return detect_table(image, **kw)
 
     first, cal = _calibrate_first(img)
     tilted = Camera.look_at(EYE, (0.0, 0.0, 0.3), F, *SIZE)       # a camera whose vertical differs
     expected = [fresh(img), fresh(img, camera=cal.camera, view=first.view), fresh(img, camera=tilted, view="side")]
     calls.clear()
-    table_detect._SURFACE_MEMO[:] = [None, {}]
+    table_detect._SURFACE_MEMO.clear()
     got = [detect_table(img), detect_table(img, camera=cal.camera, view=first.view),
            detect_table(img, camera=tilted, view="side")]
     assert len(calls) == 1
@@ -195,7 +195,7 @@ def test_the_whole_frame_search_is_made_once_per_image_the_net_per_camera(monkey
         assert np.array_equal(g.lines, e.lines)
     assert got[0].points != got[2].points        # the net's points follow the camera
     detect_table(other)
-    assert len(calls) == 2 and table_detect._SURFACE_MEMO[0] is other
+    assert len(calls) == 2 and np.array_equal(table_detect._SURFACE_MEMO.image, other)
     blank = np.full((SIZE[1], SIZE[0], 3), 90, np.uint8)
     for _ in range(2):
         with pytest.raises(table_detect.TableNotFound):
@@ -214,3 +214,18 @@ def test_members_is_isin():
         got = table_detect._members(cc, labels, n)
         assert got.dtype == np.uint8 and got.shape == cc.shape
         assert np.array_equal(got, np.isin(cc, labels).astype(np.uint8))
+
+
+def test_a_reused_frame_buffer_is_searched_anew():
+    """A reader that decodes every frame into one array: the searches' memo compares the
+    image by content, so the second frame gets its own table, not the first's."""
+    cams = _pan(2, 0.03)
+    img, other = _grey_on_red(cams[0], 0), _grey_on_red(cams[1], 1)
+    table_detect._SURFACE_MEMO.clear()
+    table_detect._REGION_MEMO.clear()
+    expected = detect_table(other.copy())
+    buffer = img.copy()
+    first = detect_table(buffer)
+    buffer[:] = other
+    got = detect_table(buffer)
+    assert got.points == expected.points and got.points != first.points

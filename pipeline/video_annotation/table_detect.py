@@ -766,7 +766,35 @@ def detect_table(image_bgr, prev: TableDetection | None = None, camera: Camera |
     return _detect(image, (0, 0, w, h), camera, view)
 
 
-_REGION_MEMO: list = [None, {}]     # [image, {box: result or TableNotFound}]: the last image's searches
+class _LastImageMemo:
+    """Results per search box for the last image only (a few boxes: memory stays flat),
+    failures (TableNotFound) kept too. The image is kept as a copy and compared by
+    content, not the caller's array by identity: a reader that decodes into one buffer
+    would otherwise get the last frame's table (the copy and the compare cost ~1 ms,
+    a search ~100)."""
+
+    def __init__(self):
+        self.clear()
+
+    def clear(self):
+        self.image, self.results = None, {}
+
+    def get(self, image, box, compute):
+        if self.image is None or self.image.shape != image.shape or not np.array_equal(self.image, image):
+            self.image, self.results = image.copy(), {}
+        found = self.results.get(box)
+        if found is None:
+            try:
+                found = compute()
+            except TableNotFound as exc:
+                found = exc
+            self.results[box] = found
+        if isinstance(found, TableNotFound):
+            raise type(found)(str(found))
+        return found
+
+
+_REGION_MEMO = _LastImageMemo()     # _contrast_region_of's colour searches
 
 
 def _contrast_region_of(image, box):
@@ -776,23 +804,13 @@ def _contrast_region_of(image, box):
     twice (its second pass along the first camera's vertical), the same frame
     each time; k-means is most of the search. The last image's only (a few
     boxes), so memory stays flat."""
-    if _REGION_MEMO[0] is not image:
-        _REGION_MEMO[:] = [image, {}]
-    found = _REGION_MEMO[1].get(box)
-    if found is None:
-        x0, y0, x1, y1 = box
-        try:
-            found = _contrast_search(image[y0:y1, x0:x1], image.shape[0] * image.shape[1])
-        except TableNotFound as exc:
-            found = exc
-        _REGION_MEMO[1][box] = found
-    if isinstance(found, TableNotFound):
-        raise TableNotFound(str(found))
-    top, med, floor, model = found
+    x0, y0, x1, y1 = box
+    top, med, floor, model = _REGION_MEMO.get(
+        image, box, lambda: _contrast_search(image[y0:y1, x0:x1], image.shape[0] * image.shape[1]))
     return top.copy(), med, floor, model
 
 
-_SURFACE_MEMO: list = [None, {}]    # [image, {box: _surface's result or TableNotFound}]: the last image's
+_SURFACE_MEMO = _LastImageMemo()    # _detect's searches from the top's own mask
 
 
 def _detect(image, box, camera, view, prev_quad=None, colour=None) -> TableDetection:
@@ -807,17 +825,7 @@ def _detect(image, box, camera, view, prev_quad=None, colour=None) -> TableDetec
     twice), the last image's only, so memory stays flat."""
     x0, y0, x1, y1 = box
     if prev_quad is None and colour is None:
-        if _SURFACE_MEMO[0] is not image:
-            _SURFACE_MEMO[:] = [image, {}]
-        found = _SURFACE_MEMO[1].get(box)
-        if found is None:
-            try:
-                found = _surface(image, box, prev_quad, colour)
-            except TableNotFound as exc:
-                found = exc
-            _SURFACE_MEMO[1][box] = found
-        if isinstance(found, TableNotFound):
-            raise type(found)(str(found))
+        found = _SURFACE_MEMO.get(image, box, lambda: _surface(image, box))
     else:
         found = _surface(image, box, prev_quad, colour)
     crop, top, lightness, lines, score, corners, model = found
